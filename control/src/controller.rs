@@ -1,0 +1,289 @@
+//! One controller for every law: the sampled-data step of SPEC §7.
+//!
+//! A daemon and the offline simulator both hold a [`Controller`] and call [`Controller::step`]
+//! once per period with the measured state. The step does, in order: update the lift (regulation),
+//! update the mode (tracking), compute the command and the estimate rates from the sample, and
+//! integrate the estimates by forward Euler. Keeping this order in one place is what lets the
+//! real-time loop reproduce the offline runs bit for bit. The step allocates nothing.
+
+use crate::angles::{Lift, Polar, Pose};
+use crate::dynamic::{DynamicRegulator, DynamicState};
+use crate::kinematic::KinematicRegulator;
+use crate::plant::PlantInput;
+use crate::tracking::{Reference, ReferenceState, Switch, Tracker, TrackingMode, TrackingState};
+
+/// What the controller measures at a sample: time, pose and body velocities (physical ν).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub omega: f64,
+}
+
+impl Measurement {
+    pub fn is_finite(&self) -> bool {
+        [self.t, self.x, self.y, self.theta, self.v, self.omega]
+            .iter()
+            .all(|c| c.is_finite())
+    }
+}
+
+/// The parameter estimates a user reads; `None` where the law does not estimate the quantity.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimates {
+    pub wheel_radius: Option<f64>,
+    pub axle_length: Option<f64>,
+    pub mass: Option<f64>,
+    pub inertia: Option<f64>,
+}
+
+impl Estimates {
+    /// (name, value) pairs of the estimates present, in a fixed order.
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        [
+            ("wheel_radius", self.wheel_radius),
+            ("axle_length", self.axle_length),
+            ("mass", self.mass),
+            ("inertia", self.inertia),
+        ]
+        .into_iter()
+        .filter_map(|(n, v)| v.map(|v| (n, v)))
+    }
+
+    /// As a fixed array with NaN for the absent ones (wire formats).
+    pub fn to_array(&self) -> [f64; 4] {
+        [self.wheel_radius, self.axle_length, self.mass, self.inertia].map(|v| v.unwrap_or(f64::NAN))
+    }
+}
+
+/// The mode a controller is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Regulate,
+    Approach,
+    Track,
+}
+
+impl From<TrackingMode> for Mode {
+    fn from(m: TrackingMode) -> Self {
+        match m {
+            TrackingMode::Approach => Mode::Approach,
+            TrackingMode::Track => Mode::Track,
+        }
+    }
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Regulate => "regulate",
+            Mode::Approach => "approach",
+            Mode::Track => "track",
+        }
+    }
+}
+
+/// The designed body-level quantities of a step, for recording.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Designed {
+    /// Designed forward/yaw velocities (kinematic law), physical units.
+    pub nu_d: f64,
+    pub omega_d: f64,
+    /// Designed force and moment (dynamic and tracking laws).
+    pub tau_v: f64,
+    pub tau_omega: f64,
+}
+
+/// The result of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    pub input: PlantInput,
+    pub mode: Mode,
+    pub designed: Designed,
+    /// Distance to the goal (regulation) or to the reference (tracking).
+    pub error: f64,
+    /// The reference at this sample (tracking).
+    pub reference: Option<ReferenceState>,
+    /// A mode change that happened at this sample.
+    pub switch: Option<Switch>,
+    /// The lifted polar state the law used (regulation).
+    pub polar: Option<Polar>,
+}
+
+/// The law a controller runs.
+#[derive(Debug, Clone)]
+pub enum Law {
+    Kinematic(KinematicRegulator),
+    Dynamic(DynamicRegulator),
+    Tracking { tracker: Tracker, reference: Reference },
+}
+
+/// Smallest ρ the dynamic law divides by (v = ν/ρ); far below any goal tolerance.
+const RHO_FLOOR: f64 = 1e-12;
+
+/// A law with its measurement processing.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    law: Law,
+    lift: Lift,
+}
+
+impl Controller {
+    /// A controller whose lift starts from the lifted angles (φ0, β0); tracking ignores them.
+    pub fn new(law: Law, phi0: f64, beta0: f64) -> Self {
+        Controller {
+            law,
+            lift: Lift::new(phi0, beta0),
+        }
+    }
+
+    pub fn law(&self) -> &Law {
+        &self.law
+    }
+
+    pub fn law_mut(&mut self) -> &mut Law {
+        &mut self.law
+    }
+
+    /// One control period (SPEC §7 steps 2–5).
+    pub fn step(&mut self, m: &Measurement) -> StepOutput {
+        match &mut self.law {
+            Law::Kinematic(k) => {
+                let q = self.lift.update(Pose {
+                    x: m.x,
+                    y: m.y,
+                    theta: m.theta,
+                });
+                let out = k.step(q, Some((m.v, m.omega)));
+                StepOutput {
+                    input: PlantInput::WheelSpeeds {
+                        right: out.wheel_speed_r,
+                        left: out.wheel_speed_l,
+                    },
+                    mode: Mode::Regulate,
+                    designed: Designed {
+                        nu_d: out.nu_d,
+                        omega_d: out.omega_d,
+                        ..Designed::default()
+                    },
+                    error: q.rho,
+                    reference: None,
+                    switch: None,
+                    polar: Some(q),
+                }
+            }
+            Law::Dynamic(d) => {
+                let q = self.lift.update(Pose {
+                    x: m.x,
+                    y: m.y,
+                    theta: m.theta,
+                });
+                let s = DynamicState {
+                    polar: q,
+                    v: m.v / q.rho.max(RHO_FLOOR),
+                    omega: m.omega,
+                };
+                let out = d.step(s);
+                StepOutput {
+                    input: PlantInput::WheelTorques {
+                        right: out.tau_r,
+                        left: out.tau_l,
+                    },
+                    mode: Mode::Regulate,
+                    designed: Designed {
+                        tau_v: out.tau_v,
+                        tau_omega: out.tau_omega,
+                        ..Designed::default()
+                    },
+                    error: q.rho,
+                    reference: None,
+                    switch: None,
+                    polar: Some(q),
+                }
+            }
+            Law::Tracking { tracker, reference } => {
+                let r = reference.at(m.t);
+                let s = TrackingState {
+                    x: m.x,
+                    y: m.y,
+                    theta: m.theta,
+                    v: m.v,
+                    omega: m.omega,
+                };
+                let (out, switch) = tracker.step(&s, &r);
+                StepOutput {
+                    input: PlantInput::ForceMoment {
+                        force: out.tau_v,
+                        moment: out.tau_omega,
+                    },
+                    mode: out.mode.into(),
+                    designed: Designed {
+                        tau_v: out.tau_v,
+                        tau_omega: out.tau_omega,
+                        ..Designed::default()
+                    },
+                    error: out.dist,
+                    reference: Some(r),
+                    switch,
+                    polar: None,
+                }
+            }
+        }
+    }
+
+    /// The safe output: the zero of the law's input kind.
+    pub fn safe_input(&self) -> PlantInput {
+        match self.law {
+            Law::Kinematic(_) => PlantInput::WheelSpeeds { right: 0.0, left: 0.0 },
+            Law::Dynamic(_) => PlantInput::WheelTorques { right: 0.0, left: 0.0 },
+            Law::Tracking { .. } => PlantInput::ForceMoment { force: 0.0, moment: 0.0 },
+        }
+    }
+
+    /// Freezes (or resumes) adaptation, e.g. while inputs are stale.
+    pub fn set_adaptation_frozen(&mut self, frozen: bool) {
+        match &mut self.law {
+            Law::Kinematic(k) => k.set_frozen(frozen),
+            Law::Dynamic(d) => d.set_frozen(frozen),
+            Law::Tracking { .. } => {}
+        }
+    }
+
+    /// Replaces the tracking reference (a new setpoint). No effect on regulation laws.
+    pub fn set_reference(&mut self, new: Reference) {
+        if let Law::Tracking { reference, .. } = &mut self.law {
+            *reference = new;
+        }
+    }
+
+    /// The current parameter estimates.
+    pub fn estimates(&self) -> Estimates {
+        match &self.law {
+            Law::Kinematic(k) => {
+                let e = k.estimate();
+                Estimates {
+                    wheel_radius: Some(e.wheel_radius),
+                    axle_length: Some(e.axle_length),
+                    ..Estimates::default()
+                }
+            }
+            Law::Dynamic(d) => {
+                let e = d.estimate();
+                let mut out = Estimates {
+                    mass: Some(e.mass),
+                    inertia: Some(e.inertia),
+                    ..Estimates::default()
+                };
+                if d.adapts_actuator() {
+                    out.wheel_radius = Some(e.wheel_radius);
+                    out.axle_length = Some(e.wheel_radius / e.wheel_radius_over_axle);
+                }
+                out
+            }
+            Law::Tracking { .. } => Estimates::default(),
+        }
+    }
+}

@@ -1,0 +1,56 @@
+//! # rtdrive-control
+//!
+//! The control laws and robot models of rtdrive, as a pure library: no I/O, no threads, and no
+//! heap allocation in a control step, so the same code runs inside a hard real-time loop and in
+//! the offline simulator. The math follows the project's SPEC (a clean restatement of Bicchi et
+//! al., "Adaptive non linear control of dynamic mobile robots with parameters uncertainty",
+//! with its misprints corrected).
+//!
+//! * [`kinematic`] — regulation to a pose with wheel-speed adaptation of R and L (6.1).
+//! * [`dynamic`] — adaptive backstepping with unknown m and I, optionally also R and R/L (6.2, 6.3).
+//! * [`tracking`] — bounded-torque tracking: backstepping tracker, approaching controller and the
+//!   hysteresis switch between them (6.4).
+//! * [`plant`] — the Cartesian unicycle (kinematic and dynamic), integrated by RK4.
+//! * [`controller`] — one [`Controller`] that runs any law with the sampled-data order of
+//!   operations; [`scenario`] builds one from a configuration; [`sim`] runs it offline.
+//!
+//! ```
+//! use rtdrive_control::scenario::*;
+//! use rtdrive_control::sim;
+//!
+//! // The bounded-torque tracking scenario of the paper (6.4, start δ = 0), 5 s at 1 kHz.
+//! let scenario = Scenario {
+//!     scenario: "6.4".into(),
+//!     law: LawKind::Tracking,
+//!     variant: Variant::Switching,
+//!     rate_hz: 1000.0,
+//!     duration_s: 5.0,
+//!     robot: RobotSection { wheel_radius: 0.1, axle_length: 0.5, mass: Some(5.0), inertia: Some(1.0) },
+//!     estimate: EstimateSection::default(),
+//!     initial: InitialSection { x: Some(10.0), y: Some(0.0), theta: Some(0.0), v: Some(0.0), omega: Some(0.0), ..Default::default() },
+//!     reference: Some(ReferenceSection { x: 0.0, y: -5.0, theta: 0.0, v: 1.0, omega: 0.2 }),
+//!     gains: GainsSection {
+//!         kbv: Some(1.0 / 6.0), kbw: Some(5.0 / 3.0), ke3: Some(3.0), ks3: Some(10.0),
+//!         kalpha: Some(0.5), sat: Some(3.0), vmax_track: Some(1.0), d_min: Some(1.0), d_max: Some(3.6),
+//!         ..Default::default()
+//!     },
+//!     limits: LimitsSection { tau_v_max: Some(100.0), tau_omega_max: Some(50.0), ..Default::default() },
+//! };
+//! let setup = scenario.build().expect("a valid scenario");
+//! let summary = sim::run(&setup, |_row| {});
+//! assert_eq!(summary.switches.len(), 1); // approach -> track, once
+//! assert!(summary.final_error < 1.0);
+//! ```
+
+pub mod angles;
+pub mod controller;
+pub mod dynamic;
+pub mod kinematic;
+pub mod plant;
+pub mod scenario;
+pub mod sim;
+pub mod tracking;
+
+pub use controller::{Controller, Estimates, Measurement, Mode, StepOutput};
+pub use plant::{PlantInput, PlantModel, PlantState, RobotParams, Unicycle};
+pub use scenario::{Scenario, ScenarioError, Setup};

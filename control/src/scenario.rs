@@ -1,0 +1,567 @@
+//! Scenarios: the typed form of a TOML scenario file, and its validation into runnable parts.
+//!
+//! A scenario names the law, its variant, the controller rate, the true robot, the controller's
+//! initial estimates, the initial state, the gains and the limits (keys follow SPEC symbols in
+//! snake_case). [`Scenario::build`] checks every value against its allowed range and returns a
+//! [`Setup`]: a ready [`Controller`], the plant to drive, and the warnings a user should read
+//! (for example a ρ0 that cannot guarantee the velocity limits). Parsing files lives elsewhere;
+//! this module does no I/O.
+
+use crate::angles::Polar;
+use crate::controller::{Controller, Law};
+use crate::dynamic::{DynamicGains, DynamicParams, DynamicRegulator, DynamicVariant};
+use crate::kinematic::{check_rho0, KinematicGains, KinematicRegulator, KinematicVariant, Rho0Verdict, WheelGeometry};
+use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams};
+use crate::tracking::{d_max_rule, Reference, Tracker, TrackingGains, TrackingVariant};
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+/// The law a scenario runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LawKind {
+    /// Kinematic regulation with wheel-speed adaptation (6.1).
+    Kinematic,
+    /// Dynamic regulation with mass/inertia adaptation (6.2).
+    Dynamic,
+    /// Dynamic regulation with mass/inertia and wheel-torque adaptation (6.3).
+    DynamicActuator,
+    /// Tracking with bounded torques (6.4).
+    Tracking,
+}
+
+impl LawKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LawKind::Kinematic => "kinematic",
+            LawKind::Dynamic => "dynamic",
+            LawKind::DynamicActuator => "dynamic_actuator",
+            LawKind::Tracking => "tracking",
+        }
+    }
+
+    fn variants(self) -> &'static [Variant] {
+        match self {
+            LawKind::Kinematic => &[Variant::Adaptive, Variant::AdaptiveQ, Variant::Native, Variant::Ideal],
+            LawKind::Dynamic | LawKind::DynamicActuator => &[Variant::Adaptive, Variant::Native, Variant::Ideal],
+            LawKind::Tracking => &[Variant::Switching, Variant::Backstepping],
+        }
+    }
+}
+
+/// The form of the law (SPEC §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    Adaptive,
+    AdaptiveQ,
+    Native,
+    Ideal,
+    Switching,
+    Backstepping,
+}
+
+impl Variant {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Variant::Adaptive => "adaptive",
+            Variant::AdaptiveQ => "adaptive_q",
+            Variant::Native => "native",
+            Variant::Ideal => "ideal",
+            Variant::Switching => "switching",
+            Variant::Backstepping => "backstepping",
+        }
+    }
+}
+
+/// `[robot]`: the true robot (the plant's parameters).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    pub wheel_radius: f64,
+    pub axle_length: f64,
+    pub mass: Option<f64>,
+    pub inertia: Option<f64>,
+}
+
+/// `[estimate]`: the controller's initial estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimateSection {
+    pub wheel_radius: Option<f64>,
+    pub axle_length: Option<f64>,
+    pub mass: Option<f64>,
+    pub inertia: Option<f64>,
+}
+
+/// `[initial]`: the start state; polar (lifted angles as given) for regulation, Cartesian for
+/// tracking. `v` is the forward speed ν in both.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialSection {
+    pub rho: Option<f64>,
+    pub phi: Option<f64>,
+    pub beta: Option<f64>,
+    pub x: Option<f64>,
+    pub y: Option<f64>,
+    pub theta: Option<f64>,
+    pub v: Option<f64>,
+    pub omega: Option<f64>,
+}
+
+/// `[reference]`: the reference unicycle of a tracking scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceSection {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub omega: f64,
+}
+
+/// `[gains]`: every gain of every law; each law requires its own.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainsSection {
+    pub lambda: Option<f64>,
+    pub sigma: Option<f64>,
+    /// Kinematic Γ = diag(γ1, γ2).
+    pub gamma: Option<[f64; 2]>,
+    /// Γ_d = diag(γ_m, γ_I).
+    pub gamma_d: Option<[f64; 2]>,
+    /// Γ_a = diag(γ_a1, γ_a2).
+    pub gamma_a: Option<[f64; 2]>,
+    /// K_b = diag(kb1, kb2).
+    pub kb: Option<[f64; 2]>,
+    pub kbv: Option<f64>,
+    pub kbw: Option<f64>,
+    pub ke3: Option<f64>,
+    pub ks3: Option<f64>,
+    pub kalpha: Option<f64>,
+    pub sat: Option<f64>,
+    pub vmax_track: Option<f64>,
+    pub d_min: Option<f64>,
+    pub d_max: Option<f64>,
+}
+
+/// `[limits]`: velocity-design limits (kinematic law), the ρ0 of the velocity scaling, and the
+/// torque limits enforced on every command.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsSection {
+    /// Bound on the designed |ν_d| (kinematic), or the robot's speed limit (tracking, bounds only).
+    pub v_max: Option<f64>,
+    /// Bound on the designed |ω_d| (kinematic), or the robot's yaw-rate limit (tracking).
+    pub omega_max: Option<f64>,
+    /// Limit on |τ_v| (force) enforced before a command leaves the controller.
+    pub tau_v_max: Option<f64>,
+    /// Limit on |τ_ω| (moment) enforced before a command leaves the controller.
+    pub tau_omega_max: Option<f64>,
+    /// Limit on each |wheel torque| for wheel-torque laws.
+    pub tau_wheel_max: Option<f64>,
+    /// ρ0 of the velocity scaling k_v = v_max/ρ0 (kinematic).
+    pub rho0: Option<f64>,
+}
+
+/// A scenario as written in a TOML file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// A short name shown in reports (e.g. "6.1").
+    pub scenario: String,
+    pub law: LawKind,
+    pub variant: Variant,
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    pub robot: RobotSection,
+    #[serde(default)]
+    pub estimate: EstimateSection,
+    pub initial: InitialSection,
+    pub reference: Option<ReferenceSection>,
+    #[serde(default)]
+    pub gains: GainsSection,
+    #[serde(default)]
+    pub limits: LimitsSection,
+}
+
+/// A value out of its allowed range, or missing, named by its dotted key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("key `{key}`: {problem}")]
+pub struct ScenarioError {
+    pub key: String,
+    pub problem: String,
+}
+
+fn err(key: &str, problem: impl Into<String>) -> ScenarioError {
+    ScenarioError {
+        key: key.to_string(),
+        problem: problem.into(),
+    }
+}
+
+fn require<T: Copy>(v: Option<T>, key: &str, law: LawKind) -> Result<T, ScenarioError> {
+    v.ok_or_else(|| err(key, format!("missing: law `{}` requires it", law.as_str())))
+}
+
+fn finite(v: f64, key: &str) -> Result<f64, ScenarioError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(err(key, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive(v: f64, key: &str) -> Result<f64, ScenarioError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(err(key, format!("must be in (0, inf), got {v}")))
+    }
+}
+
+fn non_negative(v: f64, key: &str) -> Result<f64, ScenarioError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(err(key, format!("must be in [0, inf), got {v}")))
+    }
+}
+
+fn in_range(v: f64, key: &str, lo: f64, hi: f64) -> Result<f64, ScenarioError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(err(key, format!("must be in [{lo}, {hi}], got {v}")))
+    }
+}
+
+fn positive_pair(v: [f64; 2], key: &str) -> Result<Vector2<f64>, ScenarioError> {
+    for (i, c) in v.iter().enumerate() {
+        if !(c.is_finite() && *c > 0.0) {
+            return Err(err(key, format!("both entries must be in (0, inf), got {c} at index {i}")));
+        }
+    }
+    Ok(Vector2::new(v[0], v[1]))
+}
+
+/// Limits enforced on every command, on the last line before it leaves a controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TorqueLimits {
+    pub tau_v_max: Option<f64>,
+    pub tau_omega_max: Option<f64>,
+    pub tau_wheel_max: Option<f64>,
+}
+
+impl TorqueLimits {
+    /// Clamps an input to the limits; returns the input and whether anything was clamped.
+    /// A non-finite input becomes the zero input: it must never reach a motor.
+    pub fn enforce(&self, input: PlantInput) -> (PlantInput, bool) {
+        if !input.is_finite() {
+            return (input.zero_like(), true);
+        }
+        let clamp = |x: f64, lim: Option<f64>| match lim {
+            Some(l) if x.abs() > l => (x.clamp(-l, l), true),
+            _ => (x, false),
+        };
+        match input {
+            PlantInput::ForceMoment { force, moment } => {
+                let (f, a) = clamp(force, self.tau_v_max);
+                let (m, b) = clamp(moment, self.tau_omega_max);
+                (PlantInput::ForceMoment { force: f, moment: m }, a || b)
+            }
+            PlantInput::WheelTorques { right, left } => {
+                let (r, a) = clamp(right, self.tau_wheel_max);
+                let (l, b) = clamp(left, self.tau_wheel_max);
+                (PlantInput::WheelTorques { right: r, left: l }, a || b)
+            }
+            PlantInput::WheelSpeeds { .. } => (input, false),
+        }
+    }
+}
+
+/// A validated scenario, ready to run.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub name: String,
+    pub law: LawKind,
+    pub variant: Variant,
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    /// Number of control periods: round(duration · rate).
+    pub steps: u64,
+    pub controller: Controller,
+    pub robot: RobotParams,
+    pub plant_model: PlantModel,
+    pub initial_state: PlantState,
+    pub limits: TorqueLimits,
+    /// The section as configured, for reports and plots.
+    pub configured_limits: LimitsSection,
+    /// What a user should know before trusting the run (e.g. unguaranteed limits).
+    pub warnings: Vec<String>,
+}
+
+impl Setup {
+    /// Period in seconds.
+    pub fn period(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+impl Scenario {
+    /// Validates every value and builds the controller and plant.
+    pub fn build(&self) -> Result<Setup, ScenarioError> {
+        let law = self.law;
+        if self.scenario.trim().is_empty() {
+            return Err(err("scenario", "must be a non-empty name"));
+        }
+        if !law.variants().contains(&self.variant) {
+            let allowed: Vec<_> = law.variants().iter().map(|v| v.as_str()).collect();
+            return Err(err(
+                "variant",
+                format!(
+                    "`{}` is not a variant of law `{}` (allowed: {})",
+                    self.variant.as_str(),
+                    law.as_str(),
+                    allowed.join(", ")
+                ),
+            ));
+        }
+        let rate_hz = in_range(self.rate_hz, "rate_hz", 1.0, 1.0e6)?;
+        let duration_s = positive(self.duration_s, "duration_s")?;
+        let steps_f = (duration_s * rate_hz).round();
+        if !(1.0..=1.0e10).contains(&steps_f) {
+            return Err(err(
+                "duration_s",
+                format!("duration_s × rate_hz must give between 1 and 1e10 periods, got {steps_f}"),
+            ));
+        }
+        let r = &self.robot;
+        let wheel_radius = positive(r.wheel_radius, "robot.wheel_radius")?;
+        let axle_length = positive(r.axle_length, "robot.axle_length")?;
+        let needs_dynamics = law != LawKind::Kinematic;
+        let mass = match r.mass {
+            Some(m) => positive(m, "robot.mass")?,
+            None if needs_dynamics => return Err(require(None::<f64>, "robot.mass", law).unwrap_err()),
+            None => f64::NAN,
+        };
+        let inertia = match r.inertia {
+            Some(i) => positive(i, "robot.inertia")?,
+            None if needs_dynamics => return Err(require(None::<f64>, "robot.inertia", law).unwrap_err()),
+            None => f64::NAN,
+        };
+        let robot = RobotParams {
+            wheel_radius,
+            axle_length,
+            mass,
+            inertia,
+        };
+        let l = &self.limits;
+        let limits = TorqueLimits {
+            tau_v_max: l.tau_v_max.map(|v| positive(v, "limits.tau_v_max")).transpose()?,
+            tau_omega_max: l.tau_omega_max.map(|v| positive(v, "limits.tau_omega_max")).transpose()?,
+            tau_wheel_max: l.tau_wheel_max.map(|v| positive(v, "limits.tau_wheel_max")).transpose()?,
+        };
+        let g = &self.gains;
+        let i = &self.initial;
+        let mut warnings = Vec::new();
+        let (controller, plant_model, initial_state) = match law {
+            LawKind::Kinematic | LawKind::Dynamic | LawKind::DynamicActuator => {
+                let rho = non_negative(require(i.rho, "initial.rho", law)?, "initial.rho")?;
+                let phi = finite(require(i.phi, "initial.phi", law)?, "initial.phi")?;
+                let beta = finite(require(i.beta, "initial.beta", law)?, "initial.beta")?;
+                let v = finite(require(i.v, "initial.v", law)?, "initial.v")?;
+                let omega = finite(require(i.omega, "initial.omega", law)?, "initial.omega")?;
+                for (key, val) in [("initial.x", i.x), ("initial.y", i.y), ("initial.theta", i.theta)] {
+                    if val.is_some() {
+                        return Err(err(key, "regulation scenarios start from initial.rho/phi/beta; remove it"));
+                    }
+                }
+                let pose = Polar { rho, phi, beta }.to_pose();
+                let start = PlantState {
+                    x: pose.x,
+                    y: pose.y,
+                    theta: pose.theta,
+                    v,
+                    omega,
+                };
+                let lambda = positive(require(g.lambda, "gains.lambda", law)?, "gains.lambda")?;
+                let sigma = non_negative(require(g.sigma, "gains.sigma", law)?, "gains.sigma")?;
+                let e = &self.estimate;
+                let est_r = positive(require(e.wheel_radius, "estimate.wheel_radius", law)?, "estimate.wheel_radius")?;
+                let est_l = positive(require(e.axle_length, "estimate.axle_length", law)?, "estimate.axle_length")?;
+                let law_impl = if law == LawKind::Kinematic {
+                    let gamma = positive_pair(require(g.gamma, "gains.gamma", law)?, "gains.gamma")?;
+                    let v_max = positive(require(l.v_max, "limits.v_max", law)?, "limits.v_max")?;
+                    let omega_max = positive(require(l.omega_max, "limits.omega_max", law)?, "limits.omega_max")?;
+                    let rho0 = positive(require(l.rho0, "limits.rho0", law)?, "limits.rho0")?;
+                    match check_rho0(lambda, sigma, v_max, omega_max, rho, rho0) {
+                        Rho0Verdict::Guaranteed { .. } => {}
+                        Rho0Verdict::TooSmall { configured, needed } => warnings.push(format!(
+                            "limits: configured rho0 = {configured} cannot guarantee |nu_d| <= {v_max} and \
+                             |omega_d| <= {omega_max}: the limits need rho0 >= {needed:.2} (SPEC §3.4)"
+                        )),
+                        Rho0Verdict::SigmaTooLarge { sigma, sigma_max } => warnings.push(format!(
+                            "limits: configured rho0 = {rho0} cannot guarantee |omega_d| <= {omega_max}: \
+                             sigma = {sigma} must be below omega_max/pi = {sigma_max:.4} for any rho0 to do so \
+                             (SPEC §3.4)"
+                        )),
+                    }
+                    if matches!(self.variant, Variant::Adaptive | Variant::AdaptiveQ) {
+                        warnings.push(format!(
+                            "limits: with adaptation the applied velocities are bounded by twice the designed \
+                             ones (|nu| <= {}, |omega| <= {}) while |eta_err/eta| < 1 (SPEC §2)",
+                            2.0 * v_max,
+                            2.0 * omega_max
+                        ));
+                    }
+                    let variant = match self.variant {
+                        Variant::Adaptive => KinematicVariant::Adaptive,
+                        Variant::AdaptiveQ => KinematicVariant::AdaptiveQ,
+                        Variant::Native => KinematicVariant::Native,
+                        _ => KinematicVariant::Ideal,
+                    };
+                    Law::Kinematic(KinematicRegulator::new(
+                        KinematicGains {
+                            k_v: v_max / rho0,
+                            lambda,
+                            sigma,
+                            gamma,
+                        },
+                        variant,
+                        WheelGeometry {
+                            wheel_radius: est_r,
+                            axle_length: est_l,
+                        },
+                        WheelGeometry {
+                            wheel_radius,
+                            axle_length,
+                        },
+                        rate_hz,
+                    ))
+                } else {
+                    let kb = positive_pair(require(g.kb, "gains.kb", law)?, "gains.kb")?;
+                    let gamma_d = positive_pair(require(g.gamma_d, "gains.gamma_d", law)?, "gains.gamma_d")?;
+                    let adapt_actuator = law == LawKind::DynamicActuator;
+                    let gamma_a = if adapt_actuator {
+                        positive_pair(require(g.gamma_a, "gains.gamma_a", law)?, "gains.gamma_a")?
+                    } else {
+                        Vector2::new(1.0, 1.0)
+                    };
+                    let est_m = positive(require(e.mass, "estimate.mass", law)?, "estimate.mass")?;
+                    let est_i = positive(require(e.inertia, "estimate.inertia", law)?, "estimate.inertia")?;
+                    let variant = match self.variant {
+                        Variant::Adaptive => DynamicVariant::Adaptive,
+                        Variant::Native => DynamicVariant::Native,
+                        _ => DynamicVariant::Ideal,
+                    };
+                    Law::Dynamic(DynamicRegulator::new(
+                        DynamicGains {
+                            lambda,
+                            sigma,
+                            kb,
+                            gamma_d,
+                            gamma_a,
+                        },
+                        variant,
+                        adapt_actuator,
+                        DynamicParams {
+                            mass: est_m,
+                            inertia: est_i,
+                            wheel_radius: est_r,
+                            wheel_radius_over_axle: est_r / est_l,
+                        },
+                        DynamicParams {
+                            mass,
+                            inertia,
+                            wheel_radius,
+                            wheel_radius_over_axle: wheel_radius / axle_length,
+                        },
+                        rate_hz,
+                    ))
+                };
+                let model = if law == LawKind::Kinematic {
+                    PlantModel::Kinematic
+                } else {
+                    PlantModel::Dynamic
+                };
+                (Controller::new(law_impl, phi, beta), model, start)
+            }
+            LawKind::Tracking => {
+                let x = finite(require(i.x, "initial.x", law)?, "initial.x")?;
+                let y = finite(require(i.y, "initial.y", law)?, "initial.y")?;
+                let theta = finite(require(i.theta, "initial.theta", law)?, "initial.theta")?;
+                let v = finite(require(i.v, "initial.v", law)?, "initial.v")?;
+                let omega = finite(require(i.omega, "initial.omega", law)?, "initial.omega")?;
+                for (key, val) in [("initial.rho", i.rho), ("initial.phi", i.phi), ("initial.beta", i.beta)] {
+                    if val.is_some() {
+                        return Err(err(key, "tracking scenarios start from initial.x/y/theta; remove it"));
+                    }
+                }
+                let rs = self.reference.ok_or_else(|| err("reference", "missing: law `tracking` requires a [reference] table"))?;
+                let reference = Reference {
+                    x0: finite(rs.x, "reference.x")?,
+                    y0: finite(rs.y, "reference.y")?,
+                    theta0: finite(rs.theta, "reference.theta")?,
+                    v: finite(rs.v, "reference.v")?,
+                    omega: finite(rs.omega, "reference.omega")?,
+                };
+                let p = |v: Option<f64>, key: &str| -> Result<f64, ScenarioError> { positive(require(v, key, law)?, key) };
+                let gains = TrackingGains {
+                    kbv: p(g.kbv, "gains.kbv")?,
+                    kbw: p(g.kbw, "gains.kbw")?,
+                    ke3: p(g.ke3, "gains.ke3")?,
+                    ks3: p(g.ks3, "gains.ks3")?,
+                    kalpha: p(g.kalpha, "gains.kalpha")?,
+                    sat: p(g.sat, "gains.sat")?,
+                    vmax_track: p(g.vmax_track, "gains.vmax_track")?,
+                    d_min: p(g.d_min, "gains.d_min")?,
+                    d_max: p(g.d_max, "gains.d_max")?,
+                };
+                if gains.d_min >= gains.d_max {
+                    return Err(err(
+                        "gains.d_min",
+                        format!("must be below gains.d_max = {}, got {}", gains.d_max, gains.d_min),
+                    ));
+                }
+                let rule = d_max_rule(gains.d_min, gains.ke3);
+                if gains.d_max < 0.99 * rule {
+                    warnings.push(format!(
+                        "gains: d_max = {} is inside the tracker's level set radius sqrt(d_min^2 + 4 ke3) = {rule:.4}: \
+                         the hysteresis may switch back (SPEC §6.5)",
+                        gains.d_max
+                    ));
+                }
+                let variant = if self.variant == Variant::Backstepping {
+                    TrackingVariant::Backstepping
+                } else {
+                    TrackingVariant::Switching
+                };
+                let tracker = Tracker::new(gains, variant, mass, inertia);
+                (
+                    Controller::new(Law::Tracking { tracker, reference }, 0.0, 0.0),
+                    PlantModel::Dynamic,
+                    PlantState { x, y, theta, v, omega },
+                )
+            }
+        };
+        if plant_model == PlantModel::Kinematic && (limits.tau_v_max.is_some() || limits.tau_omega_max.is_some()) {
+            warnings.push("limits: torque limits have no effect on a kinematic (wheel-speed) law".into());
+        }
+        Ok(Setup {
+            name: self.scenario.clone(),
+            law,
+            variant: self.variant,
+            rate_hz,
+            duration_s,
+            steps: steps_f as u64,
+            controller,
+            robot,
+            plant_model,
+            initial_state,
+            limits,
+            configured_limits: self.limits,
+            warnings,
+        })
+    }
+}

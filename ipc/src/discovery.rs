@@ -1,0 +1,122 @@
+//! Finding running rtdrive processes.
+//!
+//! iceoryx2 keeps a record of every node under the configured root path and prefix and
+//! can tell whether the owning process is still alive (it holds a lock that dies with
+//! the process). rtdrive daemons name their nodes `rtdrive-<role>-<instance>`
+//! ([`crate::names::node_name`]), so listing nodes answers "is instance X already
+//! running?" and "which instances exist on this machine?" without any extra registry
+//! or pid file. Only processes using the same `root_path` and `prefix` are visible.
+//!
+//! Listing reads a few small files per node; it is meant for the client and for
+//! start-up checks, not for a real-time loop.
+
+use iceoryx2::node::{NodeListFailure, NodeView};
+use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeState};
+
+use crate::config::{ConfigError, IpcConfig};
+use crate::names::{parse_node_name, InstanceName, Role};
+
+/// Whether a listed node's process is still running.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Liveness {
+    /// The process is alive.
+    Alive,
+    /// The process died without cleaning up; the next node creation removes its
+    /// resources.
+    Dead,
+}
+
+/// One rtdrive process found by [`list_processes`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProcessInfo {
+    /// Its role, from the node name.
+    pub role: Role,
+    /// Its instance, from the node name.
+    pub instance: InstanceName,
+    /// Its process id.
+    pub pid: i32,
+    /// Its executable's file name.
+    pub executable: String,
+    /// Alive or dead.
+    pub liveness: Liveness,
+}
+
+/// Listing nodes failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DiscoveryError {
+    /// The [`IpcConfig`] is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// iceoryx2 could not list the nodes under the root path.
+    #[error("cannot list iceoryx2 nodes under {root_path:?}: {source}")]
+    List {
+        /// The configured root path.
+        root_path: String,
+        /// iceoryx2's reason.
+        #[source]
+        source: NodeListFailure,
+    },
+}
+
+/// Every rtdrive node (of any instance) under `config`'s root path and prefix.
+///
+/// Nodes whose details cannot be read (another user's, or half-created) and nodes not
+/// named by [`crate::names::node_name`] are skipped.
+pub fn list_processes(config: &IpcConfig) -> Result<Vec<ProcessInfo>, DiscoveryError> {
+    let iox = config.iceoryx_config()?;
+    let mut found = Vec::new();
+    let mut note = |liveness, details: &Option<iceoryx2::node::NodeDetails>| {
+        if let Some(d) = details {
+            if let Some((role, instance)) = parse_node_name(d.name().as_str()) {
+                found.push(ProcessInfo {
+                    role,
+                    instance,
+                    pid: d.process_id().value(),
+                    executable: d.executable().to_string(),
+                    liveness,
+                });
+            }
+        }
+    };
+    let listed = Node::<ipc::Service>::list(&iox, |state| {
+        match &state {
+            NodeState::Alive(view) => note(Liveness::Alive, view.details()),
+            NodeState::Dead(view) => note(Liveness::Dead, view.details()),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    });
+    match listed {
+        Ok(()) => Ok(found),
+        Err(source) => Err(DiscoveryError::List {
+            root_path: config.root_path.clone(),
+            source,
+        }),
+    }
+}
+
+/// Whether a live process of `role` exists for `config`'s instance.
+pub fn role_alive(config: &IpcConfig, role: Role) -> Result<bool, DiscoveryError> {
+    let instance = config.instance_name()?;
+    Ok(list_processes(config)?
+        .iter()
+        .any(|p| p.role == role && p.instance == instance && p.liveness == Liveness::Alive))
+}
+
+/// Whether `config`'s instance is running, i.e. its controller
+/// (`rtdrive-controller-<instance>`) is alive.
+pub fn instance_alive(config: &IpcConfig) -> Result<bool, DiscoveryError> {
+    role_alive(config, Role::Controller)
+}
+
+/// Names of the instances that have at least one live process, sorted, without repeats.
+pub fn running_instances(config: &IpcConfig) -> Result<Vec<InstanceName>, DiscoveryError> {
+    let mut v: Vec<InstanceName> = list_processes(config)?
+        .into_iter()
+        .filter(|p| p.liveness == Liveness::Alive)
+        .map(|p| p.instance)
+        .collect();
+    v.sort_by(|a, b| a.as_str().cmp(b.as_str()));
+    v.dedup();
+    Ok(v)
+}

@@ -1,0 +1,2 @@
+//! placeholder
+pub(crate) fn keep_process_signal_dispositions() {}
