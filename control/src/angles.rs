@@ -124,8 +124,8 @@ mod tests {
 
     #[test]
     fn sinc_series_matches_closed_form_at_the_switch() {
-        for b in [4.9e-5, 5.1e-5, 4.9e-4, 5.1e-4, 1e-2] {
-            let closed = (2.0 * b as f64).sin() / (2.0 * b);
+        for b in [4.9e-5f64, 5.1e-5, 4.9e-4, 5.1e-4, 1e-2] {
+            let closed = (2.0 * b).sin() / (2.0 * b);
             assert!((sinc2(b) - closed).abs() < 1e-15);
             let x = 2.0 * b;
             let closed_d = (x * x.cos() - x.sin()) / (2.0 * b * b);

@@ -55,7 +55,8 @@ impl Estimates {
 
     /// As a fixed array with NaN for the absent ones (wire formats).
     pub fn to_array(&self) -> [f64; 4] {
-        [self.wheel_radius, self.axle_length, self.mass, self.inertia].map(|v| v.unwrap_or(f64::NAN))
+        [self.wheel_radius, self.axle_length, self.mass, self.inertia]
+            .map(|v| v.unwrap_or(f64::NAN))
     }
 }
 
@@ -118,7 +119,10 @@ pub struct StepOutput {
 pub enum Law {
     Kinematic(KinematicRegulator),
     Dynamic(DynamicRegulator),
-    Tracking { tracker: Tracker, reference: Reference },
+    Tracking {
+        tracker: Tracker,
+        reference: Reference,
+    },
 }
 
 /// Smallest ρ the dynamic law divides by (v = ν/ρ); far below any goal tolerance.
@@ -237,9 +241,18 @@ impl Controller {
     /// The safe output: the zero of the law's input kind.
     pub fn safe_input(&self) -> PlantInput {
         match self.law {
-            Law::Kinematic(_) => PlantInput::WheelSpeeds { right: 0.0, left: 0.0 },
-            Law::Dynamic(_) => PlantInput::WheelTorques { right: 0.0, left: 0.0 },
-            Law::Tracking { .. } => PlantInput::ForceMoment { force: 0.0, moment: 0.0 },
+            Law::Kinematic(_) => PlantInput::WheelSpeeds {
+                right: 0.0,
+                left: 0.0,
+            },
+            Law::Dynamic(_) => PlantInput::WheelTorques {
+                right: 0.0,
+                left: 0.0,
+            },
+            Law::Tracking { .. } => PlantInput::ForceMoment {
+                force: 0.0,
+                moment: 0.0,
+            },
         }
     }
 

@@ -142,8 +142,8 @@ impl DynamicRegulator {
         let phi_dot = v * sb;
         let beta_dot = v * sb - omega;
         let v_d_dot = -sb * beta_dot;
-        let omega_d_dot =
-            sinc / lam * phi_dot + (sinc + (phi + lam * beta) / lam * sinc2_prime(beta) + g.sigma) * beta_dot;
+        let omega_d_dot = sinc / lam * phi_dot
+            + (sinc + (phi + lam * beta) / lam * sinc2_prime(beta) + g.sigma) * beta_dot;
         let regressor_v = v_d_dot - v * v * cb;
         let regressor_omega = omega_d_dot;
         let delta1 = -rho * rho * cb + (phi + lam * beta) * sb;

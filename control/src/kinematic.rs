@@ -33,7 +33,10 @@ pub struct WheelGeometry {
 impl WheelGeometry {
     /// η = (1/R, L/R), the parameters the wheel-speed map is linear in.
     pub fn eta(&self) -> Vector2<f64> {
-        Vector2::new(1.0 / self.wheel_radius, self.axle_length / self.wheel_radius)
+        Vector2::new(
+            1.0 / self.wheel_radius,
+            self.axle_length / self.wheel_radius,
+        )
     }
 
     /// Body velocities (ν, ω) of wheel speeds (w_r, w_l).
@@ -264,7 +267,13 @@ pub enum Rho0Verdict {
 
 /// The ρ0 that bounds |ν_d| ≤ v_max and |ω_d| ≤ ω_max (§3.4):
 /// ρ0 = max(ρ(t0), K(λ) v_max/(ω_max − σπ)), defined only for σ < ω_max/π.
-pub fn rho0_needed(lambda: f64, sigma: f64, v_max: f64, omega_max: f64, rho_start: f64) -> Option<f64> {
+pub fn rho0_needed(
+    lambda: f64,
+    sigma: f64,
+    v_max: f64,
+    omega_max: f64,
+    rho_start: f64,
+) -> Option<f64> {
     let margin = omega_max - sigma * PI;
     if margin <= 0.0 {
         None
@@ -297,7 +306,12 @@ pub fn check_rho0(
 
 /// The sufficient Γ rule of §2: γ_i = a/η_i with a = κ·2V1(0)/(1 − Σ r_j²), r_j = η̃_j(0)/η_j.
 /// `None` when the initial errors are too large (Σ r_j² ≥ 1) for any Γ to keep |η̃_i/η_i| < 1.
-pub fn gamma_rule(v1_start: f64, eta: Vector2<f64>, eta_hat: Vector2<f64>, kappa: f64) -> Option<Vector2<f64>> {
+pub fn gamma_rule(
+    v1_start: f64,
+    eta: Vector2<f64>,
+    eta_hat: Vector2<f64>,
+    kappa: f64,
+) -> Option<Vector2<f64>> {
     let r = (eta_hat - eta).component_div(&eta);
     let s = r.norm_squared();
     if s >= 1.0 {
@@ -313,7 +327,11 @@ mod tests {
 
     #[test]
     fn k_of_lambda_matches_spec() {
-        assert!((k_of_lambda(0.04) - 78.545).abs() < 5e-4, "{}", k_of_lambda(0.04));
+        assert!(
+            (k_of_lambda(0.04) - 78.545).abs() < 5e-4,
+            "{}",
+            k_of_lambda(0.04)
+        );
     }
 
     #[test]
@@ -332,9 +350,19 @@ mod tests {
 
     #[test]
     fn gamma_rule_gives_6_1() {
-        let truth = WheelGeometry { wheel_radius: 100.0, axle_length: 500.0 };
-        let est = WheelGeometry { wheel_radius: 190.0, axle_length: 150.0 };
-        let q = Polar { rho: 270.0, phi: 3.6, beta: 3.95 };
+        let truth = WheelGeometry {
+            wheel_radius: 100.0,
+            axle_length: 500.0,
+        };
+        let est = WheelGeometry {
+            wheel_radius: 190.0,
+            axle_length: 150.0,
+        };
+        let q = Polar {
+            rho: 270.0,
+            phi: 3.6,
+            beta: 3.95,
+        };
         let g = gamma_rule(v1(0.04, q), truth.eta(), est.eta(), 1.5).unwrap();
         assert!((g.x / 1.64511e8 - 1.0).abs() < 1e-5, "{}", g.x);
         assert!((g.y / 3.29023e5 - 1.0).abs() < 1e-5, "{}", g.y);

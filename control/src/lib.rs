@@ -18,13 +18,13 @@
 //! use rtdrive_control::scenario::*;
 //! use rtdrive_control::sim;
 //!
-//! // The bounded-torque tracking scenario of the paper (6.4, start δ = 0), 5 s at 1 kHz.
+//! // The bounded-torque tracking scenario of the paper (6.4, start δ = 0), 25 s at 1 kHz.
 //! let scenario = Scenario {
 //!     scenario: "6.4".into(),
 //!     law: LawKind::Tracking,
 //!     variant: Variant::Switching,
 //!     rate_hz: 1000.0,
-//!     duration_s: 5.0,
+//!     duration_s: 25.0,
 //!     robot: RobotSection { wheel_radius: 0.1, axle_length: 0.5, mass: Some(5.0), inertia: Some(1.0) },
 //!     estimate: EstimateSection::default(),
 //!     initial: InitialSection { x: Some(10.0), y: Some(0.0), theta: Some(0.0), v: Some(0.0), omega: Some(0.0), ..Default::default() },
@@ -39,7 +39,7 @@
 //! let setup = scenario.build().expect("a valid scenario");
 //! let summary = sim::run(&setup, |_row| {});
 //! assert_eq!(summary.switches.len(), 1); // approach -> track, once
-//! assert!(summary.final_error < 1.0);
+//! assert!(summary.final_error < 0.03);
 //! ```
 
 pub mod angles;

@@ -32,16 +32,27 @@ impl PlantInput {
     /// The same kind of input with zero magnitude: the safe output.
     pub fn zero_like(&self) -> PlantInput {
         match self {
-            PlantInput::WheelSpeeds { .. } => PlantInput::WheelSpeeds { right: 0.0, left: 0.0 },
-            PlantInput::WheelTorques { .. } => PlantInput::WheelTorques { right: 0.0, left: 0.0 },
-            PlantInput::ForceMoment { .. } => PlantInput::ForceMoment { force: 0.0, moment: 0.0 },
+            PlantInput::WheelSpeeds { .. } => PlantInput::WheelSpeeds {
+                right: 0.0,
+                left: 0.0,
+            },
+            PlantInput::WheelTorques { .. } => PlantInput::WheelTorques {
+                right: 0.0,
+                left: 0.0,
+            },
+            PlantInput::ForceMoment { .. } => PlantInput::ForceMoment {
+                force: 0.0,
+                moment: 0.0,
+            },
         }
     }
 
     /// The two components, in the order of the variant.
     pub fn components(&self) -> [f64; 2] {
         match *self {
-            PlantInput::WheelSpeeds { right, left } | PlantInput::WheelTorques { right, left } => [right, left],
+            PlantInput::WheelSpeeds { right, left } | PlantInput::WheelTorques { right, left } => {
+                [right, left]
+            }
             PlantInput::ForceMoment { force, moment } => [force, moment],
         }
     }
@@ -149,7 +160,10 @@ impl Unicycle {
         match (self.model, *input) {
             (PlantModel::Kinematic, PlantInput::WheelSpeeds { right, left }) => {
                 let p = &self.params;
-                (p.wheel_radius * (right + left) / 2.0, p.wheel_radius * (right - left) / p.axle_length)
+                (
+                    p.wheel_radius * (right + left) / 2.0,
+                    p.wheel_radius * (right - left) / p.axle_length,
+                )
             }
             _ => (self.state.v, self.state.omega),
         }
@@ -186,7 +200,9 @@ impl Unicycle {
                 let mut s = self.state.to_vector();
                 s[3] = nu;
                 s[4] = omega;
-                let f = |s: &Vector5<f64>| Vector5::new(nu * s[2].cos(), nu * s[2].sin(), omega, 0.0, 0.0);
+                let f = |s: &Vector5<f64>| {
+                    Vector5::new(nu * s[2].cos(), nu * s[2].sin(), omega, 0.0, 0.0)
+                };
                 for _ in 0..n {
                     s = rk4(&f, &s, h);
                 }
@@ -197,7 +213,9 @@ impl Unicycle {
             (PlantModel::Dynamic, input) => {
                 let (force, moment) = self.force_moment(&input)?;
                 let (acc, alpha) = (force / self.params.mass, moment / self.params.inertia);
-                let f = |s: &Vector5<f64>| Vector5::new(s[3] * s[2].cos(), s[3] * s[2].sin(), s[4], acc, alpha);
+                let f = |s: &Vector5<f64>| {
+                    Vector5::new(s[3] * s[2].cos(), s[3] * s[2].sin(), s[4], acc, alpha)
+                };
                 let mut s = self.state.to_vector();
                 for _ in 0..n {
                     s = rk4(&f, &s, h);
@@ -232,25 +250,79 @@ mod tests {
 
     #[test]
     fn straight_line_and_turn_in_place() {
-        let mut p = Unicycle::new(ROBOT, PlantModel::Kinematic, PlantState { x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 });
-        p.advance(&PlantInput::WheelSpeeds { right: 10.0, left: 10.0 }, 1.0).unwrap();
+        let mut p = Unicycle::new(
+            ROBOT,
+            PlantModel::Kinematic,
+            PlantState {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+            },
+        );
+        p.advance(
+            &PlantInput::WheelSpeeds {
+                right: 10.0,
+                left: 10.0,
+            },
+            1.0,
+        )
+        .unwrap();
         assert!((p.state().x - 1.0).abs() < 1e-12 && p.state().y.abs() < 1e-12);
-        p.advance(&PlantInput::WheelSpeeds { right: 1.0, left: -1.0 }, 1.0).unwrap();
+        p.advance(
+            &PlantInput::WheelSpeeds {
+                right: 1.0,
+                left: -1.0,
+            },
+            1.0,
+        )
+        .unwrap();
         assert!((p.state().theta - 0.4).abs() < 1e-12);
         assert!((p.state().x - 1.0).abs() < 1e-12);
     }
 
     #[test]
     fn wheel_torques_give_force_and_moment() {
-        let p = Unicycle::new(ROBOT, PlantModel::Dynamic, PlantState { x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 });
-        let (f, m) = p.force_moment(&PlantInput::WheelTorques { right: 1.0, left: 0.5 }).unwrap();
+        let p = Unicycle::new(
+            ROBOT,
+            PlantModel::Dynamic,
+            PlantState {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+            },
+        );
+        let (f, m) = p
+            .force_moment(&PlantInput::WheelTorques {
+                right: 1.0,
+                left: 0.5,
+            })
+            .unwrap();
         assert!((f - 15.0).abs() < 1e-12 && (m - 1.25).abs() < 1e-12);
-        assert!(p.force_moment(&PlantInput::WheelSpeeds { right: 0.0, left: 0.0 }).is_err());
+        assert!(p
+            .force_moment(&PlantInput::WheelSpeeds {
+                right: 0.0,
+                left: 0.0
+            })
+            .is_err());
     }
 
     #[test]
     fn substeps_keep_h_at_most_1ms() {
-        let p = Unicycle::new(ROBOT, PlantModel::Dynamic, PlantState { x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 });
+        let p = Unicycle::new(
+            ROBOT,
+            PlantModel::Dynamic,
+            PlantState {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+            },
+        );
         assert_eq!(p.substeps(1e-3), 1);
         assert_eq!(p.substeps(1e-4), 1);
         assert_eq!(p.substeps(1e-2), 10);

@@ -10,7 +10,9 @@
 use crate::angles::Polar;
 use crate::controller::{Controller, Law};
 use crate::dynamic::{DynamicGains, DynamicParams, DynamicRegulator, DynamicVariant};
-use crate::kinematic::{check_rho0, KinematicGains, KinematicRegulator, KinematicVariant, Rho0Verdict, WheelGeometry};
+use crate::kinematic::{
+    check_rho0, KinematicGains, KinematicRegulator, KinematicVariant, Rho0Verdict, WheelGeometry,
+};
 use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams};
 use crate::tracking::{d_max_rule, Reference, Tracker, TrackingGains, TrackingVariant};
 use nalgebra::Vector2;
@@ -42,8 +44,15 @@ impl LawKind {
 
     fn variants(self) -> &'static [Variant] {
         match self {
-            LawKind::Kinematic => &[Variant::Adaptive, Variant::AdaptiveQ, Variant::Native, Variant::Ideal],
-            LawKind::Dynamic | LawKind::DynamicActuator => &[Variant::Adaptive, Variant::Native, Variant::Ideal],
+            LawKind::Kinematic => &[
+                Variant::Adaptive,
+                Variant::AdaptiveQ,
+                Variant::Native,
+                Variant::Ideal,
+            ],
+            LawKind::Dynamic | LawKind::DynamicActuator => {
+                &[Variant::Adaptive, Variant::Native, Variant::Ideal]
+            }
             LawKind::Tracking => &[Variant::Switching, Variant::Backstepping],
         }
     }
@@ -239,7 +248,10 @@ fn in_range(v: f64, key: &str, lo: f64, hi: f64) -> Result<f64, ScenarioError> {
 fn positive_pair(v: [f64; 2], key: &str) -> Result<Vector2<f64>, ScenarioError> {
     for (i, c) in v.iter().enumerate() {
         if !(c.is_finite() && *c > 0.0) {
-            return Err(err(key, format!("both entries must be in (0, inf), got {c} at index {i}")));
+            return Err(err(
+                key,
+                format!("both entries must be in (0, inf), got {c} at index {i}"),
+            ));
         }
     }
     Ok(Vector2::new(v[0], v[1]))
@@ -268,7 +280,13 @@ impl TorqueLimits {
             PlantInput::ForceMoment { force, moment } => {
                 let (f, a) = clamp(force, self.tau_v_max);
                 let (m, b) = clamp(moment, self.tau_omega_max);
-                (PlantInput::ForceMoment { force: f, moment: m }, a || b)
+                (
+                    PlantInput::ForceMoment {
+                        force: f,
+                        moment: m,
+                    },
+                    a || b,
+                )
             }
             PlantInput::WheelTorques { right, left } => {
                 let (r, a) = clamp(right, self.tau_wheel_max);
@@ -342,12 +360,16 @@ impl Scenario {
         let needs_dynamics = law != LawKind::Kinematic;
         let mass = match r.mass {
             Some(m) => positive(m, "robot.mass")?,
-            None if needs_dynamics => return Err(require(None::<f64>, "robot.mass", law).unwrap_err()),
+            None if needs_dynamics => {
+                return Err(require(None::<f64>, "robot.mass", law).unwrap_err())
+            }
             None => f64::NAN,
         };
         let inertia = match r.inertia {
             Some(i) => positive(i, "robot.inertia")?,
-            None if needs_dynamics => return Err(require(None::<f64>, "robot.inertia", law).unwrap_err()),
+            None if needs_dynamics => {
+                return Err(require(None::<f64>, "robot.inertia", law).unwrap_err())
+            }
             None => f64::NAN,
         };
         let robot = RobotParams {
@@ -358,9 +380,18 @@ impl Scenario {
         };
         let l = &self.limits;
         let limits = TorqueLimits {
-            tau_v_max: l.tau_v_max.map(|v| positive(v, "limits.tau_v_max")).transpose()?,
-            tau_omega_max: l.tau_omega_max.map(|v| positive(v, "limits.tau_omega_max")).transpose()?,
-            tau_wheel_max: l.tau_wheel_max.map(|v| positive(v, "limits.tau_wheel_max")).transpose()?,
+            tau_v_max: l
+                .tau_v_max
+                .map(|v| positive(v, "limits.tau_v_max"))
+                .transpose()?,
+            tau_omega_max: l
+                .tau_omega_max
+                .map(|v| positive(v, "limits.tau_omega_max"))
+                .transpose()?,
+            tau_wheel_max: l
+                .tau_wheel_max
+                .map(|v| positive(v, "limits.tau_wheel_max"))
+                .transpose()?,
         };
         let g = &self.gains;
         let i = &self.initial;
@@ -372,9 +403,16 @@ impl Scenario {
                 let beta = finite(require(i.beta, "initial.beta", law)?, "initial.beta")?;
                 let v = finite(require(i.v, "initial.v", law)?, "initial.v")?;
                 let omega = finite(require(i.omega, "initial.omega", law)?, "initial.omega")?;
-                for (key, val) in [("initial.x", i.x), ("initial.y", i.y), ("initial.theta", i.theta)] {
+                for (key, val) in [
+                    ("initial.x", i.x),
+                    ("initial.y", i.y),
+                    ("initial.theta", i.theta),
+                ] {
                     if val.is_some() {
-                        return Err(err(key, "regulation scenarios start from initial.rho/phi/beta; remove it"));
+                        return Err(err(
+                            key,
+                            "regulation scenarios start from initial.rho/phi/beta; remove it",
+                        ));
                     }
                 }
                 let pose = Polar { rho, phi, beta }.to_pose();
@@ -388,12 +426,22 @@ impl Scenario {
                 let lambda = positive(require(g.lambda, "gains.lambda", law)?, "gains.lambda")?;
                 let sigma = non_negative(require(g.sigma, "gains.sigma", law)?, "gains.sigma")?;
                 let e = &self.estimate;
-                let est_r = positive(require(e.wheel_radius, "estimate.wheel_radius", law)?, "estimate.wheel_radius")?;
-                let est_l = positive(require(e.axle_length, "estimate.axle_length", law)?, "estimate.axle_length")?;
+                let est_r = positive(
+                    require(e.wheel_radius, "estimate.wheel_radius", law)?,
+                    "estimate.wheel_radius",
+                )?;
+                let est_l = positive(
+                    require(e.axle_length, "estimate.axle_length", law)?,
+                    "estimate.axle_length",
+                )?;
                 let law_impl = if law == LawKind::Kinematic {
-                    let gamma = positive_pair(require(g.gamma, "gains.gamma", law)?, "gains.gamma")?;
+                    let gamma =
+                        positive_pair(require(g.gamma, "gains.gamma", law)?, "gains.gamma")?;
                     let v_max = positive(require(l.v_max, "limits.v_max", law)?, "limits.v_max")?;
-                    let omega_max = positive(require(l.omega_max, "limits.omega_max", law)?, "limits.omega_max")?;
+                    let omega_max = positive(
+                        require(l.omega_max, "limits.omega_max", law)?,
+                        "limits.omega_max",
+                    )?;
                     let rho0 = positive(require(l.rho0, "limits.rho0", law)?, "limits.rho0")?;
                     match check_rho0(lambda, sigma, v_max, omega_max, rho, rho0) {
                         Rho0Verdict::Guaranteed { .. } => {}
@@ -441,7 +489,8 @@ impl Scenario {
                     ))
                 } else {
                     let kb = positive_pair(require(g.kb, "gains.kb", law)?, "gains.kb")?;
-                    let gamma_d = positive_pair(require(g.gamma_d, "gains.gamma_d", law)?, "gains.gamma_d")?;
+                    let gamma_d =
+                        positive_pair(require(g.gamma_d, "gains.gamma_d", law)?, "gains.gamma_d")?;
                     let adapt_actuator = law == LawKind::DynamicActuator;
                     let gamma_a = if adapt_actuator {
                         positive_pair(require(g.gamma_a, "gains.gamma_a", law)?, "gains.gamma_a")?
@@ -449,7 +498,10 @@ impl Scenario {
                         Vector2::new(1.0, 1.0)
                     };
                     let est_m = positive(require(e.mass, "estimate.mass", law)?, "estimate.mass")?;
-                    let est_i = positive(require(e.inertia, "estimate.inertia", law)?, "estimate.inertia")?;
+                    let est_i = positive(
+                        require(e.inertia, "estimate.inertia", law)?,
+                        "estimate.inertia",
+                    )?;
                     let variant = match self.variant {
                         Variant::Adaptive => DynamicVariant::Adaptive,
                         Variant::Native => DynamicVariant::Native,
@@ -493,12 +545,24 @@ impl Scenario {
                 let theta = finite(require(i.theta, "initial.theta", law)?, "initial.theta")?;
                 let v = finite(require(i.v, "initial.v", law)?, "initial.v")?;
                 let omega = finite(require(i.omega, "initial.omega", law)?, "initial.omega")?;
-                for (key, val) in [("initial.rho", i.rho), ("initial.phi", i.phi), ("initial.beta", i.beta)] {
+                for (key, val) in [
+                    ("initial.rho", i.rho),
+                    ("initial.phi", i.phi),
+                    ("initial.beta", i.beta),
+                ] {
                     if val.is_some() {
-                        return Err(err(key, "tracking scenarios start from initial.x/y/theta; remove it"));
+                        return Err(err(
+                            key,
+                            "tracking scenarios start from initial.x/y/theta; remove it",
+                        ));
                     }
                 }
-                let rs = self.reference.ok_or_else(|| err("reference", "missing: law `tracking` requires a [reference] table"))?;
+                let rs = self.reference.ok_or_else(|| {
+                    err(
+                        "reference",
+                        "missing: law `tracking` requires a [reference] table",
+                    )
+                })?;
                 let reference = Reference {
                     x0: finite(rs.x, "reference.x")?,
                     y0: finite(rs.y, "reference.y")?,
@@ -506,7 +570,9 @@ impl Scenario {
                     v: finite(rs.v, "reference.v")?,
                     omega: finite(rs.omega, "reference.omega")?,
                 };
-                let p = |v: Option<f64>, key: &str| -> Result<f64, ScenarioError> { positive(require(v, key, law)?, key) };
+                let p = |v: Option<f64>, key: &str| -> Result<f64, ScenarioError> {
+                    positive(require(v, key, law)?, key)
+                };
                 let gains = TrackingGains {
                     kbv: p(g.kbv, "gains.kbv")?,
                     kbw: p(g.kbw, "gains.kbw")?,
@@ -521,7 +587,10 @@ impl Scenario {
                 if gains.d_min >= gains.d_max {
                     return Err(err(
                         "gains.d_min",
-                        format!("must be below gains.d_max = {}, got {}", gains.d_max, gains.d_min),
+                        format!(
+                            "must be below gains.d_max = {}, got {}",
+                            gains.d_max, gains.d_min
+                        ),
                     ));
                 }
                 let rule = d_max_rule(gains.d_min, gains.ke3);
@@ -541,12 +610,22 @@ impl Scenario {
                 (
                     Controller::new(Law::Tracking { tracker, reference }, 0.0, 0.0),
                     PlantModel::Dynamic,
-                    PlantState { x, y, theta, v, omega },
+                    PlantState {
+                        x,
+                        y,
+                        theta,
+                        v,
+                        omega,
+                    },
                 )
             }
         };
-        if plant_model == PlantModel::Kinematic && (limits.tau_v_max.is_some() || limits.tau_omega_max.is_some()) {
-            warnings.push("limits: torque limits have no effect on a kinematic (wheel-speed) law".into());
+        if plant_model == PlantModel::Kinematic
+            && (limits.tau_v_max.is_some() || limits.tau_omega_max.is_some())
+        {
+            warnings.push(
+                "limits: torque limits have no effect on a kinematic (wheel-speed) law".into(),
+            );
         }
         Ok(Setup {
             name: self.scenario.clone(),

@@ -168,7 +168,13 @@ pub mod errata {
 use errata::TrackerForm;
 
 /// The backstepping tracker (21)–(23) as corrected in SPEC §6.2.
-pub fn track_law(g: &TrackingGains, mass: f64, inertia: f64, s: &TrackingState, r: &ReferenceState) -> TrackingOutput {
+pub fn track_law(
+    g: &TrackingGains,
+    mass: f64,
+    inertia: f64,
+    s: &TrackingState,
+    r: &ReferenceState,
+) -> TrackingOutput {
     track_law_form(g, mass, inertia, s, r, TrackerForm::CORRECTED)
 }
 
@@ -190,9 +196,14 @@ pub fn track_law_form(
     let k_atan = 2.0 / PI * g.vmax_track;
     let v_bar = form.vbar_sign * r.v * c3 + k_atan * e1.atan();
     let omega_bar = r.omega + r.v * e2 / g.ke3 + s3 / g.ks3;
-    let v_bar_dot = form.vbar_sign * (-r.v * s3 * e3_dot + c3 * r.v_dot) + k_atan * e1_dot / (1.0 + e1 * e1);
+    let v_bar_dot =
+        form.vbar_sign * (-r.v * s3 * e3_dot + c3 * r.v_dot) + k_atan * e1_dot / (1.0 + e1 * e1);
     let omega_bar_dot = r.omega_dot + (r.v * e2_dot + e2 * r.v_dot) / g.ke3 + c3 * e3_dot / g.ks3;
-    let heading_weight = if form.weighted_heading_term { g.ke3 } else { 1.0 };
+    let heading_weight = if form.weighted_heading_term {
+        g.ke3
+    } else {
+        1.0
+    };
     let tau_v = mass * (v_bar_dot - g.kbv * (v - v_bar) + e1);
     let tau_omega = inertia * (omega_bar_dot - g.kbw * (w - omega_bar) + heading_weight * s3);
     TrackingOutput {
@@ -210,7 +221,13 @@ pub fn track_law_form(
 }
 
 /// The approaching controller of §6.3 with its dynamic extension.
-pub fn approach_law(g: &TrackingGains, mass: f64, inertia: f64, s: &TrackingState, r: &ReferenceState) -> TrackingOutput {
+pub fn approach_law(
+    g: &TrackingGains,
+    mass: f64,
+    inertia: f64,
+    s: &TrackingState,
+    r: &ReferenceState,
+) -> TrackingOutput {
     let (e1, e2, e3) = tracking_errors(s, r);
     let (dx, dy) = (r.x - s.x, r.y - s.y);
     let e = dx.hypot(dy);
@@ -235,9 +252,11 @@ pub fn approach_law(g: &TrackingGains, mass: f64, inertia: f64, s: &TrackingStat
     let omega_bar = g.kalpha * alpha + lateral_bar / e_safe;
     let v_bar_dot = sat_prime * e_dot * ca - sat * sa * alpha_dot;
     let omega_bar_dot = g.kalpha * alpha_dot
-        + (v_bar_dot * sa + v_bar * ca * alpha_dot + r.v * cbt * beta_t_dot + r.v_dot * sbt) / e_safe
+        + (v_bar_dot * sa + v_bar * ca * alpha_dot + r.v * cbt * beta_t_dot + r.v_dot * sbt)
+            / e_safe
         - lateral_bar * e_dot / (e_safe * e_safe);
-    let tau_v = mass * (v_bar_dot - g.kbv * (v - v_bar) - alpha * sa / e_safe + e * ca / (1.0 + e * e));
+    let tau_v =
+        mass * (v_bar_dot - g.kbv * (v - v_bar) - alpha * sa / e_safe + e * ca / (1.0 + e * e));
     let tau_omega = inertia * (omega_bar_dot - g.kbw * (w - omega_bar) + alpha);
     TrackingOutput {
         mode: TrackingMode::Approach,
@@ -254,18 +273,34 @@ pub fn approach_law(g: &TrackingGains, mass: f64, inertia: f64, s: &TrackingStat
 }
 
 /// The tracker's V1d = V1 + ½(v − v̄)² + ½(ω − ω̄)² (track mode).
-pub fn track_lyapunov(g: &TrackingGains, s: &TrackingState, r: &ReferenceState, form: TrackerForm) -> f64 {
+pub fn track_lyapunov(
+    g: &TrackingGains,
+    s: &TrackingState,
+    r: &ReferenceState,
+    form: TrackerForm,
+) -> f64 {
     let o = track_law_form(g, 1.0, 1.0, s, r, form);
-    let w = if form.weighted_heading_term { g.ke3 } else { 1.0 };
-    0.5 * (o.e1 * o.e1 + o.e2 * o.e2) + w * (1.0 - o.e3.cos())
+    let w = if form.weighted_heading_term {
+        g.ke3
+    } else {
+        1.0
+    };
+    0.5 * (o.e1 * o.e1 + o.e2 * o.e2)
+        + w * (1.0 - o.e3.cos())
         + 0.5 * (s.v - o.v_bar).powi(2)
         + 0.5 * (s.omega - o.omega_bar).powi(2)
 }
 
 /// The closed form V1d' = −(2/π)V_max e1 atan e1 − (Ke3/Ks3) sin²e3 − Kbv ṽ² − Kbw ω̃².
-pub fn track_lyapunov_rate(g: &TrackingGains, s: &TrackingState, r: &ReferenceState, form: TrackerForm) -> f64 {
+pub fn track_lyapunov_rate(
+    g: &TrackingGains,
+    s: &TrackingState,
+    r: &ReferenceState,
+    form: TrackerForm,
+) -> f64 {
     let o = track_law_form(g, 1.0, 1.0, s, r, form);
-    -2.0 / PI * g.vmax_track * o.e1 * o.e1.atan() - g.ke3 / g.ks3 * o.e3.sin().powi(2)
+    -2.0 / PI * g.vmax_track * o.e1 * o.e1.atan()
+        - g.ke3 / g.ks3 * o.e3.sin().powi(2)
         - g.kbv * (s.v - o.v_bar).powi(2)
         - g.kbw * (s.omega - o.omega_bar).powi(2)
 }
@@ -273,7 +308,8 @@ pub fn track_lyapunov_rate(g: &TrackingGains, s: &TrackingState, r: &ReferenceSt
 /// The approach controller's V2d = ½α² + ½ln(1 + e²) + ½(v − v̄)² + ½(ω − ω̄)².
 pub fn approach_lyapunov(g: &TrackingGains, s: &TrackingState, r: &ReferenceState) -> f64 {
     let o = approach_law(g, 1.0, 1.0, s, r);
-    0.5 * o.alpha * o.alpha + 0.5 * (1.0 + o.dist * o.dist).ln()
+    0.5 * o.alpha * o.alpha
+        + 0.5 * (1.0 + o.dist * o.dist).ln()
         + 0.5 * (s.v - o.v_bar).powi(2)
         + 0.5 * (s.omega - o.omega_bar).powi(2)
 }
@@ -337,7 +373,11 @@ impl Tracker {
     }
 
     /// One control period: update the mode from e(t_k), then compute the torques (SPEC §7).
-    pub fn step(&mut self, s: &TrackingState, r: &ReferenceState) -> (TrackingOutput, Option<Switch>) {
+    pub fn step(
+        &mut self,
+        s: &TrackingState,
+        r: &ReferenceState,
+    ) -> (TrackingOutput, Option<Switch>) {
         let g = &self.gains;
         let e = (r.x - s.x).hypot(r.y - s.y);
         let next = match (self.variant, self.mode) {
@@ -349,12 +389,19 @@ impl Tracker {
                     TrackingMode::Approach
                 }
             }
-            (TrackingVariant::Switching, Some(TrackingMode::Approach)) if e <= g.d_min => TrackingMode::Track,
-            (TrackingVariant::Switching, Some(TrackingMode::Track)) if e >= g.d_max => TrackingMode::Approach,
+            (TrackingVariant::Switching, Some(TrackingMode::Approach)) if e <= g.d_min => {
+                TrackingMode::Track
+            }
+            (TrackingVariant::Switching, Some(TrackingMode::Track)) if e >= g.d_max => {
+                TrackingMode::Approach
+            }
             (TrackingVariant::Switching, Some(m)) => m,
         };
         let switch = match self.mode {
-            Some(prev) if prev != next => Some(Switch { from: prev, to: next }),
+            Some(prev) if prev != next => Some(Switch {
+                from: prev,
+                to: next,
+            }),
             _ => None,
         };
         self.mode = Some(next);
@@ -371,23 +418,34 @@ pub fn d_max_rule(d_min: f64, ke3: f64) -> f64 {
     (d_min * d_min + 4.0 * ke3).sqrt()
 }
 
+/// The speed bounds the torque bound (24) assumes: robot limits and reference maxima.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedBounds {
+    pub v_max: f64,
+    pub omega_max: f64,
+    pub v_rmax: f64,
+    pub omega_rmax: f64,
+}
+
 /// The torque bounds (24) at |e1|, |e2| ≤ d: (|τ_v| bound, |τ_ω| bound).
 pub fn torque_bounds(
     g: &TrackingGains,
     mass: f64,
     inertia: f64,
-    v_max: f64,
-    omega_max: f64,
-    v_rmax: f64,
-    omega_rmax: f64,
+    b: &SpeedBounds,
     d: f64,
 ) -> (f64, f64) {
     let tv = mass
-        * (2.0 * g.kbv * v_max + v_rmax * (omega_max + omega_rmax) + v_rmax + v_max + d * omega_max + d);
+        * (2.0 * g.kbv * b.v_max
+            + b.v_rmax * (b.omega_max + b.omega_rmax)
+            + b.v_rmax
+            + b.v_max
+            + d * b.omega_max
+            + d);
     let tw = inertia
-        * (2.0 * g.kbw * omega_max
-            + (omega_max + omega_rmax) / g.ks3
-            + (v_rmax * v_rmax + v_rmax * omega_max * d) / g.ke3
+        * (2.0 * g.kbw * b.omega_max
+            + (b.omega_max + b.omega_rmax) / g.ks3
+            + (b.v_rmax * b.v_rmax + b.v_rmax * b.omega_max * d) / g.ke3
             + g.ke3);
     (tv, tw)
 }

@@ -39,7 +39,12 @@ fn run_on_grid(s: &Scenario, grid_dt: f64) -> Run {
         k += 1;
     });
     let p = &summary.peaks;
-    for (per_period, on_grid) in [(p.v, grid.v), (p.tau_v, grid.tau_v), (p.tau_omega, grid.tau_omega), (p.wheel_speed_r, grid.wheel_speed_r)] {
+    for (per_period, on_grid) in [
+        (p.v, grid.v),
+        (p.tau_v, grid.tau_v),
+        (p.tau_omega, grid.tau_omega),
+        (p.wheel_speed_r, grid.wheel_speed_r),
+    ] {
         assert!(per_period >= on_grid);
     }
     Run { summary, grid }
@@ -66,7 +71,10 @@ fn check_pose(r: &RunSummary, x: f64, y: f64, theta: f64) {
 
 #[test]
 fn parking_6_1_adaptive_at_1khz() {
-    let Run { summary: r, grid: p } = run_on_grid(&load("parking-velocity-limits.toml"), 0.1);
+    let Run {
+        summary: r,
+        grid: p,
+    } = run_on_grid(&load("parking-velocity-limits.toml"), 0.1);
     check_pose(&r, -0.00165295, -3.99756e-09, 5.0375e-06);
     check("peak nu", p.v, 10.3427);
     check("peak omega", p.omega, 1.03748);
@@ -80,7 +88,10 @@ fn parking_6_1_adaptive_at_1khz() {
 fn parking_6_1_native_at_1khz() {
     let mut s = load("parking-velocity-limits.toml");
     s.variant = Variant::Native;
-    let Run { summary: r, grid: p } = run_on_grid(&s, 0.1);
+    let Run {
+        summary: r,
+        grid: p,
+    } = run_on_grid(&s, 0.1);
     check_pose(&r, -0.00584387, 1.6481e-08, -9.72646e-06);
     check("peak nu", p.v, 10.2789);
     check("peak omega", p.omega, 1.03732);
@@ -94,7 +105,10 @@ fn dynamic_row(variant: Variant, rate: f64, pose: [f64; 3], peaks: [f64; 3], est
     let mut s = load("dynamic-adaptive.toml");
     s.variant = variant;
     s.rate_hz = rate;
-    let Run { summary: r, grid: p } = run(&s);
+    let Run {
+        summary: r,
+        grid: p,
+    } = run(&s);
     check_pose(&r, pose[0], pose[1], pose[2]);
     check("peak tau_v", p.tau_v, peaks[0]);
     check("peak tau_omega", p.tau_omega, peaks[1]);
@@ -168,7 +182,10 @@ fn tracking_row(variant: Variant, row: TrackRow) {
     s.initial.x = Some(10.0 * d.cos());
     s.initial.y = Some(10.0 * d.sin());
     s.initial.theta = Some(d);
-    let Run { summary: r, grid: p } = run(&s);
+    let Run {
+        summary: r,
+        grid: p,
+    } = run(&s);
     assert_eq!(r.diverged_at, None);
     assert_eq!(r.saturated_steps, 0, "within limits");
     // δ = ±90° start exactly at α = ±π: the branch depends on rounding (SPEC §10.4), so compare
@@ -187,7 +204,11 @@ fn tracking_row(variant: Variant, row: TrackRow) {
         Some(t) => {
             assert_eq!(r.switches.len(), 1, "{:?}", r.switches);
             assert_eq!(switch_label(&r.switches[0].1), "approach->track");
-            assert!((r.switches[0].0 - t).abs() <= 1.5e-3, "switch at {} want {t}", r.switches[0].0);
+            assert!(
+                (r.switches[0].0 - t).abs() <= 1.5e-3,
+                "switch at {} want {t}",
+                r.switches[0].0
+            );
         }
         None => assert!(r.switches.is_empty()),
     }
@@ -211,4 +232,27 @@ tracking_tests! {
     tracking_6_4bs_d90: Variant::Backstepping, 90.0, [-4.91773, -1.45432, 5.02203], [215.887, 14.3546, 11.6106], 0.128264, None;
     tracking_6_4bs_d180: Variant::Backstepping, 180.0, [-4.83561, -1.4324, 11.2906], [144.397, 7.69482, 10.1274], 0.0433454, None;
     tracking_6_4bs_dm90: Variant::Backstepping, -90.0, [-4.83476, -1.43056, 5.00724], [51.7187, 4.36599, 4.58459], 0.0419696, None;
+}
+
+#[test]
+fn dynamic_actuator_6_3_in_mm_diverges_at_1khz_and_500hz() {
+    // SPEC §10.3: 11.8 s at 1 kHz, 1.76 s at 500 Hz.
+    let mut s = load("dynamic-actuator-adaptive.toml");
+    let t = run(&s).summary.diverged_at.expect("diverges at 1 kHz");
+    assert!((t - 11.8).abs() < 0.05, "{t}");
+    s.rate_hz = 500.0;
+    let t = run(&s).summary.diverged_at.expect("diverges at 500 Hz");
+    assert!((t - 1.76).abs() < 0.01, "{t}");
+}
+
+#[test]
+fn dynamic_actuator_6_3_in_si_converges_at_1khz() {
+    let r = run(&load("dynamic-actuator-adaptive-si.toml")).summary;
+    assert_eq!(r.diverged_at, None);
+    assert!(r.final_error < 1e-3, "final rho {} m", r.final_error);
+    assert!(
+        r.peaks.tau_r < 10.0,
+        "wheel torque peak {} N m",
+        r.peaks.tau_r
+    );
 }

@@ -13,7 +13,9 @@ const REL: f64 = 1e-9;
 const ABS: f64 = 1e-12;
 
 fn vectors() -> Value {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/laws.json")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/laws.json"))
+            .unwrap();
     serde_json::from_str(&text).unwrap()
 }
 
@@ -27,7 +29,11 @@ fn conversions() {
     let cases = all["conversions"].as_array().unwrap();
     assert_eq!(cases.len(), 4);
     for c in cases {
-        let q = Polar::from_pose(Pose { x: f(c, "x"), y: f(c, "y"), theta: f(c, "theta") });
+        let q = Polar::from_pose(Pose {
+            x: f(c, "x"),
+            y: f(c, "y"),
+            theta: f(c, "theta"),
+        });
         assert_close("rho", q.rho, f(c, "rho"), REL, ABS);
         assert_close("phi", q.phi, f(c, "phi"), REL, ABS);
         assert_close("beta", q.beta, f(c, "beta"), REL, ABS);
@@ -46,8 +52,13 @@ fn kinematic_law_6_1() {
     assert_eq!(cases.len(), 5);
     for c in cases {
         let s = &c["state"];
-        let q = Polar { rho: f(s, "rho"), phi: f(s, "phi"), beta: f(s, "beta") };
-        let mut law = KinematicRegulator::new(gains_61(), KinematicVariant::Adaptive, R61_EST, R61, 1000.0);
+        let q = Polar {
+            rho: f(s, "rho"),
+            phi: f(s, "phi"),
+            beta: f(s, "beta"),
+        };
+        let mut law =
+            KinematicRegulator::new(gains_61(), KinematicVariant::Adaptive, R61_EST, R61, 1000.0);
         law.set_eta_hat(nalgebra::Vector2::new(f(s, "eta1_hat"), f(s, "eta2_hat")));
         let o = law.evaluate(q, None);
         assert_close("nu_d", o.nu_d, f(c, "nu_d"), REL, ABS);
@@ -63,7 +74,13 @@ fn kinematic_law_6_1() {
         assert_close("omega_actual", omega, f(c, "omega_actual"), REL, ABS);
         assert_close("V1", v1(0.04, q), f(c, "V1"), REL, ABS);
         assert_close("V", law.lyapunov(q, R61), f(c, "V"), REL, ABS);
-        assert_close("dV", law.lyapunov_rate(q, None), f(c, "dV_claimed"), REL, ABS);
+        assert_close(
+            "dV",
+            law.lyapunov_rate(q, None),
+            f(c, "dV_claimed"),
+            REL,
+            ABS,
+        );
     }
 }
 
@@ -81,9 +98,20 @@ fn dynamic_laws_6_2_and_6_3() {
             wheel_radius: f(s, "R_hat"),
             wheel_radius_over_axle: f(s, "RoverL_hat"),
         };
-        let law = DynamicRegulator::new(gains_62(actuator), DynamicVariant::Adaptive, actuator, est, TRUTH_62, 1000.0);
+        let law = DynamicRegulator::new(
+            gains_62(actuator),
+            DynamicVariant::Adaptive,
+            actuator,
+            est,
+            TRUTH_62,
+            1000.0,
+        );
         let st = DynamicState {
-            polar: Polar { rho: f(s, "rho"), phi: f(s, "phi"), beta: f(s, "beta") },
+            polar: Polar {
+                rho: f(s, "rho"),
+                phi: f(s, "phi"),
+                beta: f(s, "beta"),
+            },
             v: f(s, "v_norm"),
             omega: f(s, "omega"),
         };
@@ -107,12 +135,26 @@ fn dynamic_laws_6_2_and_6_3() {
         }
         // Applied force and moment through the true actuator map (R = 100, L = 500).
         let plant = rtdrive_control::Unicycle::new(
-            rtdrive_control::RobotParams { wheel_radius: 100.0, axle_length: 500.0, mass: 10.0, inertia: 1.0 },
+            rtdrive_control::RobotParams {
+                wheel_radius: 100.0,
+                axle_length: 500.0,
+                mass: 10.0,
+                inertia: 1.0,
+            },
             rtdrive_control::PlantModel::Dynamic,
-            rtdrive_control::PlantState { x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0 },
+            rtdrive_control::PlantState {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+            },
         );
         let (fa, ma) = plant
-            .force_moment(&rtdrive_control::PlantInput::WheelTorques { right: o.tau_r, left: o.tau_l })
+            .force_moment(&rtdrive_control::PlantInput::WheelTorques {
+                right: o.tau_r,
+                left: o.tau_l,
+            })
             .unwrap();
         assert_close("F_applied", fa, f(c, "F_applied"), REL, 1e-15);
         // M goes through τ_r − τ_l, a difference of two ~1e9 numbers in 6.3: the vector's own
@@ -128,7 +170,13 @@ fn tracking_laws_6_4() {
     assert_eq!(cases.len(), 5);
     for c in cases {
         let s = &c["state"];
-        let st = TrackingState { x: f(s, "x"), y: f(s, "y"), theta: f(s, "theta"), v: f(s, "v"), omega: f(s, "omega") };
+        let st = TrackingState {
+            x: f(s, "x"),
+            y: f(s, "y"),
+            theta: f(s, "theta"),
+            v: f(s, "v"),
+            omega: f(s, "omega"),
+        };
         let r = REF_64.at(f(c, "t"));
         let rr = &c["ref"];
         assert_close("ref.x", r.x, f(rr, "x"), REL, ABS);

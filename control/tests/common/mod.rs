@@ -1,16 +1,27 @@
 //! Shared fixtures of the control tests: the paper's scenarios as typed values.
 #![allow(dead_code)]
 
+use nalgebra::Vector2;
 use rtdrive_control::dynamic::{DynamicGains, DynamicParams};
 use rtdrive_control::kinematic::{KinematicGains, WheelGeometry};
 use rtdrive_control::tracking::{Reference, TrackingGains};
-use nalgebra::Vector2;
 
-pub const R61: WheelGeometry = WheelGeometry { wheel_radius: 100.0, axle_length: 500.0 };
-pub const R61_EST: WheelGeometry = WheelGeometry { wheel_radius: 190.0, axle_length: 150.0 };
+pub const R61: WheelGeometry = WheelGeometry {
+    wheel_radius: 100.0,
+    axle_length: 500.0,
+};
+pub const R61_EST: WheelGeometry = WheelGeometry {
+    wheel_radius: 190.0,
+    axle_length: 150.0,
+};
 
 pub fn gains_61() -> KinematicGains {
-    KinematicGains { k_v: 50.0 / 660.0, lambda: 0.04, sigma: 0.8, gamma: Vector2::new(164511274.12562492, 329022.5482512499) }
+    KinematicGains {
+        k_v: 50.0 / 660.0,
+        lambda: 0.04,
+        sigma: 0.8,
+        gamma: Vector2::new(164511274.12562492, 329022.5482512499),
+    }
 }
 
 pub fn gains_62(actuator: bool) -> DynamicGains {
@@ -19,11 +30,20 @@ pub fn gains_62(actuator: bool) -> DynamicGains {
         sigma: 1.0,
         kb: Vector2::new(1.0, 1.0),
         gamma_d: Vector2::new(1.0, 1.0),
-        gamma_a: if actuator { Vector2::new(1e4, 1.0) } else { Vector2::new(1.0, 1.0) },
+        gamma_a: if actuator {
+            Vector2::new(1e4, 1.0)
+        } else {
+            Vector2::new(1.0, 1.0)
+        },
     }
 }
 
-pub const TRUTH_62: DynamicParams = DynamicParams { mass: 10.0, inertia: 1.0, wheel_radius: 100.0, wheel_radius_over_axle: 0.2 };
+pub const TRUTH_62: DynamicParams = DynamicParams {
+    mass: 10.0,
+    inertia: 1.0,
+    wheel_radius: 100.0,
+    wheel_radius_over_axle: 0.2,
+};
 
 pub fn gains_64() -> TrackingGains {
     TrackingGains {
@@ -39,7 +59,13 @@ pub fn gains_64() -> TrackingGains {
     }
 }
 
-pub const REF_64: Reference = Reference { x0: 0.0, y0: -5.0, theta0: 0.0, v: 1.0, omega: 0.2 };
+pub const REF_64: Reference = Reference {
+    x0: 0.0,
+    y0: -5.0,
+    theta0: 0.0,
+    v: 1.0,
+    omega: 0.2,
+};
 
 /// |a − b| ≤ rel·|b| (or ≤ abs when b is tiny).
 pub fn close(a: f64, b: f64, rel: f64, abs: f64) -> bool {
@@ -48,10 +74,16 @@ pub fn close(a: f64, b: f64, rel: f64, abs: f64) -> bool {
 
 #[track_caller]
 pub fn assert_close(what: &str, a: f64, b: f64, rel: f64, abs: f64) {
-    assert!(close(a, b, rel, abs), "{what}: got {a:e}, want {b:e} (rel {:e})", ((a - b) / b).abs());
+    assert!(
+        close(a, b, rel, abs),
+        "{what}: got {a:e}, want {b:e} (rel {:e})",
+        ((a - b) / b).abs()
+    );
 }
 
 /// Path of a file under the repository root.
 pub fn repo_path(rel: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(rel)
 }
