@@ -60,7 +60,8 @@ pub struct IpcConfig {
     /// Let iceoryx2 handle SIGINT/SIGTERM (its `SignalHandlingMode::HandleTerminationRequests`).
     ///
     /// Off by default: rtdrive daemons install their own handlers. See [`open_node`] for
-    /// what "off" guarantees.
+    /// what "off" guarantees. When on, iceoryx2 captures SIGINT/SIGTERM (they no longer
+    /// terminate the process) once `Node::wait` is first called.
     pub iceoryx_signal_handling: bool,
 }
 
@@ -300,11 +301,11 @@ fn check_buffer(field: &'static str, value: usize, kind: ServiceKind) -> Result<
 /// # Signals
 ///
 /// Unless `iceoryx_signal_handling` is set, the node is created with
-/// `SignalHandlingMode::Disabled`, and this call also keeps iceoryx2's process-wide
-/// signal handler from replacing the process's own dispositions later (see
-/// [`crate::signals`]): SIGINT/SIGTERM keep whatever handler the process has, or the
-/// default one (terminate). Install your own handlers after or before this call, either
-/// works.
+/// `SignalHandlingMode::Disabled`: iceoryx2 then never installs a signal handler (in
+/// 0.10 its process-wide SIGINT/SIGTERM capture is installed lazily, on the first
+/// `Node::wait` of a node in `HandleTerminationRequests` mode, and rtdrive's ports never
+/// trigger it). SIGINT/SIGTERM keep whatever disposition the process gives them; the
+/// test `signals_untouched` checks this for every endpoint type.
 pub fn open_node(config: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, NodeError> {
     let iox_config = config.iceoryx_config()?;
     let node_name = NodeName::new(name).map_err(|_| NodeError::InvalidNodeName {
@@ -313,7 +314,6 @@ pub fn open_node(config: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, N
     let mode = if config.iceoryx_signal_handling {
         SignalHandlingMode::HandleTerminationRequests
     } else {
-        crate::signals::keep_process_signal_dispositions();
         SignalHandlingMode::Disabled
     };
     NodeBuilder::new()

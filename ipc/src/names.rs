@@ -305,13 +305,19 @@ mod tests {
         let i = InstanceName::new("sim-1_A").unwrap();
         assert_eq!(state(&i), "rtdrive/sim-1_A/state");
         assert_eq!(plant_status(&i), "rtdrive/sim-1_A/plant_status");
-        assert_eq!(node_name(Role::Controller, &i), "rtdrive-controller-sim-1_A");
+        assert_eq!(
+            node_name(Role::Controller, &i),
+            "rtdrive-controller-sim-1_A"
+        );
         assert_eq!(
             parse_node_name("rtdrive-controller-sim-1_A"),
             Some((Role::Controller, i))
         );
         assert_eq!(parse_node_name("rtdrive-robot-x"), None);
         assert_eq!(parse_node_name("something"), None);
-        assert_eq!(InstanceName::new(&"a".repeat(64)).unwrap().as_str().len(), 64);
+        assert_eq!(
+            InstanceName::new(&"a".repeat(64)).unwrap().as_str().len(),
+            64
+        );
     }
 }

@@ -28,11 +28,22 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::names::ServiceKind;
 
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for super::StateSample {}
+    impl Sealed for super::WheelTorqueCommand {}
+    impl Sealed for super::Setpoint {}
+    impl Sealed for super::ControllerStatus {}
+    impl Sealed for super::PlantStatus {}
+}
+
 /// A payload type that belongs to exactly one rtdrive service.
 ///
-/// Implemented for the five payloads of this module; the generic endpoints
-/// ([`crate::Publisher`], [`crate::Subscriber`]) use it to find the service name and QoS.
-pub trait Payload: Debug + Copy + ZeroCopySend + 'static {
+/// Implemented for the five payloads of this module and sealed (a foreign type on an
+/// rtdrive service would only fail at open time with `IncompatibleTypes`); the generic
+/// endpoints ([`crate::Publisher`], [`crate::Subscriber`]) use it to find the service
+/// name and QoS.
+pub trait Payload: sealed::Sealed + Debug + Copy + ZeroCopySend + 'static {
     /// The service that carries this payload.
     const SERVICE: ServiceKind;
 
@@ -283,7 +294,10 @@ impl Setpoint {
 
     /// True when every floating-point field is finite.
     pub fn is_finite(&self) -> bool {
-        self.goal.iter().chain(self.reference.iter()).all(|v| v.is_finite())
+        self.goal
+            .iter()
+            .chain(self.reference.iter())
+            .all(|v| v.is_finite())
     }
 }
 
@@ -456,7 +470,10 @@ mod tests {
         assert!(c.is_finite());
         c.u[1] = f64::INFINITY;
         assert!(!c.is_finite());
-        assert!(ControllerStatus::default().estimates.iter().all(|e| e.is_nan()));
+        assert!(ControllerStatus::default()
+            .estimates
+            .iter()
+            .all(|e| e.is_nan()));
     }
 
     #[test]

@@ -11,13 +11,24 @@
 //! [`Publisher::publish`] is `loan_uninit` → `write_payload` → `send`: the value is
 //! written once, straight into a shared-memory slot, and the subscriber reads it in
 //! place (its wrapper copies the small POD value out and releases the slot at once).
-//! In steady state none of [`Publisher::publish`], [`Publisher::notify`],
-//! [`Subscriber::try_receive`] and [`Subscriber::take_latest`] allocates on the heap
-//! (this crate's `tests/no_alloc.rs` checks it with a counting allocator). The
-//! exception is *connection changes*: the first `publish`/`receive` after a port of
-//! the other side appeared or vanished (a client attaching a monitor, a daemon
-//! restarting) maps the new connection's shared memory, which allocates and makes
-//! system calls. Create all ports during start-up.
+//!
+//! Heap use in steady state (checked by this crate's `tests/no_alloc.rs` with a
+//! counting allocator):
+//!
+//! * [`Subscriber::try_receive`], [`Subscriber::take_latest`], [`Publisher::notify`],
+//!   [`Listener::wait_timeout`](crate::Listener::wait_timeout): no allocation.
+//! * [`Publisher::publish`]: exactly **one** small allocation (and its free), made by
+//!   iceoryx2 0.10 itself: every loan wraps its bookkeeping in an `Rc`
+//!   (`ChunkMutSharedState::new` in `iceoryx2/src/port/details/chunk_mut_shared_state.rs`,
+//!   via `SingleThreaded::new` in `iceoryx2-cal/src/arc_sync_policy/single_threaded.rs`).
+//!   Every public iceoryx2 send path goes through it, so it cannot be avoided from
+//!   here. It is a fixed ~48-byte block, served by the allocator's thread cache
+//!   without system calls once warm.
+//!
+//! The exception is *connection changes*: the first `publish`/`receive`/`notify` after
+//! a port of the other side appeared or vanished (a client attaching a monitor, a
+//! daemon restarting) maps the new connection's shared memory, which allocates and
+//! makes system calls. Create all ports during start-up.
 //!
 //! # Threads
 //!
@@ -25,6 +36,11 @@
 //! (`Rc` inside): they are neither `Send` nor `Sync`. Create each port on the thread
 //! that uses it (each thread may use its own node, or share a node created earlier on
 //! it; `Node` itself is `Send`).
+//!
+//! ```compile_fail
+//! fn needs_send<T: Send>() {}
+//! needs_send::<rtdrive_ipc::StatePublisher>(); // error: `Rc<…>` cannot be sent between threads
+//! ```
 
 use core::marker::PhantomData;
 
@@ -38,7 +54,9 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use crate::config::IpcConfig;
 use crate::error::{NotifyError, OpenError, PublishError, ReceiveError};
 use crate::names::{ServiceId, ServiceKind};
-use crate::payload::{ControllerStatus, Payload, PlantStatus, Setpoint, StateSample, WheelTorqueCommand};
+use crate::payload::{
+    ControllerStatus, Payload, PlantStatus, Setpoint, StateSample, WheelTorqueCommand,
+};
 use crate::qos;
 
 /// Publishes [`StateSample`]s (the plant).
@@ -136,6 +154,7 @@ impl<T: Payload> PublisherBuilder<'_, T> {
 
     /// Opens or creates the service and creates the port(s).
     pub fn create(self) -> Result<Publisher<T>, OpenError> {
+        self.config.validate()?;
         let service = service_id::<T>(self.config)?;
         let q = qos::qos(T::SERVICE);
         let factory = open_pubsub::<T>(self.node, service)?;
@@ -169,7 +188,10 @@ pub struct Publisher<T: Payload> {
 
 impl<T: Payload> Publisher<T> {
     /// Starts building a publisher of `T` on `node` for `config`'s instance.
-    pub fn builder<'a>(node: &'a Node<ipc::Service>, config: &'a IpcConfig) -> PublisherBuilder<'a, T> {
+    pub fn builder<'a>(
+        node: &'a Node<ipc::Service>,
+        config: &'a IpcConfig,
+    ) -> PublisherBuilder<'a, T> {
         PublisherBuilder {
             node,
             config,
@@ -190,8 +212,9 @@ impl<T: Payload> Publisher<T> {
 
     /// Writes `value` into a shared-memory sample and delivers it to every subscriber.
     ///
-    /// Never blocks: a full subscriber queue drops its oldest sample. Allocation-free in
-    /// steady state (see the [module docs](self)).
+    /// Never blocks: a full subscriber queue drops its oldest sample. In steady state
+    /// the only heap use is iceoryx2's one small per-loan allocation (see the
+    /// [module docs](self)).
     pub fn publish(&self, value: &T) -> Result<(), PublishError> {
         let service = self.service;
         let sample = self
@@ -268,7 +291,9 @@ impl<T: Payload> SubscriberBuilder<'_, T> {
         self.config.validate()?;
         let service = service_id::<T>(self.config)?;
         let q = qos::qos(T::SERVICE);
-        let buffer = self.buffer.unwrap_or_else(|| self.config.buffer_for(T::SERVICE));
+        let buffer = self
+            .buffer
+            .unwrap_or_else(|| self.config.buffer_for(T::SERVICE));
         if buffer == 0 || buffer > q.subscriber_max_buffer_size {
             return Err(OpenError::BufferSize {
                 service,
@@ -312,6 +337,10 @@ pub struct Drain {
 }
 
 /// Counters over the lifetime of a [`Subscriber`].
+///
+/// `missed` and `restarts` follow the `seq` of the samples, which is meaningful for
+/// the single-publisher services (state, command, status, plant_status). On
+/// `setpoint`, which several clients may publish to, they mix the clients' sequences.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SubscriberStats {
     /// Samples taken off the queue.
@@ -338,7 +367,10 @@ pub struct Subscriber<T: Payload> {
 
 impl<T: Payload> Subscriber<T> {
     /// Starts building a subscriber of `T` on `node` for `config`'s instance.
-    pub fn builder<'a>(node: &'a Node<ipc::Service>, config: &'a IpcConfig) -> SubscriberBuilder<'a, T> {
+    pub fn builder<'a>(
+        node: &'a Node<ipc::Service>,
+        config: &'a IpcConfig,
+    ) -> SubscriberBuilder<'a, T> {
         SubscriberBuilder {
             node,
             config,

@@ -702,7 +702,10 @@ mod tests {
     #[test]
     fn flags_debug_lists_names() {
         let f = CycleFlags::DEADLINE_MISS | CycleFlags::INVALID_INPUT;
-        assert_eq!(format!("{f:?}"), "CycleFlags(DEADLINE_MISS | INVALID_INPUT)");
+        assert_eq!(
+            format!("{f:?}"),
+            "CycleFlags(DEADLINE_MISS | INVALID_INPUT)"
+        );
         assert_eq!(format!("{:?}", CycleFlags::NONE), "CycleFlags(NONE)");
         assert_eq!(CycleFlags::from_bits_truncate(0xff).bits(), 0b111);
     }

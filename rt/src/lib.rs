@@ -7,9 +7,9 @@
 //!   `/dev/cpu_dma_latency`), each step reported as applied / failed / skipped.
 //! * [`ticker`] — absolute-deadline periodic timer on `CLOCK_MONOTONIC` that
 //!   never drifts and skips (rather than bursts) after stalls.
-//! * [`cycle`] — the per-cycle [`CycleRecord`](cycle::CycleRecord), a
-//!   [`DeadlineMonitor`](cycle::DeadlineMonitor) and the non-RT
-//!   [`CycleHistograms`](cycle::CycleHistograms) with HdrHistogram summaries,
+//! * [`cycle`] — the per-cycle [`CycleRecord`], a
+//!   [`DeadlineMonitor`] and the non-RT
+//!   [`CycleHistograms`] with HdrHistogram summaries,
 //!   `.hgrm` files and cyclictest-style histograms.
 //! * [`handoff`] — wait-free, allocation-free SPSC handoff of small `Copy`
 //!   values from the RT thread to a non-RT thread.

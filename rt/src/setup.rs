@@ -245,8 +245,8 @@ pub fn set_current_thread_fifo(priority: u8) -> Result<(), SchedError> {
     if !(1..=99).contains(&priority) {
         return Err(SchedError::InvalidPriority(priority));
     }
-    let value =
-        ThreadPriorityValue::try_from(priority).map_err(|_| SchedError::InvalidPriority(priority))?;
+    let value = ThreadPriorityValue::try_from(priority)
+        .map_err(|_| SchedError::InvalidPriority(priority))?;
     set_thread_priority_and_policy(
         thread_native_id(),
         ThreadPriority::Crossplatform(value),
@@ -501,7 +501,15 @@ pub fn set_timer_slack(ns: u64) -> Result<(), TimerSlackError> {
     }
     let arg = libc::c_ulong::try_from(ns).map_err(|_| TimerSlackError::TooLarge(ns))?;
     // SAFETY: PR_SET_TIMERSLACK takes an integer argument, no pointers.
-    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, arg, 0 as libc::c_ulong, 0 as libc::c_ulong, 0 as libc::c_ulong) };
+    let rc = unsafe {
+        libc::prctl(
+            libc::PR_SET_TIMERSLACK,
+            arg,
+            0 as libc::c_ulong,
+            0 as libc::c_ulong,
+            0 as libc::c_ulong,
+        )
+    };
     if rc != 0 {
         return Err(TimerSlackError::Os {
             ns,
@@ -514,13 +522,15 @@ pub fn set_timer_slack(ns: u64) -> Result<(), TimerSlackError> {
 /// The calling thread's timer slack in ns (`prctl(PR_GET_TIMERSLACK)`).
 pub fn current_timer_slack_ns() -> Option<u64> {
     // SAFETY: no pointers involved.
-    let rc = unsafe { libc::prctl(
+    let rc = unsafe {
+        libc::prctl(
             libc::PR_GET_TIMERSLACK,
             0 as libc::c_ulong,
             0 as libc::c_ulong,
             0 as libc::c_ulong,
             0 as libc::c_ulong,
-        ) };
+        )
+    };
     u64::try_from(rc).ok()
 }
 
@@ -670,7 +680,8 @@ pub struct RtInForce {
     pub affinity: Vec<usize>,
     /// Locked memory of the process (`VmLck`, KiB).
     pub locked_memory_kib: Option<u64>,
-    /// Timer slack of the thread (ns).
+    /// Timer slack of the thread (ns). Recent kernels report 0 for
+    /// RT-policy threads: they never get slack, whatever was set.
     pub timer_slack_ns: Option<u64>,
     /// System-wide CPU latency limit (µs).
     pub cpu_dma_latency_us: Option<i32>,
@@ -895,12 +906,14 @@ pub fn apply(settings: &RtSettings) -> RtReport {
         outcome: o,
     });
 
-    let o = outcome(settings.lock_memory, lock_all_memory, |()| {
-        match locked_memory_kib() {
+    let o = outcome(
+        settings.lock_memory,
+        lock_all_memory,
+        |()| match locked_memory_kib() {
             Some(k) => format!("mlockall(MCL_CURRENT|MCL_FUTURE), VmLck {k} kB"),
             None => "mlockall(MCL_CURRENT|MCL_FUTURE)".to_owned(),
-        }
-    });
+        },
+    );
     steps.push(RtStep {
         name: StepKind::LockMemory,
         outcome: o,
@@ -935,9 +948,9 @@ pub fn apply(settings: &RtSettings) -> RtReport {
         |g| {
             dma_guard = Some(g);
             match current_cpu_dma_latency_us() {
-                Some(v) => format!(
-                    "holding {CPU_DMA_LATENCY_PATH} at 0 us (system limit now {v} us)"
-                ),
+                Some(v) => {
+                    format!("holding {CPU_DMA_LATENCY_PATH} at 0 us (system limit now {v} us)")
+                }
                 None => format!("holding {CPU_DMA_LATENCY_PATH} at 0 us"),
             }
         },
@@ -950,7 +963,12 @@ pub fn apply(settings: &RtSettings) -> RtReport {
     let o = outcome(
         settings.fifo_priority.is_some(),
         || set_current_thread_fifo(settings.fifo_priority.unwrap_or(0)),
-        |()| format!("SCHED_FIFO priority {}", settings.fifo_priority.unwrap_or(0)),
+        |()| {
+            format!(
+                "SCHED_FIFO priority {}",
+                settings.fifo_priority.unwrap_or(0)
+            )
+        },
     );
     steps.push(RtStep {
         name: StepKind::SchedFifo,

@@ -55,7 +55,10 @@ impl MicrosBuckets {
     /// Records one value in ns; `cycle_index` is remembered if it overflows.
     pub fn record(&mut self, value_ns: u64, cycle_index: u64) {
         let us = value_ns / 1_000;
-        match usize::try_from(us).ok().and_then(|i| self.counts.get_mut(i)) {
+        match usize::try_from(us)
+            .ok()
+            .and_then(|i| self.counts.get_mut(i))
+        {
             Some(c) => *c += 1,
             None => {
                 self.overflows += 1;
@@ -181,10 +184,7 @@ pub struct CyclictestHistogram {
 impl CyclictestHistogram {
     /// Sum of bucket counts of one thread column.
     pub fn bucket_sum(&self, thread: usize) -> u64 {
-        self.rows
-            .iter()
-            .filter_map(|(_, c)| c.get(thread))
-            .sum()
+        self.rows.iter().filter_map(|(_, c)| c.get(thread)).sum()
     }
 }
 
@@ -265,7 +265,10 @@ mod tests {
         }
         b.record(1_999, 300);
         assert_eq!(b.overflows(), 300);
-        assert_eq!(b.overflow_cycles().len(), MicrosBuckets::OVERFLOW_CYCLES_KEPT);
+        assert_eq!(
+            b.overflow_cycles().len(),
+            MicrosBuckets::OVERFLOW_CYCLES_KEPT
+        );
         assert_eq!(b.counts(), &[0, 1]);
         let mut s = Vec::new();
         b.write_cyclictest(&mut s).unwrap();

@@ -184,7 +184,9 @@ pub fn read_hgrm<R: BufRead>(input: R) -> Result<Hgrm, HgrmReadError> {
             continue;
         }
         if let Some(rest) = t.strip_prefix("#[") {
-            let body = rest.strip_suffix(']').ok_or_else(|| err("unterminated footer"))?;
+            let body = rest
+                .strip_suffix(']')
+                .ok_or_else(|| err("unterminated footer"))?;
             for pair in body.split(',') {
                 let (k, v) = pair
                     .split_once('=')

@@ -1,2 +1,0 @@
-//! placeholder
-pub(crate) fn keep_process_signal_dispositions() {}
