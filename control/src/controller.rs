@@ -32,7 +32,7 @@ impl Measurement {
 }
 
 /// The parameter estimates a user reads; `None` where the law does not estimate the quantity.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Estimates {
     pub wheel_radius: Option<f64>,
     pub axle_length: Option<f64>,
@@ -236,6 +236,13 @@ impl Controller {
                 }
             }
         }
+    }
+
+    /// Restarts the lift from a pose's principal angles (a new goal: the old lifted angles
+    /// belong to the old goal frame).
+    pub fn restart_lift(&mut self, pose: Pose) {
+        let q = Polar::from_pose(pose);
+        self.lift = Lift::new(q.phi, crate::angles::wrap(q.beta));
     }
 
     /// The safe output: the zero of the law's input kind.

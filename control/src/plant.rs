@@ -72,7 +72,7 @@ pub enum PlantModel {
 }
 
 /// The robot's state: pose and body velocities.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PlantState {
     pub x: f64,
     pub y: f64,

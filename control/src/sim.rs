@@ -33,7 +33,7 @@ pub struct Row {
 }
 
 /// Largest absolute values over a run (NaN-free: 0 where the quantity does not apply).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Peaks {
     pub v: f64,
     pub omega: f64,
@@ -95,7 +95,16 @@ pub struct RunSummary {
 /// initial scale (distance to goal or reference, and speeds).
 pub const DIVERGENCE_FACTOR: f64 = 1e6;
 
-fn diverged(s: &PlantState, scale: f64) -> bool {
+/// The divergence bound of a run that starts from `initial`: [`DIVERGENCE_FACTOR`] times its
+/// initial scale (distance from the origin plus speeds, at least 1). Public so that the plant
+/// daemon ends its runs by exactly the test [`run`] uses.
+pub fn divergence_scale(initial: &PlantState) -> f64 {
+    DIVERGENCE_FACTOR * (1.0 + initial.x.hypot(initial.y) + initial.v.abs() + initial.omega.abs())
+}
+
+/// Whether `s` is non-finite or beyond `scale` (from [`divergence_scale`]) in position or speed:
+/// the test after every period of [`run`].
+pub fn diverged(s: &PlantState, scale: f64) -> bool {
     !s.is_finite() || s.x.abs().max(s.y.abs()) > scale || s.v.abs() > scale || s.omega.abs() > scale
 }
 
@@ -105,7 +114,7 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     let mut plant = Unicycle::new(setup.robot, setup.plant_model, setup.initial_state);
     let dt = setup.period();
     let s0 = setup.initial_state;
-    let scale = DIVERGENCE_FACTOR * (1.0 + s0.x.hypot(s0.y) + s0.v.abs() + s0.omega.abs());
+    let scale = divergence_scale(&s0);
     let mut peaks = Peaks::default();
     let mut switches = Vec::new();
     let mut saturated_steps = 0;

@@ -33,7 +33,7 @@ fn run_on_grid(s: &Scenario, grid_dt: f64) -> Run {
     let mut grid = Peaks::default();
     let mut k = 0u64;
     let summary = sim::run(&setup, |row| {
-        if k % stride == 0 {
+        if k.is_multiple_of(stride) {
             grid.update(row);
         }
         k += 1;

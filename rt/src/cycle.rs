@@ -406,7 +406,7 @@ pub enum HistogramError {
 }
 
 /// Latency distribution summary in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize, Default)]
 pub struct HistogramSummary {
     /// Recorded values.
     pub count: u64,
@@ -548,7 +548,7 @@ impl MeasureHistogram {
 }
 
 /// Event counters of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
 pub struct CycleCounters {
     /// Cycle records received.
     pub cycles: u64,

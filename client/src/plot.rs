@@ -1,0 +1,530 @@
+//! The PNG plot of a run: the x-y trajectory (with the reference path for tracking) beside one
+//! panel per input channel over time, with the configured limits as dashed lines, in the manner
+//! of the paper's figures.
+//!
+//! Rows are decimated while streaming so memory stays bounded however long the run: each input
+//! keeps a min/max per time bucket (about one per pixel column, so peaks survive), and each path
+//! keeps a point only after it has moved a minimum distance, thinned whenever it grows too long.
+//!
+//! Text needs a TrueType font, found at run time (`RTDRIVE_FONT`, else a few standard paths such as
+//! Debian's `fonts-dejavu-core`) so the build needs no system font libraries; without one the plot
+//! is drawn without text.
+
+use crate::report::num;
+use anyhow::{Context, Result};
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use rtdrive_config::channels::{self, Channel};
+use rtdrive_control::scenario::{LawKind, Setup};
+use rtdrive_control::sim::{Row, RunSummary};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+const WIDTH: u32 = 1600;
+const HEIGHT: u32 = 900;
+/// Time buckets per input panel: about one per pixel column of a panel.
+const TIME_BUCKETS: u64 = 800;
+/// Most points a path keeps before it is thinned.
+const PATH_CAP: usize = 20_000;
+const FONT: &str = "sans-serif";
+
+/// Largest magnitude drawn: keeps axis ranges finite however far a diverged run went.
+const PLOT_MAX: f64 = 1e100;
+
+fn plottable(p: (f64, f64)) -> bool {
+    p.0.abs() <= PLOT_MAX && p.1.abs() <= PLOT_MAX
+}
+
+/// Min and max of a channel over one time bucket, and which came first.
+#[derive(Debug, Clone, Copy)]
+struct MinMax {
+    min: f64,
+    max: f64,
+    min_first: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Bucket {
+    t: f64,
+    values: Vec<Option<MinMax>>,
+}
+
+/// A polyline that keeps a point only once it is `min_step` away from the last one kept.
+#[derive(Debug, Clone)]
+struct PathDecimator {
+    points: Vec<(f64, f64)>,
+    min_step: f64,
+    pending: Option<(f64, f64)>,
+}
+
+impl PathDecimator {
+    fn new(scale: f64) -> Self {
+        PathDecimator {
+            points: Vec::new(),
+            min_step: (scale / 4000.0).max(1e-12),
+            pending: None,
+        }
+    }
+
+    fn push(&mut self, p: (f64, f64)) {
+        if !plottable(p) {
+            return;
+        }
+        let keep = match self.points.last() {
+            None => true,
+            Some(l) => (p.0 - l.0).hypot(p.1 - l.1) >= self.min_step,
+        };
+        if keep {
+            self.points.push(p);
+            self.pending = None;
+            if self.points.len() > PATH_CAP {
+                let mut i = 0;
+                self.points.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.min_step *= 2.0;
+            }
+        } else {
+            self.pending = Some(p);
+        }
+    }
+
+    fn finish(mut self) -> Vec<(f64, f64)> {
+        self.points.extend(self.pending);
+        self.points
+    }
+}
+
+/// Collects what the plot needs from the rows of a run.
+pub struct PlotRecorder {
+    inputs: &'static [Channel],
+    planned_steps: u64,
+    k: u64,
+    buckets: Vec<Option<Bucket>>,
+    robot: PathDecimator,
+    reference: Option<PathDecimator>,
+}
+
+impl PlotRecorder {
+    pub fn new(setup: &Setup) -> Self {
+        let s = setup.initial_state;
+        // Too fine a first step only costs thinning; too coarse would lose detail.
+        let scale = s.x.hypot(s.y).max(1e-9);
+        let tracking = setup.law == LawKind::Tracking;
+        PlotRecorder {
+            inputs: channels::inputs(setup.law),
+            planned_steps: setup.steps.max(1),
+            k: 0,
+            buckets: vec![None; TIME_BUCKETS.min(setup.steps.max(1)) as usize],
+            robot: PathDecimator::new(scale),
+            reference: tracking.then(|| PathDecimator::new(scale)),
+        }
+    }
+
+    pub fn record(&mut self, row: &Row) {
+        let n = self.buckets.len() as u64;
+        let index =
+            ((self.k as u128 * n as u128 / self.planned_steps as u128) as u64).min(n - 1) as usize;
+        self.k += 1;
+        let bucket = self.buckets[index].get_or_insert_with(|| Bucket {
+            t: row.t,
+            values: vec![None; self.inputs.len()],
+        });
+        for (slot, channel) in bucket.values.iter_mut().zip(self.inputs) {
+            let x = (channel.value)(row);
+            if !x.is_finite() {
+                continue;
+            }
+            // Beyond this a diverged run's ranges would overflow; the spike still shows.
+            let x = x.clamp(-PLOT_MAX, PLOT_MAX);
+            match slot {
+                None => {
+                    *slot = Some(MinMax {
+                        min: x,
+                        max: x,
+                        min_first: true,
+                    })
+                }
+                Some(m) => {
+                    if x < m.min {
+                        m.min = x;
+                        m.min_first = false;
+                    } else if x > m.max {
+                        m.max = x;
+                        m.min_first = true;
+                    }
+                }
+            }
+        }
+        self.robot.push((row.state.x, row.state.y));
+        if let (Some(path), Some(r)) = (&mut self.reference, row.step.reference) {
+            path.push((r.x, r.y));
+        }
+    }
+
+    /// Draws the PNG. Returns a warning to show the user if the plot had to go without text.
+    pub fn render(
+        self,
+        path: &Path,
+        setup: &Setup,
+        summary: &RunSummary,
+    ) -> Result<Option<String>> {
+        let font = load_font();
+        let warning = match &font {
+            Ok(_) => None,
+            Err(why) => Some(format!(
+                "{why}; the plot has no text (install fonts-dejavu-core or set RTDRIVE_FONT)"
+            )),
+        };
+        let text = font.is_ok();
+        let robot = self.robot.finish();
+        let reference = self.reference.map(PathDecimator::finish);
+        let buckets: Vec<Bucket> = self.buckets.into_iter().flatten().collect();
+
+        let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = if text {
+            let mut title = format!(
+                "{}: {} / {} at {} Hz",
+                setup.name,
+                setup.law.as_str(),
+                setup.variant.as_str(),
+                setup.rate_hz
+            );
+            if let Some(t) = summary.diverged_at {
+                title.push_str(&format!(" — diverged at t = {t:.2} s"));
+            }
+            root.titled(&title, (FONT, 24))?
+        } else {
+            root
+        };
+        let (left, right) = root.split_horizontally(HEIGHT as i32 - 40);
+        draw_trajectory(&left, setup, summary, &robot, reference.as_deref(), text)?;
+        let panels = right.split_evenly((self.inputs.len(), 1));
+        let t_end = summary.final_time.max(setup.period());
+        for (i, (panel, channel)) in panels.iter().zip(self.inputs).enumerate() {
+            let series: Vec<(f64, MinMax)> = buckets
+                .iter()
+                .filter_map(|b| b.values[i].map(|m| (b.t, m)))
+                .collect();
+            let last = i + 1 == self.inputs.len();
+            let limit = (channel.limit)(&setup.configured_limits);
+            draw_channel(
+                panel,
+                channel,
+                &series,
+                limit,
+                (channel.peak)(&summary.peaks),
+                t_end,
+                last,
+                text,
+            )?;
+        }
+        root.present()
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(warning)
+    }
+}
+
+/// A tick label: at most four significant digits, exponent form outside [1e-3, 1e5).
+fn tick(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || (1e-3..1e5).contains(&a) {
+        let decimals = (3.0 - a.log10().floor()).clamp(0.0, 6.0) as usize;
+        let s = format!("{v:.decimals$}");
+        return if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        };
+    }
+    let s = format!("{v:.2e}");
+    match s.split_once('e') {
+        Some((m, e)) if m.contains('.') => {
+            format!("{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
+        }
+        _ => s,
+    }
+}
+
+/// Pads a range by 5% (or by 1 when it is empty) so lines do not sit on the frame.
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    let span = hi - lo;
+    let pad = if span > 0.0 {
+        0.05 * span
+    } else {
+        lo.abs().max(1.0) * 0.05
+    };
+    (lo - pad, hi + pad)
+}
+
+fn bounds(points: impl Iterator<Item = (f64, f64)>) -> Option<((f64, f64), (f64, f64))> {
+    points.fold(None, |acc, (x, y)| {
+        let ((x0, x1), (y0, y1)) = acc.unwrap_or(((x, x), (y, y)));
+        Some(((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))))
+    })
+}
+
+fn draw_trajectory(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    setup: &Setup,
+    summary: &RunSummary,
+    robot: &[(f64, f64)],
+    reference: Option<&[(f64, f64)]>,
+    text: bool,
+) -> Result<()> {
+    let s0 = setup.initial_state;
+    let fs = summary.final_state;
+    let tracking = setup.law == LawKind::Tracking;
+    // Marks: start, final, and the goal (origin) or the reference's start and end.
+    let start = (s0.x, s0.y);
+    let end = (fs.x, fs.y);
+    let goal = if tracking {
+        reference.and_then(|r| r.last().copied())
+    } else {
+        Some((0.0, 0.0))
+    };
+    let reference_start = reference.and_then(|r| r.first().copied());
+    let everything = robot
+        .iter()
+        .chain(reference.unwrap_or(&[]))
+        .copied()
+        .chain([start, end])
+        .chain(goal)
+        .filter(|&p| plottable(p));
+    let ((x0, x1), (y0, y1)) = bounds(everything).unwrap_or(((-1.0, 1.0), (-1.0, 1.0)));
+    let (x0, x1) = padded(x0, x1);
+    let (y0, y1) = padded(y0, y1);
+
+    let area = if text {
+        area.titled("trajectory", (FONT, 18))?
+    } else {
+        area.clone()
+    };
+    let (margin, x_label, y_label) = if text { (15, 40, 70) } else { (15, 0, 0) };
+    // Equal aspect: one unit per pixel on both axes of the plotting area.
+    let (w, h) = area.dim_in_pixel();
+    let pw = (w as f64 - 2.0 * margin as f64 - y_label as f64).max(1.0);
+    let ph = (h as f64 - 2.0 * margin as f64 - x_label as f64).max(1.0);
+    let upp = ((x1 - x0) / pw).max((y1 - y0) / ph);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let xr = (cx - upp * pw / 2.0)..(cx + upp * pw / 2.0);
+    let yr = (cy - upp * ph / 2.0)..(cy + upp * ph / 2.0);
+
+    let mut chart = ChartBuilder::on(&area)
+        .margin(margin)
+        .x_label_area_size(x_label)
+        .y_label_area_size(y_label)
+        .build_cartesian_2d(xr, yr)?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc("x")
+            .y_desc("y")
+            .label_style((FONT, 14))
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v));
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw()?;
+    if !text {
+        frame(&chart)?;
+    }
+
+    let blue = BLUE.stroke_width(2);
+    if let Some(r) = reference {
+        let s = chart.draw_series(DashedLineSeries::new(
+            r.iter().copied(),
+            8,
+            6,
+            BLACK.mix(0.6).stroke_width(2),
+        ))?;
+        s.label("reference").legend(|(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6).stroke_width(2))
+        });
+        if let Some(p) = reference_start {
+            chart.draw_series([Circle::new(p, 6, BLACK.mix(0.6).stroke_width(2))])?;
+        }
+    }
+    chart
+        .draw_series(LineSeries::new(robot.iter().copied(), blue))?
+        .label("robot")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue));
+    chart
+        .draw_series(plottable(start).then(|| Circle::new(start, 6, GREEN.filled())))?
+        .label("start")
+        .legend(|(x, y)| Circle::new((x + 10, y), 5, GREEN.filled()));
+    if let Some(g) = goal {
+        chart
+            .draw_series([Cross::new(g, 8, BLACK.stroke_width(2))])?
+            .label(if tracking { "reference at end" } else { "goal" })
+            .legend(|(x, y)| Cross::new((x + 10, y), 5, BLACK.stroke_width(2)));
+    }
+    if plottable(end) {
+        chart
+            .draw_series([TriangleMarker::new(end, 8, RED.filled())])?
+            .label("final")
+            .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, RED.filled()));
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font((FONT, 14))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn draw_channel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    channel: &Channel,
+    series: &[(f64, MinMax)],
+    limit: Option<f64>,
+    peak: f64,
+    t_end: f64,
+    last: bool,
+    text: bool,
+) -> Result<()> {
+    let lo = series
+        .iter()
+        .map(|(_, m)| m.min)
+        .fold(f64::INFINITY, f64::min);
+    let hi = series
+        .iter()
+        .map(|(_, m)| m.max)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (mut lo, mut hi) = if lo <= hi { (lo, hi) } else { (-1.0, 1.0) };
+    if let Some(l) = limit {
+        lo = lo.min(-l);
+        hi = hi.max(l);
+    }
+    let (lo, hi) = padded(lo, hi);
+
+    let area = if text {
+        let mut title = format!(
+            "{}   (max |{}| = {})",
+            channel.name,
+            channel.label,
+            num(peak)
+        );
+        if let Some(l) = limit {
+            title.push_str(&format!(", limit ±{}", num(l)));
+        }
+        area.titled(&title, (FONT, 16))?
+    } else {
+        area.clone()
+    };
+    let x_label = if text && last {
+        40
+    } else if text {
+        20
+    } else {
+        0
+    };
+    let mut chart = ChartBuilder::on(&area)
+        .margin_left(10)
+        .margin_right(20)
+        .margin_bottom(5)
+        .x_label_area_size(x_label)
+        .y_label_area_size(if text { 70 } else { 0 })
+        .build_cartesian_2d(0.0..t_end, lo..hi)?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.y_desc(channel.label)
+            .label_style((FONT, 13))
+            .y_labels(5)
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v));
+        if last {
+            mesh.x_desc("t [s]");
+        }
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw()?;
+    if !text {
+        frame(&chart)?;
+    }
+
+    // The envelope in time order: each bucket's extremes in the order they occurred.
+    let envelope = series.iter().flat_map(|(t, m)| {
+        if m.min_first {
+            [(*t, m.min), (*t, m.max)]
+        } else {
+            [(*t, m.max), (*t, m.min)]
+        }
+    });
+    chart.draw_series(LineSeries::new(envelope, BLUE.stroke_width(1)))?;
+    if let Some(l) = limit {
+        for y in [l, -l] {
+            chart.draw_series(DashedLineSeries::new(
+                [(0.0, y), (t_end, y)],
+                10,
+                6,
+                RED.stroke_width(2),
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// Outlines the plotting area: without text the mesh draws no axes.
+fn frame(
+    chart: &ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+) -> Result<()> {
+    let (x, y) = (chart.x_range(), chart.y_range());
+    chart.plotting_area().draw(&Rectangle::new(
+        [(x.start, y.start), (x.end, y.end)],
+        BLACK.stroke_width(1),
+    ))?;
+    Ok(())
+}
+
+/// Standard places of a sans-serif TTF, Debian's `fonts-dejavu-core` first.
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
+    "/System/Library/Fonts/Supplemental/Arial.ttf",
+    "/Library/Fonts/Arial.ttf",
+    "C:\\Windows\\Fonts\\arial.ttf",
+];
+
+/// Registers a font for plot text once per process: `RTDRIVE_FONT` if set (empty: none),
+/// else the first of [`FONT_PATHS`] that loads. Returns the path, or why there is none.
+fn load_font() -> Result<PathBuf, String> {
+    static FONT_LOADED: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    FONT_LOADED
+        .get_or_init(|| {
+            let candidates: Vec<PathBuf> = match std::env::var_os("RTDRIVE_FONT") {
+                Some(p) if p.is_empty() => return Err("RTDRIVE_FONT is empty".into()),
+                Some(p) => vec![PathBuf::from(p)],
+                None => FONT_PATHS.iter().map(PathBuf::from).collect(),
+            };
+            for path in &candidates {
+                if let Ok(bytes) = std::fs::read(path) {
+                    // plotters keeps fonts for the life of the process; this runs once.
+                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                    if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
+                        return Ok(path.clone());
+                    }
+                }
+            }
+            let tried: Vec<String> = candidates.iter().map(|p| p.display().to_string()).collect();
+            Err(format!(
+                "no usable TrueType font (tried {})",
+                tried.join(", ")
+            ))
+        })
+        .clone()
+}

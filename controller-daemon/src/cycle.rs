@@ -1,0 +1,586 @@
+//! One control cycle, on the real-time thread.
+//!
+//! The cycle is written as a struct with one method per trigger — a timer release
+//! ([`ControlCycle::on_release`], realtime clock) or a new sample ([`ControlCycle::on_sample`],
+//! lockstep) — so that tests can drive it without the daemon around it, and so that the rules of
+//! `docs/runtime.md` (fresh, stale, invalid; limits last; count everything) live in one place.
+//!
+//! Nothing here allocates, locks or formats: results leave through wait-free rings
+//! ([`rtdrive_rt::Producer`]) and atomic counters. The one exception is inside iceoryx2 0.10:
+//! each publish wraps its loan in a ~48-byte `Rc` (see `rtdrive_ipc::pubsub`).
+
+use rtdrive_config::service::LoopTiming;
+use rtdrive_control::angles::Pose;
+use rtdrive_control::scenario::TorqueLimits;
+use rtdrive_control::sim::Row;
+use rtdrive_control::tracking::Reference;
+use rtdrive_control::{Controller, Measurement, Mode, PlantInput, PlantState};
+use rtdrive_ipc::{
+    CommandKind, CommandPublisher, ControlMode, Setpoint, SetpointKind, SetpointSubscriber,
+    StateSample, StateSubscriber, WheelTorqueCommand,
+};
+use rtdrive_rt::{monotonic_now_ns, CycleRecord, DeadlineMonitor, Producer, Release};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Counters of the loop, shared with the non-RT thread (relaxed atomics: no locks).
+#[derive(Debug, Default)]
+pub struct LoopCounters {
+    /// Releases (realtime) or samples handled (lockstep).
+    pub cycles: AtomicU64,
+    /// Law steps run (fresh, valid samples).
+    pub steps: AtomicU64,
+    pub misses: AtomicU64,
+    /// Cycles that commanded the safe output because the state was stale.
+    pub stale: AtomicU64,
+    /// Cycles that commanded the safe output because the state was invalid.
+    pub invalid: AtomicU64,
+    /// Releases with no new sample while the last one was still fresh.
+    pub no_new_sample: AtomicU64,
+    /// Releases before the plant's first sample.
+    pub waiting_for_plant: AtomicU64,
+    /// Commands clamped by the torque limits.
+    pub saturated: AtomicU64,
+    pub publish_errors: AtomicU64,
+    pub receive_errors: AtomicU64,
+    pub setpoints: AtomicU64,
+    /// Commands published.
+    pub commands: AtomicU64,
+}
+
+impl LoopCounters {
+    fn bump(c: &AtomicU64) {
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A plain snapshot.
+    pub fn snapshot(&self) -> CounterSnapshot {
+        let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        CounterSnapshot {
+            cycles: g(&self.cycles),
+            steps: g(&self.steps),
+            misses: g(&self.misses),
+            stale: g(&self.stale),
+            invalid: g(&self.invalid),
+            no_new_sample: g(&self.no_new_sample),
+            waiting_for_plant: g(&self.waiting_for_plant),
+            saturated: g(&self.saturated),
+            publish_errors: g(&self.publish_errors),
+            receive_errors: g(&self.receive_errors),
+            setpoints: g(&self.setpoints),
+            commands: g(&self.commands),
+        }
+    }
+}
+
+/// [`LoopCounters`] as plain numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct CounterSnapshot {
+    pub cycles: u64,
+    pub steps: u64,
+    pub misses: u64,
+    pub stale: u64,
+    pub invalid: u64,
+    pub no_new_sample: u64,
+    pub waiting_for_plant: u64,
+    pub saturated: u64,
+    pub publish_errors: u64,
+    pub receive_errors: u64,
+    pub setpoints: u64,
+    pub commands: u64,
+}
+
+/// Something the non-RT thread should log. Small and `Copy`: the RT thread never formats.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The first sample of the plant arrived.
+    PlantStarted {
+        cycle: u64,
+        seq: u64,
+    },
+    /// States went stale: the safe output is commanded and adaptation frozen.
+    StaleBegan {
+        cycle: u64,
+        last_seq: u64,
+        age_ns: u64,
+    },
+    /// Fresh states returned.
+    StaleEnded {
+        cycle: u64,
+        seq: u64,
+    },
+    /// A state was rejected.
+    Invalid {
+        cycle: u64,
+        seq: u64,
+        reason: InvalidReason,
+    },
+    /// A setpoint was applied.
+    Setpoint {
+        cycle: u64,
+        kind: u32,
+    },
+    /// A setpoint was rejected (non-finite, unknown kind, or not for this law).
+    SetpointRejected {
+        cycle: u64,
+        kind: u32,
+    },
+    PublishFailed {
+        cycle: u64,
+    },
+    EndOfRun {
+        seq: u64,
+    },
+}
+
+/// Why a state was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InvalidReason {
+    NonFinite,
+    MissingValidity,
+    OutOfRange,
+}
+
+/// The ports the cycle uses, all created on the RT thread.
+pub struct CycleIo {
+    pub state_rx: StateSubscriber,
+    pub command_tx: CommandPublisher,
+    pub setpoint_rx: SetpointSubscriber,
+}
+
+/// Whether the loop goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// The plant published its last sample.
+    EndOfRun,
+}
+
+/// The RT-side channels to the recorder.
+pub struct Outlets {
+    pub records: Producer<CycleRecord>,
+    pub rows: Producer<Row>,
+    pub events: Producer<Event>,
+}
+
+/// Everything one control cycle needs, preallocated.
+pub struct ControlCycle {
+    controller: Controller,
+    limits: TorqueLimits,
+    kind: CommandKind,
+    regulation: bool,
+    timing: LoopTiming,
+    /// Bound on |x|, |y|, |v|, |ω| beyond which a state is out of range.
+    range_bound: f64,
+    monitor: DeadlineMonitor,
+    /// Goal pose of a regulation law (the laws regulate to the origin of the goal frame).
+    goal: Pose,
+    /// Plant time at which the current tracking reference started.
+    reference_t0: f64,
+    last_seq: Option<u64>,
+    last_t_pub_ns: u64,
+    /// Plant time of the newest sample.
+    last_sim_time_s: f64,
+    stale: bool,
+    safe_stop: bool,
+    /// A new goal arrived: restart the lift at the next sample.
+    lift_restart: bool,
+    command_seq: u64,
+    counters: std::sync::Arc<LoopCounters>,
+    out: Outlets,
+}
+
+impl ControlCycle {
+    pub fn new(
+        controller: Controller,
+        limits: TorqueLimits,
+        initial: &PlantState,
+        timing: LoopTiming,
+        counters: std::sync::Arc<LoopCounters>,
+        out: Outlets,
+    ) -> Self {
+        let (kind, regulation) = match controller.safe_input() {
+            PlantInput::WheelSpeeds { .. } => (CommandKind::WheelSpeeds, true),
+            PlantInput::WheelTorques { .. } => (CommandKind::WheelTorques, true),
+            PlantInput::ForceMoment { .. } => (CommandKind::ForceMoment, false),
+        };
+        let range_bound = rtdrive_control::sim::DIVERGENCE_FACTOR
+            * (1.0 + initial.x.hypot(initial.y) + initial.v.abs() + initial.omega.abs());
+        ControlCycle {
+            controller,
+            limits,
+            kind,
+            regulation,
+            timing,
+            range_bound,
+            monitor: DeadlineMonitor::new(timing.deadline_ns),
+            goal: Pose {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+            },
+            reference_t0: 0.0,
+            last_seq: None,
+            last_t_pub_ns: 0,
+            last_sim_time_s: 0.0,
+            stale: false,
+            safe_stop: false,
+            lift_restart: false,
+            command_seq: 0,
+            counters,
+            out,
+        }
+    }
+
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// Realtime clock: one timer release.
+    pub fn on_release(&mut self, io: &mut CycleIo, release: Release) -> Flow {
+        let mut rec = CycleRecord::from_release(&release);
+        LoopCounters::bump(&self.counters.cycles);
+        self.poll_setpoints(io, release.index);
+        let newest = match io.state_rx.take_latest() {
+            Ok(s) => s,
+            Err(_) => {
+                LoopCounters::bump(&self.counters.receive_errors);
+                None
+            }
+        };
+        let now = monotonic_now_ns();
+        let flow = match newest {
+            Some(s) if self.last_seq.is_none_or(|last| s.seq > last) => {
+                let age = now.saturating_sub(s.t_pub_ns);
+                rec.set_state_age_ns(Some(age));
+                if self.last_seq.is_none() {
+                    let _ = self.out.events.push(Event::PlantStarted {
+                        cycle: release.index,
+                        seq: s.seq,
+                    });
+                }
+                self.last_seq = Some(s.seq);
+                self.last_t_pub_ns = s.t_pub_ns;
+                if s.has(StateSample::END_OF_RUN) {
+                    let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
+                    Flow::EndOfRun
+                } else if age > self.timing.max_state_age_ns {
+                    self.command_safe(io, &mut rec, s.seq, release, SafeCause::Stale(age));
+                    Flow::Continue
+                } else {
+                    self.handle_sample(io, &mut rec, &s, release);
+                    Flow::Continue
+                }
+            }
+            _ => {
+                match self.last_seq {
+                    None => LoopCounters::bump(&self.counters.waiting_for_plant),
+                    Some(last) => {
+                        let age = now.saturating_sub(self.last_t_pub_ns);
+                        if age > self.timing.max_state_age_ns {
+                            rec.set_state_age_ns(Some(age));
+                            self.command_safe(io, &mut rec, last, release, SafeCause::Stale(age));
+                        } else {
+                            LoopCounters::bump(&self.counters.no_new_sample);
+                        }
+                    }
+                }
+                Flow::Continue
+            }
+        };
+        self.finish(rec);
+        flow
+    }
+
+    /// Lockstep clock: one new sample (the caller woke on the state event).
+    pub fn on_sample(&mut self, io: &mut CycleIo, s: &StateSample, index: u64) -> Flow {
+        let now = monotonic_now_ns();
+        let release = Release {
+            index,
+            planned_ns: now,
+            actual_ns: now,
+            skipped: 0,
+        };
+        let mut rec = CycleRecord::from_release(&release);
+        LoopCounters::bump(&self.counters.cycles);
+        self.poll_setpoints(io, index);
+        rec.set_state_age_ns(Some(now.saturating_sub(s.t_pub_ns)));
+        if self.last_seq.is_none() {
+            let _ = self.out.events.push(Event::PlantStarted {
+                cycle: index,
+                seq: s.seq,
+            });
+        }
+        self.last_seq = Some(s.seq);
+        self.last_t_pub_ns = s.t_pub_ns;
+        let flow = if s.has(StateSample::END_OF_RUN) {
+            let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
+            Flow::EndOfRun
+        } else {
+            self.handle_sample(io, &mut rec, s, release);
+            Flow::Continue
+        };
+        self.finish(rec);
+        flow
+    }
+
+    fn finish(&mut self, mut rec: CycleRecord) {
+        rec.set_cycle_end(monotonic_now_ns());
+        if self.monitor.classify(&mut rec) {
+            LoopCounters::bump(&self.counters.misses);
+        }
+        let _ = self.out.records.push(rec);
+    }
+
+    fn validity(&self, s: &StateSample) -> Result<(), InvalidReason> {
+        if !s.is_finite() {
+            return Err(InvalidReason::NonFinite);
+        }
+        if !s.has(StateSample::VALID_POSE | StateSample::VALID_VELOCITY) {
+            return Err(InvalidReason::MissingValidity);
+        }
+        let b = self.range_bound;
+        if s.x.abs() > b || s.y.abs() > b || s.v.abs() > b || s.omega.abs() > b {
+            return Err(InvalidReason::OutOfRange);
+        }
+        Ok(())
+    }
+
+    /// A new sample, fresh by age: check it, run the law, publish.
+    fn handle_sample(
+        &mut self,
+        io: &mut CycleIo,
+        rec: &mut CycleRecord,
+        s: &StateSample,
+        release: Release,
+    ) {
+        self.last_sim_time_s = s.sim_time_s;
+        if let Err(reason) = self.validity(s) {
+            let _ = self.out.events.push(Event::Invalid {
+                cycle: release.index,
+                seq: s.seq,
+                reason,
+            });
+            self.command_safe(io, rec, s.seq, release, SafeCause::Invalid);
+            return;
+        }
+        if self.stale {
+            self.stale = false;
+            self.controller.set_adaptation_frozen(false);
+            let _ = self.out.events.push(Event::StaleEnded {
+                cycle: release.index,
+                seq: s.seq,
+            });
+        }
+        if self.safe_stop {
+            self.publish(
+                io,
+                self.controller.safe_input(),
+                s.seq,
+                release,
+                ControlMode::SafeStop,
+                0,
+            );
+            return;
+        }
+        let start = monotonic_now_ns();
+        let m = self.measurement(s);
+        if self.lift_restart {
+            self.lift_restart = false;
+            self.controller.restart_lift(Pose {
+                x: m.x,
+                y: m.y,
+                theta: m.theta,
+            });
+        }
+        let step = self.controller.step(&m);
+        let (applied, saturated) = self.limits.enforce(step.input);
+        rec.set_compute(start, monotonic_now_ns());
+        LoopCounters::bump(&self.counters.steps);
+        let mut flags = 0;
+        if saturated {
+            flags |= WheelTorqueCommand::SATURATED;
+            LoopCounters::bump(&self.counters.saturated);
+        }
+        let mode = match step.mode {
+            Mode::Regulate => ControlMode::Regulate,
+            Mode::Approach => ControlMode::Approach,
+            Mode::Track => ControlMode::Track,
+        };
+        self.publish(io, applied, s.seq, release, mode, flags);
+        let state = PlantState {
+            x: s.x,
+            y: s.y,
+            theta: s.theta,
+            v: s.v,
+            omega: s.omega,
+        };
+        let _ = self.out.rows.push(Row {
+            t: s.sim_time_s,
+            state,
+            wheel_speeds: (s.wheel_speed_r, s.wheel_speed_l),
+            velocity: (s.v, s.omega),
+            step,
+            applied,
+            saturated,
+            estimates: self.controller.estimates(),
+        });
+    }
+
+    /// The measurement the law sees: the state in the goal frame (regulation) or with the
+    /// reference's clock (tracking).
+    fn measurement(&self, s: &StateSample) -> Measurement {
+        if self.regulation {
+            let g = &self.goal;
+            let (sg, cg) = g.theta.sin_cos();
+            let (dx, dy) = (s.x - g.x, s.y - g.y);
+            Measurement {
+                t: s.sim_time_s,
+                x: cg * dx + sg * dy,
+                y: -sg * dx + cg * dy,
+                theta: s.theta - g.theta,
+                v: s.v,
+                omega: s.omega,
+            }
+        } else {
+            Measurement {
+                t: s.sim_time_s - self.reference_t0,
+                x: s.x,
+                y: s.y,
+                theta: s.theta,
+                v: s.v,
+                omega: s.omega,
+            }
+        }
+    }
+
+    fn command_safe(
+        &mut self,
+        io: &mut CycleIo,
+        rec: &mut CycleRecord,
+        answers: u64,
+        release: Release,
+        cause: SafeCause,
+    ) {
+        match cause {
+            SafeCause::Stale(age_ns) => {
+                rec.mark_stale_input();
+                LoopCounters::bump(&self.counters.stale);
+                if !self.stale {
+                    self.stale = true;
+                    let _ = self.out.events.push(Event::StaleBegan {
+                        cycle: release.index,
+                        last_seq: answers,
+                        age_ns,
+                    });
+                }
+            }
+            SafeCause::Invalid => {
+                rec.mark_invalid_input();
+                LoopCounters::bump(&self.counters.invalid);
+            }
+        }
+        self.controller.set_adaptation_frozen(true);
+        let flags = match cause {
+            SafeCause::Stale(_) => WheelTorqueCommand::STALE_INPUT,
+            SafeCause::Invalid => WheelTorqueCommand::INVALID_INPUT,
+        };
+        self.publish(
+            io,
+            self.controller.safe_input(),
+            answers,
+            release,
+            ControlMode::SafeStop,
+            flags,
+        );
+    }
+
+    fn publish(
+        &mut self,
+        io: &mut CycleIo,
+        input: PlantInput,
+        answers: u64,
+        release: Release,
+        mode: ControlMode,
+        flags: u32,
+    ) {
+        self.command_seq += 1;
+        let command = WheelTorqueCommand {
+            seq: self.command_seq,
+            answers_seq: answers,
+            t_release_ns: release.actual_ns,
+            t_publish_ns: monotonic_now_ns(),
+            u: input.components(),
+            kind: self.kind as u32,
+            mode: mode as u32,
+            flags,
+        };
+        if io.command_tx.publish_and_notify(&command).is_err() {
+            LoopCounters::bump(&self.counters.publish_errors);
+            let _ = self.out.events.push(Event::PublishFailed {
+                cycle: release.index,
+            });
+        } else {
+            LoopCounters::bump(&self.counters.commands);
+        }
+    }
+
+    /// Applies pending setpoints (non-blocking).
+    fn poll_setpoints(&mut self, io: &mut CycleIo, cycle: u64) {
+        while let Ok(Some(sp)) = io.setpoint_rx.try_receive() {
+            LoopCounters::bump(&self.counters.setpoints);
+            if self.apply_setpoint(&sp) {
+                let _ = self.out.events.push(Event::Setpoint {
+                    cycle,
+                    kind: sp.kind,
+                });
+            } else {
+                let _ = self.out.events.push(Event::SetpointRejected {
+                    cycle,
+                    kind: sp.kind,
+                });
+            }
+        }
+    }
+
+    fn apply_setpoint(&mut self, sp: &Setpoint) -> bool {
+        if !sp.is_finite() {
+            return false;
+        }
+        match sp.setpoint_kind() {
+            Ok(SetpointKind::Goal) if self.regulation => {
+                self.goal = Pose {
+                    x: sp.goal[0],
+                    y: sp.goal[1],
+                    theta: sp.goal[2],
+                };
+                self.safe_stop = false;
+                // The lift restarts at the next sample, in the new goal frame.
+                self.lift_restart = true;
+                true
+            }
+            Ok(SetpointKind::Reference) if !self.regulation => {
+                let [x0, y0, theta0, v, omega] = sp.reference;
+                self.controller.set_reference(Reference {
+                    x0,
+                    y0,
+                    theta0,
+                    v,
+                    omega,
+                });
+                self.reference_t0 = self.last_sim_time_s;
+                self.safe_stop = false;
+                true
+            }
+            Ok(SetpointKind::Stop) => {
+                self.safe_stop = true;
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+enum SafeCause {
+    Stale(u64),
+    Invalid,
+}

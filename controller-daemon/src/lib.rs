@@ -1,0 +1,19 @@
+//! # rtdrive-controller
+//!
+//! The controller daemon: the hard-rate loop that reads the newest robot state, runs the
+//! configured control law and publishes the wheel command, over zero-copy iceoryx2 services.
+//! The protocol is `docs/runtime.md`; this crate is only the wiring:
+//!
+//! * [`cycle`] — one control cycle on the real-time thread: drain, check, step, clamp, publish,
+//!   record. No allocation of its own, no lock, no formatting.
+//! * [`recorder`] — the non-real-time side: histograms, status publishing, logs, the CSV, the
+//!   report files.
+//! * [`run`] — starts both threads, applies the real-time settings, and ends cleanly on
+//!   END_OF_RUN or a signal.
+//!
+//! The law itself is `rtdrive_control::Controller`, shared with the offline simulator.
+
+pub mod cycle;
+pub mod recorder;
+pub mod report;
+pub mod run;

@@ -1,0 +1,74 @@
+//! `controller.json`: what the controller measured and what the scenario produced.
+//!
+//! The client reads this file (with the plant's) to print the deadline report and the same JSON
+//! summary as `rtdrive sim`; its fields are listed in `docs/runtime.md`.
+
+use crate::cycle::CounterSnapshot;
+use rtdrive_config::service::LoopTiming;
+use rtdrive_control::sim::Peaks;
+use rtdrive_control::Estimates;
+use rtdrive_rt::cycle::CycleCounters;
+use rtdrive_rt::HistogramSummary;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The scenario outcome as the controller saw it (the plant has the final pose).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Outcome {
+    /// Law steps recorded (rows).
+    pub steps: u64,
+    /// Per-period peaks, as `rtdrive sim` computes them.
+    pub peaks: Peaks,
+    pub estimates: Estimates,
+    /// `[t, "approach->track"]`.
+    pub switches: Vec<(f64, String)>,
+    pub saturated_steps: u64,
+    pub last_sim_time_s: Option<f64>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ControllerReport {
+    pub role: String,
+    pub pid: u32,
+    pub instance: String,
+    pub scenario: String,
+    pub law: String,
+    pub variant: String,
+    pub clock: String,
+    pub rate_hz: f64,
+    pub timing: LoopTimingJson,
+    pub cpu: Option<usize>,
+    /// The real-time setup, step by step (`rtdrive_rt::RtReport`).
+    pub rt: serde_json::Value,
+    pub rt_all_applied: bool,
+    pub counters: CounterSnapshot,
+    /// Counters derived from the cycle records (misses, stale, invalid, skipped, dropped).
+    pub records: CycleCounters,
+    /// `wake_lateness`, `compute`, `state_age`, `cycle_end`, in ns.
+    pub histograms: BTreeMap<String, HistogramSummary>,
+    pub outcome: Outcome,
+    pub csv_error: Option<String>,
+    /// Why the loop ended: `end_of_run`, `signal`, or an error.
+    pub ended_by: String,
+}
+
+/// [`LoopTiming`] as JSON.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LoopTimingJson {
+    pub period_ns: u64,
+    pub release_offset_ns: u64,
+    pub max_state_age_ns: u64,
+    pub deadline_ns: u64,
+}
+
+impl From<LoopTiming> for LoopTimingJson {
+    fn from(t: LoopTiming) -> Self {
+        LoopTimingJson {
+            period_ns: t.period_ns,
+            release_offset_ns: t.release_offset_ns,
+            max_state_age_ns: t.max_state_age_ns,
+            deadline_ns: t.deadline_ns,
+        }
+    }
+}

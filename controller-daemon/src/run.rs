@@ -1,0 +1,300 @@
+//! Starts the real-time thread and the recorder, and ends both cleanly.
+//!
+//! The RT thread creates its own iceoryx2 node and ports (ports are single-threaded), applies the
+//! real-time settings to itself, reports them, and runs the loop until the plant's END_OF_RUN or
+//! a signal. The main thread is the recorder: it drains the rings, publishes status, and writes
+//! the files when the loop is over — also after SIGTERM, so nothing is lost.
+
+use crate::cycle::{ControlCycle, CycleIo, Event, Flow, LoopCounters, Outlets};
+use crate::recorder::{Inlets, Recorder};
+use crate::report::{ControllerReport, Outcome};
+use rtdrive_config::daemon::{shutdown_flag, DaemonConfig};
+use rtdrive_config::service::Clock;
+use rtdrive_control::sim::Row;
+use rtdrive_ipc::{
+    node_name, open_node, role_alive, CommandPublisher, ControllerStatusPublisher, Listener, Role,
+    ServiceKind, SetpointSubscriber, StateSubscriber,
+};
+use rtdrive_rt::{CycleRecord, Handoff, Ticker};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Why the daemon could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("instance `{0}` already has a running controller")]
+    AlreadyRunning(String),
+    #[error("real-time requirement not met (require_realtime = true): {0}")]
+    Realtime(String),
+    #[error("ipc: {0}")]
+    Ipc(String),
+    #[error(transparent)]
+    Other(#[from] anyhow::Error),
+}
+
+/// What the RT thread tells the main thread once it is set up.
+struct Ready {
+    rt: serde_json::Value,
+    rt_lines: Vec<String>,
+    all_applied: bool,
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ended {
+    EndOfRun,
+    Signal,
+}
+
+/// Runs the controller until the end of the run or a signal.
+pub fn run(config: DaemonConfig) -> Result<(), RunError> {
+    let setup = config.scenario.setup.clone();
+    let service = config.service.clone();
+    let ipc = service.ipc.clone();
+    let timing = service.timing(setup.rate_hz);
+    let clock = service.plant.clock;
+    if role_alive(&ipc, Role::Controller).map_err(|e| RunError::Ipc(e.to_string()))? {
+        return Err(RunError::AlreadyRunning(ipc.instance.clone()));
+    }
+    let shutdown = shutdown_flag().map_err(anyhow::Error::from)?;
+    let counters = Arc::new(LoopCounters::default());
+    let cap = service.controller.handoff_capacity;
+    let (records_tx, records_rx) = Handoff::<CycleRecord>::new(cap)
+        .map_err(anyhow::Error::from)?
+        .split();
+    let (rows_tx, rows_rx) = Handoff::<Row>::new(cap)
+        .map_err(anyhow::Error::from)?
+        .split();
+    let (events_tx, events_rx) = Handoff::<Event>::new(1024)
+        .map_err(anyhow::Error::from)?
+        .split();
+    let csv = config.out.as_ref().map(|d| d.join("run.csv"));
+    if let Some(dir) = &config.out {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+    }
+    let mut recorder = Recorder::new(
+        Inlets {
+            records: records_rx,
+            rows: rows_rx,
+            events: events_rx,
+        },
+        Arc::clone(&counters),
+        &setup,
+        csv.as_deref(),
+    )?;
+
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<Ready, RunError>>();
+    let rt_done = Arc::new(AtomicBool::new(false));
+    let thread = {
+        let (setup, service, shutdown, counters, rt_done) = (
+            setup.clone(),
+            service.clone(),
+            Arc::clone(&shutdown),
+            Arc::clone(&counters),
+            Arc::clone(&rt_done),
+        );
+        std::thread::Builder::new()
+            .name("rtdrive-ctl-rt".into())
+            .stack_size(8 << 20)
+            .spawn(move || {
+                let outlets = Outlets {
+                    records: records_tx,
+                    rows: rows_tx,
+                    events: events_tx,
+                };
+                let r = rt_main(
+                    &setup, &service, clock, shutdown, counters, outlets, ready_tx,
+                );
+                rt_done.store(true, Ordering::Release);
+                r
+            })
+            .map_err(anyhow::Error::from)?
+    };
+
+    // The status publisher lives on this (non-RT) thread, on its own node.
+    let status_node = open_node(
+        &ipc,
+        &format!(
+            "{}-status",
+            node_name(
+                Role::Controller,
+                &ipc.instance_name()
+                    .map_err(|e| RunError::Ipc(e.to_string()))?
+            )
+        ),
+    )
+    .map_err(|e| RunError::Ipc(e.to_string()))?;
+    let status_tx = ControllerStatusPublisher::create(&status_node, &ipc)
+        .map_err(|e| RunError::Ipc(e.to_string()))?;
+
+    let ready = match ready_rx.recv() {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => {
+            let _ = thread.join();
+            return Err(e);
+        }
+        Err(_) => {
+            return Err(match thread.join() {
+                Ok(Err(e)) => e,
+                _ => RunError::Other(anyhow::anyhow!("the real-time thread ended during setup")),
+            })
+        }
+    };
+    for line in &ready.rt_lines {
+        eprintln!("rtdrive-controller: rt: {line}");
+    }
+    if !ready.all_applied {
+        eprintln!("rtdrive-controller: warning: some real-time settings were not applied (see above); running on");
+    }
+    eprintln!(
+        "rtdrive-controller: instance `{}`, scenario {} ({} {}), {} Hz, clock {}, release offset {} us",
+        ipc.instance,
+        setup.name,
+        setup.law.as_str(),
+        setup.variant.as_str(),
+        setup.rate_hz,
+        clock.as_str(),
+        timing.release_offset_ns / 1000
+    );
+    recorder.publish_status(&status_tx);
+
+    let status_every = Duration::from_secs_f64(1.0 / service.controller.status_hz);
+    let mut last_status = std::time::Instant::now();
+    while !rt_done.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(10));
+        recorder.drain();
+        if last_status.elapsed() >= status_every {
+            last_status = std::time::Instant::now();
+            recorder.publish_status(&status_tx);
+        }
+    }
+    let ended = match thread.join() {
+        Ok(r) => r,
+        Err(_) => Err(RunError::Other(anyhow::anyhow!(
+            "the real-time thread panicked"
+        ))),
+    };
+    recorder.drain();
+    recorder.publish_status(&status_tx);
+    let report = ControllerReport {
+        role: "controller".into(),
+        pid: std::process::id(),
+        instance: ipc.instance.clone(),
+        scenario: setup.name.clone(),
+        law: setup.law.as_str().into(),
+        variant: setup.variant.as_str().into(),
+        clock: clock.as_str().into(),
+        rate_hz: setup.rate_hz,
+        timing: timing.into(),
+        cpu: service.controller.rt.cpu,
+        rt: ready.rt,
+        rt_all_applied: ready.all_applied,
+        counters: recorder.counters(),
+        records: Default::default(),
+        histograms: Default::default(),
+        outcome: Outcome::default(),
+        csv_error: None,
+        ended_by: match &ended {
+            Ok(Ended::EndOfRun) => "end_of_run".into(),
+            Ok(Ended::Signal) => "signal".into(),
+            Err(e) => format!("error: {e}"),
+        },
+    };
+    recorder.finish(report, config.out.as_deref())?;
+    ended.map(|_| ())
+}
+
+/// The real-time thread: ports, RT setup, loop.
+fn rt_main(
+    setup: &rtdrive_control::Setup,
+    service: &rtdrive_config::service::ServiceConfig,
+    clock: Clock,
+    shutdown: Arc<AtomicBool>,
+    counters: Arc<LoopCounters>,
+    outlets: Outlets,
+    ready: mpsc::Sender<Result<Ready, RunError>>,
+) -> Result<Ended, RunError> {
+    let ipc = &service.ipc;
+    let ipc_err = |e: &dyn std::fmt::Display| RunError::Ipc(e.to_string());
+    let setup_ports = || -> Result<_, RunError> {
+        let instance = ipc.instance_name().map_err(|e| ipc_err(&e))?;
+        let node =
+            open_node(ipc, &node_name(Role::Controller, &instance)).map_err(|e| ipc_err(&e))?;
+        let io = CycleIo {
+            state_rx: StateSubscriber::create(&node, ipc).map_err(|e| ipc_err(&e))?,
+            command_tx: CommandPublisher::create(&node, ipc).map_err(|e| ipc_err(&e))?,
+            setpoint_rx: SetpointSubscriber::create(&node, ipc).map_err(|e| ipc_err(&e))?,
+        };
+        let listener = Listener::create(&node, ipc, ServiceKind::State).map_err(|e| ipc_err(&e))?;
+        Ok((node, io, listener))
+    };
+    let (_node, mut io, listener) = match setup_ports() {
+        Ok(p) => p,
+        Err(e) => {
+            let msg = e.to_string();
+            let _ = ready.send(Err(e));
+            return Err(RunError::Ipc(msg));
+        }
+    };
+    let timing = service.timing(setup.rate_hz);
+    let mut cycle = ControlCycle::new(
+        setup.controller.clone(),
+        setup.limits,
+        &setup.initial_state,
+        timing,
+        counters,
+        outlets,
+    );
+    // Real-time settings last: everything above may allocate and fault pages in.
+    let report = rtdrive_rt::apply(&service.controller.rt);
+    let all_applied = report.all_applied();
+    let rt_lines = report.to_string().lines().map(str::to_string).collect();
+    let rt = serde_json::to_value(&report).unwrap_or(serde_json::Value::Null);
+    if service.controller.require_realtime && !all_applied {
+        let failures = report.to_string();
+        let _ = ready.send(Err(RunError::Realtime(failures.clone())));
+        return Err(RunError::Realtime(failures));
+    }
+    let _ = ready.send(Ok(Ready {
+        rt,
+        rt_lines,
+        all_applied,
+    }));
+
+    match clock {
+        Clock::Realtime => {
+            let p = timing.period_ns;
+            let now = rtdrive_rt::monotonic_now_ns();
+            let first = (now / p + 1) * p + timing.release_offset_ns;
+            let mut ticker = Ticker::new(p, first).map_err(anyhow::Error::from)?;
+            loop {
+                if shutdown.load(Ordering::Relaxed) {
+                    return Ok(Ended::Signal);
+                }
+                let release = ticker.wait();
+                if cycle.on_release(&mut io, release) == Flow::EndOfRun {
+                    return Ok(Ended::EndOfRun);
+                }
+            }
+        }
+        Clock::Lockstep => {
+            let mut index = 0;
+            loop {
+                if shutdown.load(Ordering::Relaxed) {
+                    return Ok(Ended::Signal);
+                }
+                // Blocks; the timeout only bounds how late a signal is noticed.
+                let _ = listener.wait_timeout(Duration::from_millis(100));
+                while let Ok(Some(sample)) = io.state_rx.try_receive() {
+                    index += 1;
+                    if cycle.on_sample(&mut io, &sample, index) == Flow::EndOfRun {
+                        return Ok(Ended::EndOfRun);
+                    }
+                }
+            }
+        }
+    }
+}
