@@ -1,0 +1,133 @@
+//! The control cycle allocates nothing of its own: a counting global allocator watches
+//! `ControlCycle::on_release` over many cycles, fresh, stale and invalid.
+//!
+//! iceoryx2 0.10 makes exactly one ~48-byte allocation per publish (an `Rc` around each loan,
+//! freed when the sample is sent; see `rtdrive_ipc::pubsub`). The test pins that number: one
+//! allocation and one free per published command, and nothing else.
+
+use rtdrive_config::service::ServiceConfig;
+use rtdrive_control::sim::Row;
+use rtdrive_controller::cycle::{ControlCycle, CycleIo, Event, LoopCounters, Outlets};
+use rtdrive_ipc::{
+    open_node, CommandPublisher, CommandSubscriber, IpcConfig, SetpointSubscriber, StatePublisher,
+    StateSample, StateSubscriber,
+};
+use rtdrive_rt::alloc_counter::{measure_allocations, CountingAllocator};
+use rtdrive_rt::{monotonic_now_ns, CycleRecord, Handoff, Release};
+use std::sync::Arc;
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator::new();
+
+fn sample(seq: u64, t: f64, x: f64, now: u64) -> StateSample {
+    StateSample {
+        seq,
+        t_pub_ns: now,
+        sim_time_s: t,
+        x,
+        y: 0.0,
+        theta: 0.0,
+        flags: StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::SIMULATED,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn control_cycle_allocates_only_inside_iceoryx2_publish() {
+    let pid = std::process::id();
+    let mut ipc = IpcConfig::for_instance(format!("noalloc{pid}"));
+    ipc.root_path = format!("/tmp/rtdrive-na{pid}/");
+    let text = include_str!("../../config/tracking-bounded-torque.toml");
+    let setup = toml::from_str::<rtdrive_control::Scenario>(text)
+        .unwrap()
+        .build()
+        .unwrap();
+    let service = ServiceConfig {
+        ipc: ipc.clone(),
+        ..Default::default()
+    };
+    let timing = service.timing(setup.rate_hz);
+
+    let node = open_node(&ipc, "rtdrive-controller-noalloc").unwrap();
+    let mut io = CycleIo {
+        state_rx: StateSubscriber::create(&node, &ipc).unwrap(),
+        command_tx: CommandPublisher::create(&node, &ipc).unwrap(),
+        setpoint_rx: SetpointSubscriber::create(&node, &ipc).unwrap(),
+    };
+    let plant = open_node(&ipc, "rtdrive-plant-noalloc").unwrap();
+    let state_tx = StatePublisher::create(&plant, &ipc).unwrap();
+    let mut command_rx = CommandSubscriber::create(&plant, &ipc).unwrap();
+
+    let (records, mut records_rx) = Handoff::<CycleRecord>::new(1 << 14).unwrap().split();
+    let (rows, mut rows_rx) = Handoff::<Row>::new(1 << 14).unwrap().split();
+    let (events, mut events_rx) = Handoff::<Event>::new(1024).unwrap().split();
+    let counters = Arc::new(LoopCounters::default());
+    let mut cycle = ControlCycle::new(
+        setup.controller.clone(),
+        setup.limits,
+        &setup.initial_state,
+        timing,
+        Arc::clone(&counters),
+        Outlets {
+            records,
+            rows,
+            events,
+        },
+    );
+
+    let mut seq = 0;
+    let release = |index: u64| {
+        let now = monotonic_now_ns();
+        Release {
+            index,
+            planned_ns: now,
+            actual_ns: now,
+            skipped: 0,
+        }
+    };
+    // Warm-up: the first publish/receive of each connection maps shared memory.
+    for k in 0..50 {
+        seq += 1;
+        state_tx
+            .publish(&sample(seq, k as f64 * 1e-3, 10.0, monotonic_now_ns()))
+            .unwrap();
+        cycle.on_release(&mut io, release(k));
+        while command_rx.try_receive().unwrap().is_some() {}
+    }
+    let (mut allocations, mut frees, mut published) = (0, 0, 0);
+    for k in 50..2050u64 {
+        // Fresh samples, an invalid one every 100 cycles, and a stale stretch.
+        let stale = (1000..1100).contains(&k);
+        if k == 1000 {
+            // Let the last sample age past max_state_age: the stale path runs from here.
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        if !stale {
+            seq += 1;
+            let x = if k % 100 == 0 { f64::NAN } else { 10.0 };
+            state_tx
+                .publish(&sample(seq, k as f64 * 1e-3, x, monotonic_now_ns()))
+                .unwrap();
+        }
+        let before = counters.snapshot().commands;
+        let (_, stats) = measure_allocations(|| {
+            cycle.on_release(&mut io, release(k));
+        });
+        published += counters.snapshot().commands - before;
+        allocations += stats.allocations;
+        frees += stats.deallocations;
+        while command_rx.try_receive().unwrap().is_some() {}
+        records_rx.drain(|_| {});
+        rows_rx.drain(|_| {});
+        events_rx.drain(|_| {});
+    }
+    let c = counters.snapshot();
+    assert!(c.steps > 1800 && c.invalid >= 19 && c.stale >= 90, "{c:?}");
+    assert!(published >= 1900, "{c:?}");
+    assert_eq!(
+        allocations, published,
+        "one allocation per publish (iceoryx2's loan), none of ours"
+    );
+    assert_eq!(frees, published);
+    let _ = std::fs::remove_dir_all(&ipc.root_path);
+}
