@@ -5,6 +5,10 @@ use rtdrive_config::daemon::DaemonArgs;
 use rtdrive_controller::run::{run, RunError};
 use std::process::ExitCode;
 
+/// The RT thread's small allocations (iceoryx2's per-loan `Rc`) come from a preallocated pool.
+#[global_allocator]
+static ALLOCATOR: rtdrive_rt::rt_alloc::RtAllocator = rtdrive_rt::rt_alloc::RtAllocator::new();
+
 const EXIT_CODES: &str = "Exit codes: 0 run finished or stopped by a signal; 1 runtime failure; \
 2 bad configuration or usage; 3 real-time requirement not met (require_realtime = true).";
 

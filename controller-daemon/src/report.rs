@@ -51,6 +51,8 @@ pub struct ControllerReport {
     pub csv_error: Option<String>,
     /// Why the loop ended: `end_of_run`, `signal`, or an error.
     pub ended_by: String,
+    /// Allocations of the RT thread during the loop (pool-served vs system allocator).
+    pub rt_loop_allocations: crate::run::LoopAllocations,
 }
 
 /// [`LoopTiming`] as JSON.

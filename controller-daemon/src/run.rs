@@ -48,6 +48,9 @@ enum Ended {
     Signal,
 }
 
+/// Blocks in the RT thread's allocation pool (64 B each): far more than the loop holds at once.
+const RT_POOL_BLOCKS: usize = 4096;
+
 /// Runs the controller until the end of the run or a signal.
 pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let setup = config.scenario.setup.clone();
@@ -198,10 +201,11 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         outcome: Outcome::default(),
         csv_error: None,
         ended_by: match &ended {
-            Ok(Ended::EndOfRun) => "end_of_run".into(),
-            Ok(Ended::Signal) => "signal".into(),
+            Ok((Ended::EndOfRun, _)) => "end_of_run".into(),
+            Ok((Ended::Signal, _)) => "signal".into(),
             Err(e) => format!("error: {e}"),
         },
+        rt_loop_allocations: ended.as_ref().map(|(_, a)| *a).unwrap_or_default(),
     };
     recorder.finish(report, config.out.as_deref())?;
     ended.map(|_| ())
@@ -216,7 +220,7 @@ fn rt_main(
     counters: Arc<LoopCounters>,
     outlets: Outlets,
     ready: mpsc::Sender<Result<Ready, RunError>>,
-) -> Result<Ended, RunError> {
+) -> Result<(Ended, LoopAllocations), RunError> {
     let ipc = &service.ipc;
     let ipc_err = |e: &dyn std::fmt::Display| RunError::Ipc(e.to_string());
     let setup_ports = || -> Result<_, RunError> {
@@ -248,6 +252,9 @@ fn rt_main(
         counters,
         outlets,
     );
+    // The loop's only allocations (inside iceoryx2's publish) come from this thread's pool.
+    rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)
+        .map_err(anyhow::Error::from)?;
     // Real-time settings last: everything above may allocate and fault pages in.
     let report = rtdrive_rt::apply(&service.controller.rt);
     let all_applied = report.all_applied();
@@ -264,6 +271,41 @@ fn rt_main(
         all_applied,
     }));
 
+    let before = rtdrive_rt::rt_alloc::thread_stats();
+    let ended = run_loop(&mut cycle, &mut io, &listener, &timing, clock, &shutdown);
+    let after = rtdrive_rt::rt_alloc::thread_stats();
+    drop(report);
+    ended.map(|e| {
+        (
+            e,
+            LoopAllocations {
+                pool: after.pool_allocations - before.pool_allocations,
+                system: after.system_allocations - before.system_allocations,
+                pool_exhausted: after.exhausted - before.exhausted,
+            },
+        )
+    })
+}
+
+/// Allocations the RT thread made during its loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct LoopAllocations {
+    /// Served by the thread's pool (iceoryx2's per-publish bookkeeping).
+    pub pool: u64,
+    /// Calls into the system allocator: 0 in steady state.
+    pub system: u64,
+    /// Of those, small allocations that found the pool empty.
+    pub pool_exhausted: u64,
+}
+
+fn run_loop(
+    cycle: &mut ControlCycle,
+    io: &mut CycleIo,
+    listener: &Listener,
+    timing: &rtdrive_config::service::LoopTiming,
+    clock: Clock,
+    shutdown: &AtomicBool,
+) -> Result<Ended, RunError> {
     match clock {
         Clock::Realtime => {
             let p = timing.period_ns;
@@ -275,7 +317,7 @@ fn rt_main(
                     return Ok(Ended::Signal);
                 }
                 let release = ticker.wait();
-                if cycle.on_release(&mut io, release) == Flow::EndOfRun {
+                if cycle.on_release(io, release) == Flow::EndOfRun {
                     return Ok(Ended::EndOfRun);
                 }
             }
@@ -290,7 +332,7 @@ fn rt_main(
                 let _ = listener.wait_timeout(Duration::from_millis(100));
                 while let Ok(Some(sample)) = io.state_rx.try_receive() {
                     index += 1;
-                    if cycle.on_sample(&mut io, &sample, index) == Flow::EndOfRun {
+                    if cycle.on_sample(io, &sample, index) == Flow::EndOfRun {
                         return Ok(Ended::EndOfRun);
                     }
                 }

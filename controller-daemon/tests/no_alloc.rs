@@ -2,8 +2,10 @@
 //! `ControlCycle::on_release` over many cycles, fresh, stale and invalid.
 //!
 //! iceoryx2 0.10 makes exactly one ~48-byte allocation per publish (an `Rc` around each loan,
-//! freed when the sample is sent; see `rtdrive_ipc::pubsub`). The test pins that number: one
-//! allocation and one free per published command, and nothing else.
+//! freed when the sample is sent; see `rtdrive_ipc::pubsub`). The daemon installs
+//! `rtdrive_rt::rt_alloc::RtAllocator` and gives its RT thread a pool, so that allocation never
+//! reaches the system allocator. The test pins both numbers: one pool allocation per published
+//! command, zero calls into the system allocator.
 
 use rtdrive_config::service::ServiceConfig;
 use rtdrive_control::sim::Row;
@@ -12,12 +14,12 @@ use rtdrive_ipc::{
     open_node, CommandPublisher, CommandSubscriber, IpcConfig, SetpointSubscriber, StatePublisher,
     StateSample, StateSubscriber,
 };
-use rtdrive_rt::alloc_counter::{measure_allocations, CountingAllocator};
+use rtdrive_rt::rt_alloc::{reserve_for_current_thread, thread_stats, RtAllocator};
 use rtdrive_rt::{monotonic_now_ns, CycleRecord, Handoff, Release};
 use std::sync::Arc;
 
 #[global_allocator]
-static ALLOCATOR: CountingAllocator = CountingAllocator::new();
+static ALLOCATOR: RtAllocator = RtAllocator::new();
 
 fn sample(seq: u64, t: f64, x: f64, now: u64) -> StateSample {
     StateSample {
@@ -33,7 +35,7 @@ fn sample(seq: u64, t: f64, x: f64, now: u64) -> StateSample {
 }
 
 #[test]
-fn control_cycle_allocates_only_inside_iceoryx2_publish() {
+fn control_cycle_never_calls_the_system_allocator() {
     let pid = std::process::id();
     let mut ipc = IpcConfig::for_instance(format!("noalloc{pid}"));
     ipc.root_path = format!("/tmp/rtdrive-na{pid}/");
@@ -75,6 +77,7 @@ fn control_cycle_allocates_only_inside_iceoryx2_publish() {
         },
     );
 
+    reserve_for_current_thread(4096).unwrap();
     let mut seq = 0;
     let release = |index: u64| {
         let now = monotonic_now_ns();
@@ -94,7 +97,7 @@ fn control_cycle_allocates_only_inside_iceoryx2_publish() {
         cycle.on_release(&mut io, release(k));
         while command_rx.try_receive().unwrap().is_some() {}
     }
-    let (mut allocations, mut frees, mut published) = (0, 0, 0);
+    let (mut pool, mut system, mut published) = (0, 0, 0);
     for k in 50..2050u64 {
         // Fresh samples, an invalid one every 100 cycles, and a stale stretch.
         let stale = (1000..1100).contains(&k);
@@ -110,12 +113,13 @@ fn control_cycle_allocates_only_inside_iceoryx2_publish() {
                 .unwrap();
         }
         let before = counters.snapshot().commands;
-        let (_, stats) = measure_allocations(|| {
-            cycle.on_release(&mut io, release(k));
-        });
+        let r = release(k);
+        let stats_before = thread_stats();
+        cycle.on_release(&mut io, r);
+        let stats_after = thread_stats();
         published += counters.snapshot().commands - before;
-        allocations += stats.allocations;
-        frees += stats.deallocations;
+        pool += stats_after.pool_allocations - stats_before.pool_allocations;
+        system += stats_after.system_allocations - stats_before.system_allocations;
         while command_rx.try_receive().unwrap().is_some() {}
         records_rx.drain(|_| {});
         rows_rx.drain(|_| {});
@@ -124,10 +128,10 @@ fn control_cycle_allocates_only_inside_iceoryx2_publish() {
     let c = counters.snapshot();
     assert!(c.steps > 1800 && c.invalid >= 19 && c.stale >= 90, "{c:?}");
     assert!(published >= 1900, "{c:?}");
+    assert_eq!(system, 0, "the cycle never calls the system allocator");
     assert_eq!(
-        allocations, published,
-        "one allocation per publish (iceoryx2's loan), none of ours"
+        pool, published,
+        "one pool block per publish (iceoryx2's loan), none of ours"
     );
-    assert_eq!(frees, published);
     let _ = std::fs::remove_dir_all(&ipc.root_path);
 }

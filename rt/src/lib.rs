@@ -71,6 +71,7 @@
 pub mod alloc_counter;
 pub mod cycle;
 pub mod handoff;
+pub mod rt_alloc;
 pub mod setup;
 pub mod ticker;
 
