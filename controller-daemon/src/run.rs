@@ -8,7 +8,7 @@
 use crate::cycle::{ControlCycle, CycleIo, Event, Flow, LoopCounters, Outlets};
 use crate::recorder::{Inlets, Recorder};
 use crate::report::{ControllerReport, Outcome};
-use rtdrive_config::daemon::{shutdown_flag, DaemonConfig};
+use rtdrive_config::daemon::{shutdown_flag, DaemonConfig, SystemdNotifier};
 use rtdrive_config::service::Clock;
 use rtdrive_control::sim::Row;
 use rtdrive_ipc::{
@@ -163,17 +163,24 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         timing.release_offset_ns / 1000
     );
     recorder.publish_status(&status_tx);
+    let mut systemd = SystemdNotifier::new();
+    systemd.ready(&format!(
+        "controlling {} at {} Hz",
+        setup.name, setup.rate_hz
+    ));
 
     let status_every = Duration::from_secs_f64(1.0 / service.controller.status_hz);
     let mut last_status = std::time::Instant::now();
     while !rt_done.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(10));
         recorder.drain();
+        systemd.progress(counters.snapshot().cycles);
         if last_status.elapsed() >= status_every {
             last_status = std::time::Instant::now();
             recorder.publish_status(&status_tx);
         }
     }
+    systemd.stopping();
     let ended = match thread.join() {
         Ok(r) => r,
         Err(_) => Err(RunError::Other(anyhow::anyhow!(
