@@ -130,6 +130,20 @@ pub enum Event {
     EndOfRun {
         seq: u64,
     },
+    /// The (simulated) plant runs another scenario or rate than this controller.
+    Mismatch {
+        seq: u64,
+        what: Mismatch,
+    },
+}
+
+/// How a simulated plant disagrees with the controller's scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mismatch {
+    /// Its time advances `plant_period_s` per sample, not one controller period.
+    Rate { plant_period_s: f64 },
+    /// Its first sample is not the scenario's initial state.
+    InitialState { x: f64, y: f64, theta: f64 },
 }
 
 /// Why a state was rejected.
@@ -153,6 +167,8 @@ pub enum Flow {
     Continue,
     /// The plant published its last sample.
     EndOfRun,
+    /// The plant runs a different scenario or rate: a configuration error.
+    Mismatch,
 }
 
 /// The RT-side channels to the recorder.
@@ -171,6 +187,9 @@ pub struct ControlCycle {
     timing: LoopTiming,
     /// Bound on |x|, |y|, |v|, |ω| beyond which a state is out of range.
     range_bound: f64,
+    /// The scenario's initial state, to recognise a simulated plant running another scenario.
+    initial: PlantState,
+    period_s: f64,
     monitor: DeadlineMonitor,
     /// Goal pose of a regulation law (the laws regulate to the origin of the goal frame).
     goal: Pose,
@@ -212,6 +231,8 @@ impl ControlCycle {
             regulation,
             timing,
             range_bound,
+            initial: *initial,
+            period_s: timing.period_ns as f64 * 1e-9,
             monitor: DeadlineMonitor::new(timing.deadline_ns),
             goal: Pose {
                 x: 0.0,
@@ -260,7 +281,10 @@ impl ControlCycle {
                 }
                 self.last_seq = Some(s.seq);
                 self.last_t_pub_ns = s.t_pub_ns;
-                if s.has(StateSample::END_OF_RUN) {
+                if let Some(what) = self.mismatch(&s) {
+                    let _ = self.out.events.push(Event::Mismatch { seq: s.seq, what });
+                    Flow::Mismatch
+                } else if s.has(StateSample::END_OF_RUN) {
                     let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
                     Flow::EndOfRun
                 } else if age > self.timing.max_state_age_ns {
@@ -312,7 +336,10 @@ impl ControlCycle {
         }
         self.last_seq = Some(s.seq);
         self.last_t_pub_ns = s.t_pub_ns;
-        let flow = if s.has(StateSample::END_OF_RUN) {
+        let flow = if let Some(what) = self.mismatch(s) {
+            let _ = self.out.events.push(Event::Mismatch { seq: s.seq, what });
+            Flow::Mismatch
+        } else if s.has(StateSample::END_OF_RUN) {
             let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
             Flow::EndOfRun
         } else {
@@ -329,6 +356,33 @@ impl ControlCycle {
             LoopCounters::bump(&self.counters.misses);
         }
         let _ = self.out.records.push(rec);
+    }
+
+    /// A simulated plant's time is `seq` periods and its sample 0 is the scenario's start: a
+    /// plant started with another rate or scenario file shows at once.
+    fn mismatch(&self, s: &StateSample) -> Option<Mismatch> {
+        if !s.has(StateSample::SIMULATED) {
+            return None;
+        }
+        if s.seq > 0 {
+            let expected = s.seq as f64 * self.period_s;
+            if (s.sim_time_s - expected).abs() > 1e-6 * expected {
+                return Some(Mismatch::Rate {
+                    plant_period_s: s.sim_time_s / s.seq as f64,
+                });
+            }
+        } else {
+            let i = &self.initial;
+            let off = |a: f64, b: f64| (a - b).abs() > 1e-9 * (1.0 + b.abs());
+            if off(s.x, i.x) || off(s.y, i.y) || off(s.theta, i.theta) {
+                return Some(Mismatch::InitialState {
+                    x: s.x,
+                    y: s.y,
+                    theta: s.theta,
+                });
+            }
+        }
+        None
     }
 
     fn validity(&self, s: &StateSample) -> Result<(), InvalidReason> {

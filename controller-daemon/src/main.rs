@@ -35,6 +35,10 @@ fn main() -> ExitCode {
             eprintln!("rtdrive-controller: error: {e}");
             ExitCode::from(3)
         }
+        Err(e @ RunError::Mismatch) => {
+            eprintln!("rtdrive-controller: error: {e}");
+            ExitCode::from(2)
+        }
         Err(e @ RunError::AlreadyRunning(_)) => {
             eprintln!("rtdrive-controller: error: {e}");
             ExitCode::from(1)

@@ -5,7 +5,7 @@
 //! times a second, and writes the report and histogram files at the end. It runs on the main
 //! thread, which is not real-time, so allocation, formatting and file I/O are fine here.
 
-use crate::cycle::{CounterSnapshot, Event, InvalidReason, LoopCounters};
+use crate::cycle::{CounterSnapshot, Event, InvalidReason, LoopCounters, Mismatch};
 use crate::report::{ControllerReport, Outcome};
 use rtdrive_config::record::CsvRecorder;
 use rtdrive_control::scenario::Setup;
@@ -257,5 +257,14 @@ fn log_event(e: &Event) {
         }
         Event::PublishFailed { cycle } => eprintln!("{p} error: cycle {cycle}: command not published"),
         Event::EndOfRun { seq } => eprintln!("{p} end of run (plant seq {seq})"),
+        Event::Mismatch { seq, what } => match what {
+            Mismatch::Rate { plant_period_s } => eprintln!(
+                "{p} error: the plant runs at {:.6} Hz (sample seq {seq}), not this scenario's rate: the controller and plant configs disagree",
+                1.0 / plant_period_s
+            ),
+            Mismatch::InitialState { x, y, theta } => eprintln!(
+                "{p} error: the plant started at ({x}, {y}, {theta}), not at this scenario's initial state: the controller and plant configs disagree (different scenario?)"
+            ),
+        },
     }
 }

@@ -28,6 +28,8 @@ pub enum RunError {
     AlreadyRunning(String),
     #[error("real-time requirement not met (require_realtime = true): {0}")]
     Realtime(String),
+    #[error("the plant runs another scenario or rate than this controller (see the log above)")]
+    Mismatch,
     #[error("ipc: {0}")]
     Ipc(String),
     #[error(transparent)]
@@ -324,8 +326,10 @@ fn run_loop(
                     return Ok(Ended::Signal);
                 }
                 let release = ticker.wait();
-                if cycle.on_release(io, release) == Flow::EndOfRun {
-                    return Ok(Ended::EndOfRun);
+                match cycle.on_release(io, release) {
+                    Flow::Continue => {}
+                    Flow::EndOfRun => return Ok(Ended::EndOfRun),
+                    Flow::Mismatch => return Err(RunError::Mismatch),
                 }
             }
         }
@@ -339,8 +343,10 @@ fn run_loop(
                 let _ = listener.wait_timeout(Duration::from_millis(100));
                 while let Ok(Some(sample)) = io.state_rx.try_receive() {
                     index += 1;
-                    if cycle.on_sample(io, &sample, index) == Flow::EndOfRun {
-                        return Ok(Ended::EndOfRun);
+                    match cycle.on_sample(io, &sample, index) {
+                        Flow::Continue => {}
+                        Flow::EndOfRun => return Ok(Ended::EndOfRun),
+                        Flow::Mismatch => return Err(RunError::Mismatch),
                     }
                 }
             }
