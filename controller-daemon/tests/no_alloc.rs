@@ -92,7 +92,7 @@ fn control_cycle_never_calls_the_system_allocator() {
     for k in 0..50 {
         seq += 1;
         state_tx
-            .publish(&sample(seq, k as f64 * 1e-3, 10.0, monotonic_now_ns()))
+            .publish(&sample(seq, seq as f64 * 1e-3, 10.0, monotonic_now_ns()))
             .unwrap();
         cycle.on_release(&mut io, release(k));
         while command_rx.try_receive().unwrap().is_some() {}
@@ -109,7 +109,7 @@ fn control_cycle_never_calls_the_system_allocator() {
             seq += 1;
             let x = if k % 100 == 0 { f64::NAN } else { 10.0 };
             state_tx
-                .publish(&sample(seq, k as f64 * 1e-3, x, monotonic_now_ns()))
+                .publish(&sample(seq, seq as f64 * 1e-3, x, monotonic_now_ns()))
                 .unwrap();
         }
         let before = counters.snapshot().commands;
