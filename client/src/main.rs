@@ -1,8 +1,9 @@
 //! `rtdrive`: the command-line client of rtdrive.
 //!
 //! This file only parses the command line, dispatches to a subcommand module and turns the result
-//! into an exit code; each subcommand lives in its own module so later ones (`run`, `demo`,
-//! `status`, `goal`, `stop`, `bench`) slot in beside `sim`.
+//! into an exit code; each subcommand lives in its own module: `sim` (offline), `run` and `demo`
+//! (the two daemons as child processes), `status`, `goal` and `stop` (an instance that is already
+//! running, found by name).
 //!
 //! Exit codes (also in `rtdrive --help`):
 //!
@@ -11,10 +12,17 @@
 //! | 0 | success |
 //! | 1 | runtime failure, including a simulation that diverged |
 //! | 2 | bad configuration or usage (including command-line errors) |
-//! | 3 | reserved: a real-time requirement was not met |
+//! | 3 | a real-time requirement was not met (a daemon with `require_realtime = true` could not apply its settings) |
 
+mod daemon_report;
+mod deadlines;
+mod instance;
+mod latency_plot;
+mod launch;
+mod live;
 mod plot;
 mod report;
+mod run;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -25,7 +33,7 @@ Exit codes:
   0  success
   1  runtime failure, including a simulation that diverged
   2  bad configuration or usage
-  3  reserved: a real-time requirement was not met";
+  3  a real-time requirement was not met (require_realtime = true)";
 
 /// Real-time control of differential-drive robots: simulate, run and inspect scenarios.
 #[derive(Debug, Parser)]
@@ -38,6 +46,11 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     Sim(sim::SimArgs),
+    Run(run::RunArgs),
+    Demo(run::DemoArgs),
+    Status(instance::StatusArgs),
+    Goal(instance::GoalArgs),
+    Stop(instance::StopArgs),
 }
 
 /// How a command that ran to its end went.
@@ -46,25 +59,53 @@ pub enum Outcome {
     Success,
     /// The run finished but failed (e.g. diverged); the command has already said why.
     Failed,
+    /// The run ended on a configuration error found while it ran (e.g. a daemon saw its peer
+    /// run another rate or scenario); the command has already said why.
+    BadConfig,
+    /// A daemon could not apply its real-time settings and `require_realtime` is set.
+    RealtimeNotMet,
 }
+
+/// A configuration or usage error found by the client itself (exit 2), beside the
+/// [`rtdrive_config::ConfigError`]s of the files.
+#[derive(Debug)]
+pub struct BadConfig(pub String);
+
+impl std::fmt::Display for BadConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadConfig {}
 
 /// Exit codes; see the module documentation.
 mod exit {
     pub const RUNTIME_FAILURE: u8 = 1;
     pub const BAD_CONFIG: u8 = 2;
+    pub const REALTIME_NOT_MET: u8 = 3;
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(args) => sim::run(&args),
+        Command::Run(args) => run::run(&args),
+        Command::Demo(args) => run::demo(&args),
+        Command::Status(args) => instance::status(&args),
+        Command::Goal(args) => instance::goal(&args),
+        Command::Stop(args) => instance::stop(&args),
     };
     match result {
         Ok(Outcome::Success) => ExitCode::SUCCESS,
         Ok(Outcome::Failed) => ExitCode::from(exit::RUNTIME_FAILURE),
+        Ok(Outcome::BadConfig) => ExitCode::from(exit::BAD_CONFIG),
+        Ok(Outcome::RealtimeNotMet) => ExitCode::from(exit::REALTIME_NOT_MET),
         Err(err) => {
             eprintln!("error: {err:#}");
-            if err.downcast_ref::<rtdrive_config::ConfigError>().is_some() {
+            if err.downcast_ref::<rtdrive_config::ConfigError>().is_some()
+                || err.downcast_ref::<BadConfig>().is_some()
+            {
                 ExitCode::from(exit::BAD_CONFIG)
             } else {
                 ExitCode::from(exit::RUNTIME_FAILURE)

@@ -27,7 +27,9 @@ const HEIGHT: u32 = 900;
 const TIME_BUCKETS: u64 = 800;
 /// Most points a path keeps before it is thinned.
 const PATH_CAP: usize = 20_000;
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
+/// Most input channels a law has.
+const MAX_INPUTS: usize = 4;
 
 /// Largest magnitude drawn: keeps axis ranges finite however far a diverged run went.
 const PLOT_MAX: f64 = 1e100;
@@ -124,16 +126,37 @@ impl PlotRecorder {
     }
 
     pub fn record(&mut self, row: &Row) {
+        let mut values = [0.0; MAX_INPUTS];
+        for (v, channel) in values.iter_mut().zip(self.inputs) {
+            *v = (channel.value)(row);
+        }
+        let reference = row.step.reference.map(|r| (r.x, r.y));
+        self.record_point(
+            row.t,
+            (row.state.x, row.state.y),
+            reference,
+            &values[..self.inputs.len()],
+        );
+    }
+
+    /// Records one period from its plotted values: time, position, the reference position (for
+    /// tracking) and the input channels in [`channels::inputs`] order.
+    pub fn record_point(
+        &mut self,
+        t: f64,
+        position: (f64, f64),
+        reference: Option<(f64, f64)>,
+        inputs: &[f64],
+    ) {
         let n = self.buckets.len() as u64;
         let index =
             ((self.k as u128 * n as u128 / self.planned_steps as u128) as u64).min(n - 1) as usize;
         self.k += 1;
         let bucket = self.buckets[index].get_or_insert_with(|| Bucket {
-            t: row.t,
+            t,
             values: vec![None; self.inputs.len()],
         });
-        for (slot, channel) in bucket.values.iter_mut().zip(self.inputs) {
-            let x = (channel.value)(row);
+        for (slot, &x) in bucket.values.iter_mut().zip(inputs) {
             if !x.is_finite() {
                 continue;
             }
@@ -158,10 +181,62 @@ impl PlotRecorder {
                 }
             }
         }
-        self.robot.push((row.state.x, row.state.y));
-        if let (Some(path), Some(r)) = (&mut self.reference, row.step.reference) {
-            path.push((r.x, r.y));
+        self.robot.push(position);
+        if let (Some(path), Some(r)) = (&mut self.reference, reference) {
+            path.push(r);
         }
+    }
+
+    /// Records every row of a run's CSV (the columns of `rtdrive_config::record`, as `rtdrive sim
+    /// --csv` and the controller daemon write them). Returns the rows read.
+    pub fn record_csv(&mut self, path: &Path) -> Result<u64> {
+        use std::io::BufRead;
+        let file =
+            std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = std::io::BufReader::new(file).lines();
+        let header = match lines.next() {
+            Some(h) => h.with_context(|| format!("cannot read {}", path.display()))?,
+            None => anyhow::bail!("{}: empty CSV", path.display()),
+        };
+        let names: Vec<&str> = header.split(',').collect();
+        let column = |name: &str| {
+            names
+                .iter()
+                .position(|n| *n == name)
+                .with_context(|| format!("{}: no column `{name}`", path.display()))
+        };
+        let (t, x, y) = (column("t")?, column("x")?, column("y")?);
+        let reference = match (column("xr"), column("yr")) {
+            (Ok(a), Ok(b)) => Some((a, b)),
+            _ => None,
+        };
+        let inputs: Vec<usize> = self
+            .inputs
+            .iter()
+            .map(|c| column(c.name))
+            .collect::<Result<_>>()?;
+        let mut rows = 0;
+        let mut values = [0.0; MAX_INPUTS];
+        for (i, line) in lines.enumerate() {
+            let line = line.with_context(|| format!("cannot read {}", path.display()))?;
+            let fields: Vec<&str> = line.split(',').collect();
+            let get = |c: usize| -> Result<f64> {
+                fields
+                    .get(c)
+                    .and_then(|f| f.parse::<f64>().ok())
+                    .with_context(|| format!("{}: line {}: bad value", path.display(), i + 2))
+            };
+            for (v, &c) in values.iter_mut().zip(&inputs) {
+                *v = get(c)?;
+            }
+            let r = match reference {
+                Some((a, b)) => Some((get(a)?, get(b)?)),
+                None => None,
+            };
+            self.record_point(get(t)?, (get(x)?, get(y)?), r, &values[..inputs.len()]);
+            rows += 1;
+        }
+        Ok(rows)
     }
 
     /// Draws the PNG. Returns a warning to show the user if the plot had to go without text.
@@ -229,7 +304,7 @@ impl PlotRecorder {
 }
 
 /// A tick label: at most four significant digits, exponent form outside [1e-3, 1e5).
-fn tick(v: f64) -> String {
+pub(crate) fn tick(v: f64) -> String {
     let a = v.abs();
     if v == 0.0 || (1e-3..1e5).contains(&a) {
         let decimals = (3.0 - a.log10().floor()).clamp(0.0, 6.0) as usize;
@@ -502,7 +577,7 @@ const FONT_PATHS: &[&str] = &[
 
 /// Registers a font for plot text once per process: `RTDRIVE_FONT` if set (empty: none),
 /// else the first of [`FONT_PATHS`] that loads. Returns the path, or why there is none.
-fn load_font() -> Result<PathBuf, String> {
+pub(crate) fn load_font() -> Result<PathBuf, String> {
     static FONT_LOADED: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     FONT_LOADED
         .get_or_init(|| {

@@ -361,7 +361,9 @@ impl ControlCycle {
     /// A simulated plant's time is `seq` periods and its sample 0 is the scenario's start: a
     /// plant started with another rate or scenario file shows at once.
     fn mismatch(&self, s: &StateSample) -> Option<Mismatch> {
-        if !s.has(StateSample::SIMULATED) {
+        // The final sample of a run (END_OF_RUN) may be published off the period grid, e.g.
+        // when the plant is stopped by a signal.
+        if !s.has(StateSample::SIMULATED) || s.has(StateSample::END_OF_RUN) {
             return None;
         }
         if s.seq > 0 {

@@ -24,6 +24,10 @@ pub struct Inlets {
     pub events: Consumer<Event>,
 }
 
+/// CSV write size: small, so each `write` syscall is short (see
+/// [`CsvRecorder::create_with_buffer`]).
+const CSV_BUFFER_BYTES: usize = 16 << 10;
+
 /// Accumulates a run.
 pub struct Recorder {
     inlets: Inlets,
@@ -51,7 +55,7 @@ impl Recorder {
     ) -> anyhow::Result<Self> {
         let csv = match csv {
             Some(p) => Some(
-                CsvRecorder::create(p, setup)
+                CsvRecorder::create_with_buffer(p, setup, CSV_BUFFER_BYTES)
                     .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", p.display()))?,
             ),
             None => None,

@@ -26,8 +26,15 @@ pub struct CsvRecorder {
 }
 
 impl CsvRecorder {
-    /// Creates the file and writes the header.
+    /// Creates the file and writes the header, buffering 1 MiB (offline runs: fewest syscalls).
     pub fn create(path: &Path, setup: &Setup) -> io::Result<Self> {
+        Self::create_with_buffer(path, setup, 1 << 20)
+    }
+
+    /// Like [`CsvRecorder::create`] with a chosen buffer size. A daemon beside a real-time
+    /// thread wants small writes: on a kernel without preemption a long `write` of its non-RT
+    /// thread delays the RT thread's wake-up on the same core until the syscall returns.
+    pub fn create_with_buffer(path: &Path, setup: &Setup, buffer_bytes: usize) -> io::Result<Self> {
         let inputs = channels::inputs(setup.law);
         // The law decides which estimates exist; the initial ones tell which.
         let initial = setup.controller.estimates().to_array();
@@ -51,7 +58,7 @@ impl CsvRecorder {
         }
         header.push_str(",saturated\n");
 
-        let mut out = BufWriter::with_capacity(1 << 20, File::create(path)?);
+        let mut out = BufWriter::with_capacity(buffer_bytes, File::create(path)?);
         out.write_all(header.as_bytes())?;
         Ok(CsvRecorder {
             out,

@@ -1,0 +1,274 @@
+//! Live view of a running instance: the status services and the one-line progress display.
+//!
+//! Both daemons publish a status a few times a second from their non-real-time threads
+//! (`ControllerStatus` on `status`, `PlantStatus` on `plant_status`, each with a history of one,
+//! so a client that attaches late still gets the latest at once). [`Monitor`] subscribes to both
+//! and keeps the newest of each; reading them never disturbs the loops. [`StatusLine`] draws them
+//! on stderr: one line redrawn in place on a terminal, a plain line once a second otherwise (logs,
+//! CI), and never anything on stdout, which belongs to the report.
+
+use crate::report::num;
+use rtdrive_ipc::{
+    node_name, open_node, ControllerStatus, IpcConfig, IpcNode, PlantStatus, Role, Setpoint,
+    SetpointPublisher, StatusSubscriber,
+};
+use std::io::{IsTerminal, Write};
+use std::time::{Duration, Instant};
+
+/// Subscriptions to an instance's two status services.
+pub struct Monitor {
+    controller_rx: StatusSubscriber<ControllerStatus>,
+    plant_rx: StatusSubscriber<PlantStatus>,
+    pub controller: Option<ControllerStatus>,
+    pub plant: Option<PlantStatus>,
+    /// The plant status before the newest, for its tick rate.
+    pub previous_plant: Option<PlantStatus>,
+    setpoint_tx: Option<SetpointPublisher>,
+    setpoint_seq: u64,
+    ipc: IpcConfig,
+    // Declared last: ports drop before their node.
+    _node: IpcNode,
+}
+
+impl Monitor {
+    /// Opens a client node of `ipc`'s instance and subscribes to both status services.
+    pub fn open(ipc: &IpcConfig) -> Result<Monitor, String> {
+        let instance = ipc.instance_name().map_err(|e| e.to_string())?;
+        let node =
+            open_node(ipc, &node_name(Role::Client, &instance)).map_err(|e| e.to_string())?;
+        let controller_rx =
+            StatusSubscriber::<ControllerStatus>::create(&node, ipc).map_err(|e| e.to_string())?;
+        let plant_rx =
+            StatusSubscriber::<PlantStatus>::create(&node, ipc).map_err(|e| e.to_string())?;
+        Ok(Monitor {
+            controller_rx,
+            plant_rx,
+            controller: None,
+            plant: None,
+            previous_plant: None,
+            setpoint_tx: None,
+            setpoint_seq: 0,
+            ipc: ipc.clone(),
+            _node: node,
+        })
+    }
+
+    /// Takes the newest statuses; true if either is new.
+    pub fn poll(&mut self) -> bool {
+        let mut new = false;
+        if let Ok(Some(s)) = self.controller_rx.take_latest() {
+            self.controller = Some(s);
+            new = true;
+        }
+        if let Ok(Some(s)) = self.plant_rx.take_latest() {
+            self.previous_plant = self.plant.replace(s);
+            new = true;
+        }
+        new
+    }
+
+    /// Publishes a setpoint to the instance's controller (which polls for it every cycle). The
+    /// `seq` is filled in.
+    pub fn publish_setpoint(&mut self, setpoint: &Setpoint) -> Result<(), String> {
+        if self.setpoint_tx.is_none() {
+            let tx = SetpointPublisher::builder(&self._node, &self.ipc)
+                .notifier(false)
+                .create()
+                .map_err(|e| e.to_string())?;
+            self.setpoint_tx = Some(tx);
+        }
+        self.setpoint_seq += 1;
+        let sp = Setpoint {
+            seq: self.setpoint_seq,
+            ..*setpoint
+        };
+        match &self.setpoint_tx {
+            Some(tx) => tx.publish(&sp).map_err(|e| e.to_string()),
+            None => Err("no setpoint publisher".into()),
+        }
+    }
+
+    /// Polls until a controller status arrives whose `pid` is `pid` (any pid if `None`), or
+    /// `timeout` passes, or `give_up()` says to stop waiting.
+    pub fn wait_for_controller(
+        &mut self,
+        pid: Option<u32>,
+        timeout: Duration,
+        mut give_up: impl FnMut() -> bool,
+    ) -> Option<ControllerStatus> {
+        let until = Instant::now() + timeout;
+        loop {
+            self.poll();
+            if let Some(s) = self.controller {
+                if pid.is_none_or(|p| s.pid == p) {
+                    return Some(s);
+                }
+            }
+            if Instant::now() >= until || give_up() {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The plant's tick rate from its last two statuses (Hz), when it can be told.
+    pub fn plant_tick_rate(&self) -> Option<f64> {
+        let (a, b) = (self.previous_plant?, self.plant?);
+        let dt = b.t_ns.checked_sub(a.t_ns)? as f64 * 1e-9;
+        (dt > 0.0 && b.ticks > a.ticks).then(|| (b.ticks - a.ticks) as f64 / dt)
+    }
+}
+
+/// The estimates of a status, labelled, without the ones the law does not have.
+pub fn estimates_text(estimates: &[f64; 4]) -> String {
+    ["R̂", "L̂", "m̂", "Î"]
+        .iter()
+        .zip(estimates)
+        .filter(|(_, v)| !v.is_nan())
+        .map(|(k, v)| format!("{k} {}", num(*v)))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// One line of progress from the newest statuses.
+pub fn status_text(
+    c: Option<&ControllerStatus>,
+    p: Option<&PlantStatus>,
+    duration_s: Option<f64>,
+) -> String {
+    let mut parts = Vec::new();
+    match c {
+        Some(c) => {
+            let t = match duration_s {
+                Some(d) => format!("t {:.2}/{} s", c.sim_time_s, num(d)),
+                None => format!("t {:.2} s", c.sim_time_s),
+            };
+            parts.push(t);
+            if c.error_norm.is_finite() {
+                parts.push(format!("error {}", num(c.error_norm)));
+            }
+            parts.push(format!("{:.1} Hz", c.rate_hz));
+            parts.push(format!(
+                "{} cycles, {} misses, {} stale",
+                c.cycles, c.misses, c.stale
+            ));
+            parts.push(format!("wake p99 {:.1} us", c.wake_p99_ns as f64 / 1e3));
+            let e = estimates_text(&c.estimates);
+            if !e.is_empty() {
+                parts.push(e);
+            }
+        }
+        None => parts.push("waiting for the controller".into()),
+    }
+    match p {
+        Some(p) => parts.push(format!(
+            "plant {} ticks, {} late, {} watchdog, e2e p99 {:.1} us",
+            p.ticks,
+            p.late_commands,
+            p.watchdog_trips,
+            p.e2e_p99_ns as f64 / 1e3
+        )),
+        None => parts.push("waiting for the plant".into()),
+    }
+    parts.join(" | ")
+}
+
+/// The progress display on stderr.
+pub struct StatusLine {
+    tty: bool,
+    every: Duration,
+    last: Option<Instant>,
+    drawn: bool,
+}
+
+impl StatusLine {
+    pub fn new(live: bool) -> StatusLine {
+        let tty = live && std::io::stderr().is_terminal();
+        StatusLine {
+            tty,
+            every: if tty {
+                Duration::from_millis(100)
+            } else {
+                Duration::from_secs(1)
+            },
+            last: None,
+            drawn: false,
+        }
+    }
+
+    /// Shows `text` if it is time to (redrawn in place on a terminal).
+    pub fn show(&mut self, text: &str) {
+        if self.last.is_some_and(|t| t.elapsed() < self.every) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let width = terminal_width().unwrap_or(160).saturating_sub(1);
+            let line: String = text.chars().take(width).collect();
+            let _ = write!(err, "\r\x1b[2K{line}");
+            self.drawn = true;
+        } else {
+            let _ = writeln!(err, "{text}");
+        }
+        let _ = err.flush();
+    }
+
+    /// Erases the drawn line (before other output).
+    pub fn clear(&mut self) {
+        if self.drawn {
+            let _ = write!(std::io::stderr(), "\r\x1b[2K");
+            self.drawn = false;
+        }
+    }
+}
+
+impl Drop for StatusLine {
+    fn drop(&mut self) {
+        self.clear();
+    }
+}
+
+fn terminal_width() -> Option<usize> {
+    // SAFETY: TIOCGWINSZ writes a winsize into the pointed-to struct.
+    unsafe {
+        let mut ws: libc::winsize = std::mem::zeroed();
+        (libc::ioctl(libc::STDERR_FILENO, libc::TIOCGWINSZ, &mut ws) == 0 && ws.ws_col > 0)
+            .then_some(ws.ws_col as usize)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_line_names_progress_and_health() {
+        let c = ControllerStatus {
+            cycles: 1200,
+            misses: 1,
+            stale: 2,
+            sim_time_s: 1.2,
+            error_norm: 0.5,
+            rate_hz: 999.96,
+            wake_p99_ns: 38_100,
+            estimates: [101.0, f64::NAN, f64::NAN, f64::NAN],
+            ..Default::default()
+        };
+        let p = PlantStatus {
+            ticks: 1201,
+            late_commands: 3,
+            e2e_p99_ns: 52_000,
+            ..Default::default()
+        };
+        assert_eq!(
+            status_text(Some(&c), Some(&p), Some(25.0)),
+            "t 1.20/25 s | error 0.5 | 1000.0 Hz | 1200 cycles, 1 misses, 2 stale | wake p99 38.1 us \
+             | R̂ 101 | plant 1201 ticks, 3 late, 0 watchdog, e2e p99 52.0 us"
+        );
+        assert_eq!(
+            status_text(None, None, None),
+            "waiting for the controller | waiting for the plant"
+        );
+    }
+}

@@ -1,0 +1,868 @@
+//! The real-time runtime end to end: `rtdrive run`/`demo`/`status`/`goal`/`stop` with the real
+//! daemon binaries, checked on outcomes, counts and structure only — never on timings (the
+//! machine is shared and noisy).
+//!
+//! Every test uses its own instance name `t<pid>-<n>` under one iceoryx2 root of this test
+//! process, `/tmp/rtdrive-t<pid>/`, so runs never see each other or a developer's instance.
+//! Tests that start daemons take a lock and run one at a time: they pin real-time threads to
+//! both cores, and two at once would only make each other slower.
+
+use rtdrive_ipc::{node_name, open_node, CommandSubscriber, IpcConfig, Role, WheelTorqueCommand};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+fn config(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../config")
+        .join(name)
+}
+
+fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// Builds the two daemons into the directory of the `rtdrive` under test, once per test run
+/// (`cargo test -p rtdrive` alone does not build other packages' binaries).
+fn daemons() -> MutexGuard<'static, ()> {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+    BUILT.get_or_init(|| {
+        let dir = bin_dir();
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.args(["build", "-p", "rtdrive-controller", "-p", "rtdrive-plant"]);
+        match dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") => {}
+            Some("release") => {
+                cmd.arg("--release");
+            }
+            Some(other) => {
+                cmd.args(["--profile", other]);
+            }
+            None => {}
+        }
+        if let Some(target) = dir.parent() {
+            cmd.env("CARGO_TARGET_DIR", target);
+        }
+        let out = cmd.output().expect("cargo build of the daemons");
+        assert!(
+            out.status.success(),
+            "cannot build the daemons: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    });
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn root_path() -> String {
+    format!("/tmp/rtdrive-t{}/", std::process::id())
+}
+
+fn root_arg() -> String {
+    format!("ipc.root_path={}", root_path())
+}
+
+/// A fresh instance name.
+fn instance() -> String {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    format!(
+        "t{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "rtdrive-runtime-test-{}/{name}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn rtdrive(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The last stdout line as JSON.
+fn last_json(o: &Output) -> Value {
+    let text = stdout(o);
+    let line = text.lines().last().unwrap_or_else(|| {
+        panic!("no stdout; stderr:\n{}", stderr(o));
+    });
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}\nstderr:\n{}", stderr(o)))
+}
+
+fn run_args<'a>(inst: &'a str, root: &'a str) -> Vec<&'a str> {
+    vec!["--instance", inst, "--service-set", root]
+}
+
+fn lockstep_run(cfg: &Path, overrides: &[String], inst: &str) -> Output {
+    let root = root_arg();
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap(),
+        "--clock",
+        "lockstep",
+        "--json",
+    ];
+    args.extend(run_args(inst, &root));
+    for o in overrides {
+        args.extend(["--set", o.as_str()]);
+    }
+    rtdrive(&args)
+}
+
+fn sim(cfg: &Path, overrides: &[String]) -> Value {
+    let mut args = vec!["sim", cfg.to_str().unwrap(), "--json"];
+    for o in overrides {
+        args.extend(["--set", o.as_str()]);
+    }
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "sim: {}", stderr(&out));
+    serde_json::from_str(&stdout(&out)).unwrap()
+}
+
+fn close(a: f64, b: f64) -> bool {
+    a == b || (a - b).abs() <= 1e-9 * a.abs().max(b.abs())
+}
+
+/// Same final pose (1e-9 relative), same steps, same switches, same estimates.
+fn assert_equal_outcomes(what: &str, run: &Value, sim: &Value) {
+    for k in ["x", "y", "theta"] {
+        let (a, b) = (
+            run["final"][k].as_f64().unwrap(),
+            sim["final"][k].as_f64().unwrap(),
+        );
+        assert!(close(a, b), "{what}: final.{k}: run {a} vs sim {b}");
+    }
+    assert_eq!(run["steps"], sim["steps"], "{what}: steps");
+    assert_eq!(run["duration_s"], sim["duration_s"], "{what}: duration_s");
+    assert_eq!(run["switches"], sim["switches"], "{what}: switches");
+    assert_eq!(
+        run["diverged_at"], sim["diverged_at"],
+        "{what}: diverged_at"
+    );
+    let (re, se) = (
+        run["estimates"].as_object().unwrap(),
+        sim["estimates"].as_object().unwrap(),
+    );
+    assert_eq!(re.len(), se.len(), "{what}: estimates");
+    for (k, v) in se {
+        assert!(
+            close(re[k].as_f64().unwrap(), v.as_f64().unwrap()),
+            "{what}: estimate {k}"
+        );
+    }
+    for k in ["scenario", "law", "variant", "rate_hz"] {
+        assert_eq!(run[k], sim[k], "{what}: {k}");
+    }
+}
+
+#[test]
+fn lockstep_runs_of_every_paper_scenario_equal_the_offline_simulator() {
+    let _one = daemons();
+    let short = vec!["duration_s=2".to_string()];
+    let cases: Vec<(&str, Vec<String>)> = vec![
+        ("parking-velocity-limits.toml", short.clone()),
+        ("parking-guaranteed-limits.toml", short.clone()),
+        ("dynamic-adaptive.toml", short.clone()),
+        ("dynamic-actuator-adaptive.toml", short.clone()),
+        ("dynamic-actuator-adaptive-si.toml", short.clone()),
+        // Long enough for the approach->track switch (t = 3.4 s).
+        ("tracking-bounded-torque.toml", vec!["duration_s=4".into()]),
+        (
+            "tracking-bounded-torque.toml",
+            vec!["duration_s=2".into(), "variant=backstepping".into()],
+        ),
+    ];
+    for (file, overrides) in cases {
+        let what = format!("{file} {overrides:?}");
+        let cfg = config(file);
+        let out = lockstep_run(&cfg, &overrides, &instance());
+        assert!(out.status.success(), "{what}: {}", stderr(&out));
+        let run = last_json(&out);
+        let reference = sim(&cfg, &overrides);
+        assert_equal_outcomes(&what, &run, &reference);
+        assert_eq!(run["clock"], "lockstep", "{what}");
+        let d = &run["deadlines"];
+        assert_eq!(d["clock"], "lockstep");
+        let steps = run["steps"].as_u64().unwrap();
+        // One cycle per sample: every period's state, then the END_OF_RUN one.
+        assert_eq!(d["cycles"].as_u64().unwrap(), steps + 1, "{what}");
+        assert_eq!(
+            d["controller"]["counters"]["steps"].as_u64().unwrap(),
+            steps,
+            "{what}"
+        );
+        assert_eq!(d["stale_samples"], 0, "{what}");
+        assert_eq!(d["late_commands"], 0, "{what}");
+        assert_eq!(d["watchdog_trips"], 0, "{what}");
+    }
+    let tracking = sim(
+        &config("tracking-bounded-torque.toml"),
+        &["duration_s=4".to_string()],
+    );
+    assert_eq!(
+        tracking["switches"].as_array().unwrap().len(),
+        1,
+        "the tracking case must include a switch"
+    );
+}
+
+#[test]
+fn realtime_run_reports_every_histogram_and_consistent_counters() {
+    let _one = daemons();
+    let dir = temp_dir("realtime");
+    let inst = instance();
+    let root = root_arg();
+    let cfg = config("parking-velocity-limits.toml");
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap(),
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=3",
+        "--json",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend(run_args(&inst, &root));
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = last_json(&out);
+    assert_eq!(run["steps"], 3000);
+    assert_eq!(run["clock"], "realtime");
+    let d = &run["deadlines"];
+    let c = &d["controller"]["counters"];
+    let n = |v: &Value| v.as_u64().unwrap();
+    let cycles = n(&d["cycles"]);
+    let ticks = n(&d["plant"]["counters"]["ticks"]);
+    // Every release is one of: a law step, a stale or invalid sample, no new sample, waiting
+    // for the plant's first sample, or the END_OF_RUN sample that ends the loop.
+    assert_eq!(
+        cycles,
+        n(&c["steps"])
+            + n(&c["stale"])
+            + n(&c["invalid"])
+            + n(&c["no_new_sample"])
+            + n(&c["waiting_for_plant"])
+            + 1,
+        "{d}"
+    );
+    // Once the plant runs, the controller cycles once per tick; a stall makes both skip
+    // (differently), so count the skipped ones too.
+    let running = cycles - n(&c["waiting_for_plant"]) + n(&c["skipped_periods"]);
+    let samples = ticks + n(&d["plant"]["counters"]["skipped_ticks"]);
+    assert!(
+        running.abs_diff(samples) <= 20,
+        "controller {running} vs plant {samples}: {d}"
+    );
+    assert_eq!(n(&d["plant"]["counters"]["periods"]), 3000);
+    for (role, names) in [
+        (
+            "controller",
+            &["wake_lateness", "compute", "state_age", "cycle_end"][..],
+        ),
+        ("plant", &["wake_lateness", "e2e"]),
+    ] {
+        let h = d[role]["histograms"].as_object().unwrap();
+        for name in names {
+            let s = &h[*name];
+            assert!(n(&s["count"]) > 2500, "{role} {name}: {s}");
+            for w in ["min", "p50", "p90", "p99", "p999", "p9999", "max"].windows(2) {
+                assert!(n(&s[w[0]]) <= n(&s[w[1]]), "{role} {name}: {s}");
+            }
+            for ext in ["hgrm", "hist", "png"] {
+                let f = dir.join(format!("{role}-{name}.{ext}"));
+                assert!(f.exists(), "{}", f.display());
+            }
+        }
+    }
+    assert_eq!(
+        n(&d["controller"]["histograms"]["wake_lateness"]["count"]),
+        cycles
+    );
+    let misses = n(&d["misses"]);
+    let verdict = if misses == 0 { "PASS" } else { "FAIL" };
+    assert_eq!(d["verdict"], verdict);
+    assert_eq!(
+        d["summary"],
+        format!(
+            "deadlines: {verdict} {misses} {} in {cycles} cycles at 1000 Hz",
+            if misses == 1 { "miss" } else { "misses" }
+        )
+    );
+    assert!(stderr(&out).contains(d["summary"].as_str().unwrap()));
+    assert_eq!(d["controller"]["rt"]["steps"].as_array().unwrap().len(), 6);
+    assert_eq!(d["plant"]["rt"]["steps"].as_array().unwrap().len(), 6);
+    // The run's files.
+    let csv = std::fs::read_to_string(dir.join("run.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count() as u64 - 1,
+        n(&c["steps"]),
+        "one CSV row per law step"
+    );
+    assert!(csv.starts_with("t,x,y,theta,v,omega,wheel_speed_r,"));
+    for f in ["controller.json", "plant.json", "summary.json", "run.png"] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary, run);
+    let hgrm = std::fs::read_to_string(dir.join("plant-e2e.hgrm")).unwrap();
+    assert!(hgrm.contains("Percentile") && hgrm.contains("#[Max"));
+}
+
+#[test]
+fn text_report_ends_with_the_verdict_line() {
+    let _one = daemons();
+    let inst = instance();
+    let root = root_arg();
+    let cfg = config("dynamic-adaptive.toml");
+    let mut args = vec!["run", cfg.to_str().unwrap(), "--set", "duration_s=1"];
+    args.extend(run_args(&inst, &root));
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.starts_with("scenario 6.2: law dynamic, variant adaptive"),
+        "{text}"
+    );
+    for part in [
+        "deadline report: instance ",
+        "controller wake_lateness",
+        "controller cycle_end",
+        "plant e2e",
+        "late commands",
+        "watchdog trips",
+        "real-time settings:",
+        "sched_fifo",
+        "cores: controller on ",
+    ] {
+        assert!(text.contains(part), "{part}: {text}");
+    }
+    let last = text.lines().last().unwrap();
+    assert!(
+        last.starts_with("deadlines: PASS 0 misses in ") || last.starts_with("deadlines: FAIL "),
+        "{last}"
+    );
+    assert!(last.ends_with(" cycles at 1000 Hz"), "{last}");
+}
+
+#[test]
+fn demo_runs_the_built_in_scenario() {
+    let _one = daemons();
+    let inst = instance();
+    let root = root_arg();
+    let mut args = vec!["demo", "--json", "--set", "duration_s=2"];
+    args.extend(run_args(&inst, &root));
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = last_json(&out);
+    assert_eq!(run["scenario"], "6.4");
+    assert_eq!(run["law"], "tracking");
+    assert_eq!(run["clock"], "realtime");
+    assert_eq!(run["steps"], 2000);
+    assert!(run["deadlines"]["verdict"].is_string());
+    assert_eq!(
+        stdout(&out).lines().count(),
+        1,
+        "only the JSON line on stdout"
+    );
+}
+
+/// A daemon started by the test itself, as a service manager would.
+struct Spawned(Child);
+
+impl Drop for Spawned {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_daemon(name: &str, cfg: &Path, inst: &str, extra: &[&str], out: &Path) -> Spawned {
+    let root = root_arg();
+    let child = Command::new(bin_dir().join(name))
+        .args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
+        .args(["--service-set", &root, "--out", out.to_str().unwrap()])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(
+            std::fs::File::create(out.join(format!("{name}.log"))).unwrap(),
+        ))
+        .spawn()
+        .unwrap();
+    Spawned(child)
+}
+
+fn status_json(inst: &str) -> Option<Value> {
+    let root = root_arg();
+    let out = rtdrive(&[
+        "status",
+        "--json",
+        "--instance",
+        inst,
+        "--service-set",
+        &root,
+    ]);
+    out.status
+        .success()
+        .then(|| serde_json::from_str(&stdout(&out)).unwrap())
+}
+
+/// Polls `rtdrive status` until `ok` holds (or panics after 20 s).
+fn wait_status(inst: &str, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Some(s) = status_json(inst) {
+            if ok(&s) {
+                return s;
+            }
+        }
+        assert!(Instant::now() < until, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn ipc(inst: &str) -> IpcConfig {
+    let mut c = IpcConfig::for_instance(inst);
+    c.root_path = root_path();
+    c
+}
+
+fn signal(child: &Child, sig: i32) {
+    assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+}
+
+fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(Instant::now() < until, "daemon did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
+    let _one = daemons();
+    let dir = temp_dir("kill-plant");
+    let inst = instance();
+    let cfg = config("parking-velocity-limits.toml");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
+    // The client finds daemons it did not start by their instance name.
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
+    let s = wait_status(&inst, "the plant to run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
+            && s["controller"]["cycles"].as_u64().unwrap() > 300
+    });
+    assert_eq!(s["controller"]["mode"], "regulate");
+    assert_eq!(s["plant_pids"][0], plant.0.id());
+    assert_eq!(s["controller_pids"][0], controller.0.id());
+
+    // A goal reaches the running controller.
+    let root = root_arg();
+    let out = rtdrive(&[
+        "goal",
+        "100",
+        "-50",
+        "0.5",
+        "--instance",
+        &inst,
+        "--service-set",
+        &root,
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("sent goal (100, -50, 0.5) to instance"),
+        "{}",
+        stdout(&out)
+    );
+
+    let ipc = ipc(&inst);
+    let node = open_node(&ipc, &node_name(Role::Bench, &ipc.instance_name().unwrap())).unwrap();
+    let mut commands = CommandSubscriber::create(&node, &ipc).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let before = commands
+        .take_latest()
+        .unwrap()
+        .expect("commands while the plant runs");
+    assert!(!before.has(WheelTorqueCommand::STALE_INPUT), "{before:?}");
+    let stale_before = s["controller"]["stale"].as_u64().unwrap();
+
+    signal(&plant.0, libc::SIGKILL);
+    let _ = wait_exit(&mut plant.0);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = commands
+        .take_latest()
+        .unwrap()
+        .expect("commands after the plant died");
+    assert!(after.has(WheelTorqueCommand::STALE_INPUT), "{after:?}");
+    assert_eq!(after.u, [0.0, 0.0], "{after:?}");
+    assert_eq!(
+        after.control_mode().unwrap(),
+        rtdrive_ipc::ControlMode::SafeStop
+    );
+    let s = wait_status(&inst, "stale cycles", |s| {
+        s["controller"]["stale"].as_u64().unwrap() > stale_before + 100
+    });
+    assert!(s["plant_pids"].as_array().unwrap().is_empty(), "{s}");
+
+    // `stop` ends the controller, which still writes its report.
+    let out = rtdrive(&["stop", "--instance", &inst, "--service-set", &root]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("sent stop to instance"), "{text}");
+    assert!(
+        text.contains(&format!(
+            "sent SIGTERM to rtdrive-controller pid {}",
+            controller.0.id()
+        )),
+        "{text}"
+    );
+    assert!(text.contains(&format!("instance {inst} stopped")), "{text}");
+    assert!(wait_exit(&mut controller.0).success());
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("controller.json")).unwrap())
+            .unwrap();
+    assert!(
+        report["counters"]["stale"].as_u64().unwrap() > 100,
+        "{}",
+        report["counters"]
+    );
+    assert!(
+        report["counters"]["setpoints"].as_u64().unwrap() >= 2,
+        "goal and stop"
+    );
+    assert_eq!(report["ended_by"], "signal");
+    drop(commands);
+    drop(node);
+}
+
+#[test]
+fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
+    let _one = daemons();
+    let dir = temp_dir("kill-controller");
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the plant to run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
+    });
+    signal(&controller.0, libc::SIGKILL);
+    let _ = wait_exit(&mut controller.0);
+    std::thread::sleep(Duration::from_millis(300));
+
+    // Without a controller, `status` says what is left.
+    let root = root_arg();
+    let out = rtdrive(&["status", "--instance", &inst, "--service-set", &root]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains(&format!("instance `{inst}` has a running plant")),
+        "{}",
+        stderr(&out)
+    );
+
+    signal(&plant.0, libc::SIGTERM);
+    assert!(wait_exit(&mut plant.0).success());
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("plant.json")).unwrap()).unwrap();
+    let c = &report["counters"];
+    assert!(c["watchdog_trips"].as_u64().unwrap() >= 1, "{c}");
+    assert!(c["watchdog_periods_zeroed"].as_u64().unwrap() > 100, "{c}");
+    assert!(c["missing_commands"].as_u64().unwrap() > 100, "{c}");
+}
+
+#[test]
+fn two_instances_run_side_by_side_without_crosstalk() {
+    let _one = daemons();
+    let root = root_arg();
+    let cases = [
+        ("dynamic-adaptive.toml", instance()),
+        ("tracking-bounded-torque.toml", instance()),
+    ];
+    let overrides = ["duration_s=2".to_string()];
+    let children: Vec<Child> = cases
+        .iter()
+        .map(|(file, inst)| {
+            Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+                .args(["run", config(file).to_str().unwrap(), "--clock", "lockstep"])
+                .args(["--json", "--set", &overrides[0]])
+                .args(["--instance", inst, "--service-set", &root])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for ((file, _), child) in cases.iter().zip(children) {
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{file}: {}", stderr(&out));
+        assert_equal_outcomes(file, &last_json(&out), &sim(&config(file), &overrides));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_both_daemons_and_still_reports() {
+    let _one = daemons();
+    let inst = instance();
+    let root = root_arg();
+    let cfg = config("parking-velocity-limits.toml");
+    let child = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--json",
+            "--set",
+            "duration_s=600",
+        ])
+        .args(["--instance", &inst, "--service-set", &root])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_status(&inst, "the run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
+    });
+    signal(&child, libc::SIGINT);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = last_json(&out);
+    assert!(run["steps"].as_u64().unwrap() > 200);
+    // The plant ends its run with an END_OF_RUN sample, which may reach the controller first.
+    let c_end = &run["deadlines"]["controller"]["ended_by"];
+    assert!(c_end == "signal" || c_end == "end_of_run", "{c_end}");
+    assert_eq!(run["deadlines"]["plant"]["ended_by"], "signal");
+    assert!(
+        stderr(&out).contains("stopped by signal"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(status_json(&inst).is_none(), "the daemons are gone");
+}
+
+#[test]
+fn bad_config_exits_2_before_any_daemon_starts() {
+    // Stand-in daemons that leave a mark if they are ever started.
+    let dir = temp_dir("fake-daemons");
+    let mark = dir.join("started");
+    for name in ["rtdrive-controller", "rtdrive-plant"] {
+        let p = dir.join(name);
+        std::fs::write(&p, format!("#!/bin/sh\ntouch {}\n", mark.display())).unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let bad = dir.join("bad-mass.toml");
+    let text = std::fs::read_to_string(config("tracking-bounded-torque.toml")).unwrap();
+    std::fs::write(&bad, text.replace("mass = 5.0", "mass = -5.0")).unwrap();
+    let root = root_arg();
+    let inst = instance();
+    let good = config("tracking-bounded-torque.toml");
+    for (args, message) in [
+        (
+            vec!["run", bad.to_str().unwrap()],
+            format!(
+                "{}: key `robot.mass`: must be in (0, inf), got -5",
+                bad.display()
+            ),
+        ),
+        (
+            vec!["run", good.to_str().unwrap(), "--set", "gains.nope=1"],
+            "key `gains.nope`: unknown key (allowed: ".to_string(),
+        ),
+        (
+            vec!["demo", "--set", "rate_hz=-1"],
+            "<built-in demo scenario>: key `rate_hz`".to_string(),
+        ),
+        (
+            vec![
+                "run",
+                good.to_str().unwrap(),
+                "--service-set",
+                "plant.watchdog_periods=0",
+            ],
+            "key `plant.watchdog_periods`: must be in [1, 1000], got 0".to_string(),
+        ),
+        (
+            vec!["run", good.to_str().unwrap(), "--instance", "no spaces"],
+            "invalid rtdrive instance name".to_string(),
+        ),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+            .args(&args)
+            .args(["--service-set", &root])
+            .args(if args.contains(&"--instance") {
+                vec![]
+            } else {
+                vec!["--instance", inst.as_str()]
+            })
+            .env("RTDRIVE_BIN_DIR", &dir)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains(&message),
+            "{args:?}: {}",
+            stderr(&out)
+        );
+        assert!(stdout(&out).is_empty());
+    }
+    assert!(!mark.exists(), "a daemon was started");
+    assert_eq!(
+        rtdrive(&["run", "--clock", "sometimes"]).status.code(),
+        Some(2)
+    );
+    assert_eq!(rtdrive(&["goal", "1", "2"]).status.code(), Some(2));
+}
+
+#[test]
+fn a_missing_daemon_exits_1_naming_it_and_where_it_looked() {
+    let root = root_arg();
+    let inst = instance();
+    let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args(["demo", "--instance", &inst, "--service-set", &root])
+        .env("RTDRIVE_BIN_DIR", "/nonexistent")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(
+        err.contains("cannot find the daemon `rtdrive-controller`: looked in /nonexistent (from RTDRIVE_BIN_DIR)"),
+        "{err}"
+    );
+    // Only the plant missing: it is the one named.
+    let dir = temp_dir("only-controller");
+    std::os::unix::fs::symlink(
+        bin_dir().join("rtdrive-controller"),
+        dir.join("rtdrive-controller"),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args(["demo", "--instance", &inst, "--service-set", &root])
+        .env("RTDRIVE_BIN_DIR", &dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("cannot find the daemon `rtdrive-plant`"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn an_instance_already_running_exits_1() {
+    let _one = daemons();
+    let dir = temp_dir("already-running");
+    let inst = instance();
+    let cfg = config("parking-velocity-limits.toml");
+    // A lockstep controller waits for its plant without using the CPU.
+    let mut controller = spawn_daemon(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &["--clock", "lockstep"],
+        &dir,
+    );
+    wait_status(&inst, "the controller", |_| true);
+    let root = root_arg();
+    let out = rtdrive(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--instance",
+        &inst,
+        "--service-set",
+        &root,
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains(&format!(
+            "instance `{inst}` is already running (rtdrive-controller pid {}",
+            controller.0.id()
+        )),
+        "{}",
+        stderr(&out)
+    );
+    signal(&controller.0, libc::SIGTERM);
+    assert!(wait_exit(&mut controller.0).success());
+}
+
+#[test]
+fn status_goal_and_stop_without_an_instance_exit_1() {
+    let root = root_arg();
+    let inst = instance();
+    for cmd in ["status", "stop"] {
+        let out = rtdrive(&[cmd, "--instance", &inst, "--service-set", &root]);
+        assert_eq!(out.status.code(), Some(1), "{cmd}");
+        assert!(
+            stderr(&out).contains(&format!("no running instance `{inst}`")),
+            "{cmd}: {}",
+            stderr(&out)
+        );
+    }
+    let out = rtdrive(&[
+        "goal",
+        "1",
+        "2",
+        "3",
+        "--instance",
+        &inst,
+        "--service-set",
+        &root,
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains(&format!("no running instance `{inst}`")));
+}
+
+#[test]
+fn help_of_the_runtime_commands() {
+    for cmd in ["run", "demo", "status", "goal", "stop"] {
+        let out = rtdrive(&[cmd, "--help"]);
+        assert!(out.status.success(), "{cmd}");
+        let help = stdout(&out);
+        assert!(help.contains("--instance"), "{cmd}: {help}");
+        assert!(help.contains("Exit codes:"), "{cmd}: {help}");
+    }
+    let help = stdout(&rtdrive(&["run", "--help"]));
+    for flag in [
+        "--clock",
+        "--set",
+        "--service",
+        "--service-set",
+        "--out",
+        "--json",
+        "--verbose",
+    ] {
+        assert!(help.contains(flag), "{flag}");
+    }
+}
