@@ -1,0 +1,529 @@
+//! The daemon around the loop: configuration, the two threads, exit codes, output files.
+//!
+//! # Overview
+//!
+//! [`run`] is everything `main` does after parsing the command line:
+//!
+//! 1. Load the scenario and service files ([`DaemonArgs::load`]; a failure is a
+//!    [`ConfigError`], exit 2), check that the backend fits the scenario and the clock, and
+//!    register the shutdown flag (SIGTERM/SIGINT/SIGHUP) before anything can take long.
+//! 2. Spawn the **loop thread**. Its first act is `rtdrive_rt::apply(&plant.rt)` (affinity,
+//!    `mlockall`, stack pre-fault, timer slack, `/dev/cpu_dma_latency`, `SCHED_FIFO`, in that
+//!    order); it sends the step-by-step [`RtReport`] back and waits. This thread logs every step
+//!    as applied or failed with the reason; with `require_realtime = true` and a failed step it
+//!    tells the loop thread to give up and exits 3. Otherwise the loop thread opens its own node
+//!    and ports (after `mlockall`, so their shared memory is locked too), starts the backend and
+//!    runs the loop on the chosen clock.
+//! 3. Meanwhile this (non-RT) thread opens its own node for `PlantStatus`, and at `status_hz`
+//!    drains the loop's rings, logs and publishes status ([`Monitor`]).
+//! 4. When the loop thread is done (end of run, divergence, signal or fault), join it, drain
+//!    once more and write `--out DIR` ([`crate::report`]). Exit 0, or 1 on a runtime failure.
+//!
+//! # Why this shape
+//!
+//! Only the loop thread runs at real-time priority, and it never formats or logs: every line on
+//! stderr comes from here. Setup failures that happen on the loop thread (RT steps, opening
+//! ports) travel back as values, so the decision to exit and the message are made in one place.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::Duration;
+
+use rtdrive_config::daemon::DaemonArgs;
+use rtdrive_config::service::{BackendKind, Clock};
+use rtdrive_config::ConfigError;
+use rtdrive_control::Setup;
+use rtdrive_ipc::{
+    node_name, open_node, IpcConfig, NodeError, OpenError, PlantStatusPublisher, Role,
+};
+use rtdrive_rt::{monotonic_now_ns, Handoff, RtReport, RtSettings};
+
+use crate::alarm::TickAlarm;
+use crate::backend::{input_kind_name, BackendError, Period, PlantBackend, SimulatorBackend};
+use crate::core::{CoreConfig, Counters, EndReason, PlantCore, SharedStatus};
+use crate::driver::{LoopError, LoopPorts, PlantLoop, RealtimeTiming};
+use crate::monitor::{log, Monitor};
+use crate::report::{
+    self, CpuReport, FinalState, LoopAllocations, PlantReport, ReportCounters, Usage,
+};
+
+/// Process exit status (docs/runtime.md, "Exit codes").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// Run finished or stopped by a signal.
+    Ok = 0,
+    /// Runtime failure.
+    Failure = 1,
+    /// Bad configuration or usage.
+    Config = 2,
+    /// `require_realtime = true` and an RT step failed.
+    Realtime = 3,
+}
+
+/// Capacity of the RT → non-RT rings (16 s of 1 kHz records; events are rarer).
+const RING_CAPACITY: usize = 16384;
+/// Stack of the loop thread (the default pre-fault is 512 KiB).
+const LOOP_STACK_BYTES: usize = 8 << 20;
+/// Blocks of the loop thread's allocation pool (64 B each; the loop holds at most one at a time).
+const RT_POOL_BLOCKS: usize = 4096;
+
+/// A failure before the loop could run.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// Creating the loop thread's node failed.
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    /// Opening a port failed (e.g. another plant already publishes on this instance).
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    /// The backend did not start.
+    #[error("backend failed to start: {0}")]
+    Backend(#[from] BackendError),
+    /// The loop thread's allocation pool could not be reserved.
+    #[error("loop thread allocation pool: {0}")]
+    Pool(#[from] rtdrive_rt::rt_alloc::ReserveError),
+}
+
+/// Everything the loop thread hands back.
+struct LoopOutcome {
+    end: Option<EndReason>,
+    error: Option<String>,
+    counters: Counters,
+    command_seq_gaps: u64,
+    final_state: FinalState,
+    diverged_at: Option<f64>,
+    first_tick_ns: Option<u64>,
+    loop_cpu: Option<usize>,
+    loop_thread: Option<Usage>,
+    loop_wall_s: Option<f64>,
+    allocations: LoopAllocations,
+}
+
+enum Go {
+    Run,
+    Abort,
+}
+
+/// Runs the daemon; `Err` only for errors that are not the run's own outcome (these are
+/// reported by `main` as exit 1, a [`ConfigError`] as exit 2).
+pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
+    let cfg = args.load()?;
+    let setup = &cfg.scenario.setup;
+    let service = &cfg.service;
+    let plant = &service.plant;
+    let clock = plant.clock;
+    let realtime = clock == Clock::Realtime;
+
+    let backend = match plant.backend {
+        BackendKind::Simulator => SimulatorBackend::from_setup(setup),
+    };
+    let info = backend.info();
+    let backend_name = backend.name();
+    let zero = setup.controller.safe_input();
+    if !info.inputs.accepts(&zero) {
+        return Err(ConfigError::Key {
+            file: cfg.scenario.source.clone(),
+            key: "law".into(),
+            problem: format!(
+                "the {} backend does not take the {} inputs of law `{}`",
+                backend.name(),
+                input_kind_name(&zero),
+                setup.law.as_str()
+            ),
+        }
+        .into());
+    }
+    if !realtime && !info.supports_lockstep {
+        return Err(ConfigError::Key {
+            file: "--clock".into(),
+            key: "plant.clock".into(),
+            problem: format!("the {} backend runs on the wall clock only", backend.name()),
+        }
+        .into());
+    }
+    let shutdown = rtdrive_config::daemon::shutdown_flag()
+        .map_err(|e| anyhow::anyhow!("cannot install signal handlers: {e}"))?;
+
+    let period = Period::from_rate(setup.rate_hz);
+    log(format_args!(
+        "scenario `{}` ({} / {}), {} Hz, {} periods, clock {}, backend {}, instance `{}`",
+        setup.name,
+        setup.law.as_str(),
+        setup.variant.as_str(),
+        setup.rate_hz,
+        setup.steps,
+        clock.as_str(),
+        backend.name(),
+        service.ipc.instance
+    ));
+    for w in &setup.warnings {
+        log(format_args!("warning: {w}"));
+    }
+
+    let core_cfg = CoreConfig {
+        period,
+        steps: setup.steps,
+        watchdog_periods: plant.watchdog_periods,
+        zero,
+        divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
+        realtime,
+    };
+    let (rec_tx, rec_rx) = Handoff::new(RING_CAPACITY)?.split();
+    let (ev_tx, ev_rx) = Handoff::new(RING_CAPACITY)?.split();
+    let shared = Arc::new(SharedStatus::default());
+    let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
+
+    let (ready_tx, ready_rx) = mpsc::sync_channel::<RtReport>(1);
+    let (go_tx, go_rx) = mpsc::sync_channel::<Go>(1);
+    let (done_tx, done_rx) = mpsc::sync_channel::<()>(1);
+    let loop_thread = {
+        let rt = plant.rt.clone();
+        let ipc = service.ipc.clone();
+        let shutdown = Arc::clone(&shutdown);
+        let lockstep_timeout = Duration::from_millis(plant.lockstep_timeout_ms);
+        std::thread::Builder::new()
+            .name("plant-loop".into())
+            .stack_size(LOOP_STACK_BYTES)
+            .spawn(move || {
+                let outcome = loop_thread_main(LoopThread {
+                    rt,
+                    ipc,
+                    core_cfg,
+                    backend,
+                    records: rec_tx,
+                    events: ev_tx,
+                    shared,
+                    shutdown: &shutdown,
+                    lockstep_timeout,
+                    ready: ready_tx,
+                    go: go_rx,
+                });
+                let _ = done_tx.send(());
+                outcome
+            })?
+    };
+
+    // RT setup report: log every step, enforce require_realtime.
+    let rt_report = ready_rx.recv().ok();
+    match &rt_report {
+        Some(r) => log_rt_report(r),
+        None => log(format_args!(
+            "loop thread ended before reporting its RT setup"
+        )),
+    }
+    let rt_failed = rt_report.as_ref().is_none_or(|r| !r.all_applied());
+    if plant.require_realtime && rt_failed {
+        let _ = go_tx.send(Go::Abort);
+        let _ = loop_thread.join();
+        log(format_args!(
+            "error: [plant] require_realtime = true and a real-time step failed; exiting"
+        ));
+        if let Some(dir) = &cfg.out {
+            let outcome = not_run(setup);
+            write_report(
+                dir,
+                &cfg,
+                backend_name,
+                rt_report.as_ref(),
+                &outcome,
+                &monitor,
+                "realtime_not_met",
+            );
+        }
+        return Ok(Exit::Realtime);
+    }
+    if rt_failed {
+        log(format_args!(
+            "warning: running without the full real-time setup (require_realtime = false)"
+        ));
+    }
+
+    // The non-RT thread's own node and status publisher.
+    let status_node = match open_node(&service.ipc, &plant_node_name(&service.ipc)) {
+        Ok(n) => Some(n),
+        Err(e) => {
+            log(format_args!("warning: no PlantStatus: {e}"));
+            None
+        }
+    };
+    if let Some(node) = &status_node {
+        match PlantStatusPublisher::create(node, &service.ipc) {
+            Ok(p) => monitor.set_status_publisher(p),
+            Err(e) => log(format_args!("warning: no PlantStatus: {e}")),
+        }
+    }
+    let _ = go_tx.send(Go::Run);
+
+    let status_period = Duration::from_secs_f64(1.0 / plant.status_hz);
+    // Until the loop thread says it is done (or vanished).
+    while let Err(mpsc::RecvTimeoutError::Timeout) = done_rx.recv_timeout(status_period) {
+        monitor.poll();
+    }
+    let outcome = loop_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
+    monitor.poll();
+
+    let failed = outcome.error.is_some() || outcome.end == Some(EndReason::Failed);
+    if let Some(e) = &outcome.error {
+        log(format_args!("error: {e}"));
+    }
+    let c = &outcome.counters;
+    let a = &outcome.allocations;
+    log(format_args!(
+        "loop thread allocations: {} from its pool, {} from the system allocator \
+         (connection changes: a peer port appeared or vanished){}",
+        a.pool,
+        a.system,
+        if a.pool_exhausted > 0 {
+            " — POOL EXHAUSTED"
+        } else {
+            ""
+        }
+    ));
+    log(format_args!(
+        "{} ticks, {} periods: {} commands, {} missing, {} late, {} invalid, {} watchdog trip(s) ({} periods zeroed)",
+        c.ticks,
+        c.periods,
+        c.commands,
+        c.missing_commands,
+        c.late_commands,
+        c.invalid_commands,
+        c.watchdog_trips,
+        c.watchdog_periods_zeroed
+    ));
+    for (name, s) in monitor.summaries() {
+        if s.count > 0 {
+            log(format_args!("{name}: {s}"));
+        }
+    }
+    let end = outcome.end.map_or("failed", EndReason::as_str);
+    if let Some(dir) = &cfg.out {
+        if !write_report(
+            dir,
+            &cfg,
+            backend_name,
+            rt_report.as_ref(),
+            &outcome,
+            &monitor,
+            end,
+        ) {
+            return Ok(Exit::Failure);
+        }
+    }
+    drop(status_node);
+    Ok(if failed { Exit::Failure } else { Exit::Ok })
+}
+
+fn plant_node_name(ipc: &IpcConfig) -> String {
+    match ipc.instance_name() {
+        Ok(i) => node_name(Role::Plant, &i),
+        Err(_) => "rtdrive-plant".into(),
+    }
+}
+
+fn log_rt_report(r: &RtReport) {
+    for step in &r.steps {
+        log(format_args!("rt: {step}"));
+    }
+    match (&r.in_force, &r.in_force_error) {
+        (Some(f), _) => log(format_args!("rt: in force on the loop thread: {f}")),
+        (None, Some(e)) => log(format_args!("rt: cannot query what is in force: {e}")),
+        (None, None) => {}
+    }
+}
+
+fn not_run(setup: &Setup) -> LoopOutcome {
+    let s = setup.initial_state;
+    LoopOutcome {
+        end: None,
+        error: None,
+        counters: Counters::default(),
+        command_seq_gaps: 0,
+        final_state: FinalState {
+            x: s.x,
+            y: s.y,
+            theta: s.theta,
+            v: s.v,
+            omega: s.omega,
+            t: 0.0,
+        },
+        diverged_at: None,
+        first_tick_ns: None,
+        loop_cpu: None,
+        loop_thread: None,
+        loop_wall_s: None,
+        allocations: LoopAllocations::default(),
+    }
+}
+
+/// Writes `--out DIR`; logs and returns false on failure.
+fn write_report(
+    dir: &Path,
+    cfg: &rtdrive_config::daemon::DaemonConfig,
+    backend: &'static str,
+    rt: Option<&RtReport>,
+    outcome: &LoopOutcome,
+    monitor: &Monitor,
+    end: &'static str,
+) -> bool {
+    let setup = &cfg.scenario.setup;
+    let loop_utilization = match (outcome.loop_thread, outcome.loop_wall_s) {
+        (Some(u), Some(w)) if w > 0.0 => Some((u.user_s + u.system_s) / w),
+        _ => None,
+    };
+    let report = PlantReport {
+        role: "plant",
+        pid: std::process::id(),
+        instance: cfg.service.ipc.instance.clone(),
+        clock: cfg.service.plant.clock.as_str(),
+        rate_hz: setup.rate_hz,
+        period_ns: Period::from_rate(setup.rate_hz).ns,
+        scenario: setup.name.clone(),
+        backend,
+        require_realtime: cfg.service.plant.require_realtime,
+        rt,
+        cpu: CpuReport {
+            loop_cpu: outcome.loop_cpu,
+            loop_thread: outcome.loop_thread,
+            loop_wall_s: outcome.loop_wall_s,
+            loop_utilization,
+            process: Usage::process(),
+        },
+        histograms: monitor.summaries().into_iter().collect(),
+        counters: ReportCounters {
+            loop_counters: outcome.counters,
+            command_seq_gaps: outcome.command_seq_gaps,
+            dropped_records: monitor.dropped_records(),
+            dropped_events: monitor.dropped_events(),
+        },
+        final_state: outcome.final_state,
+        diverged_at: outcome.diverged_at,
+        end,
+        first_tick_ns: outcome.first_tick_ns,
+        rt_loop_allocations: outcome.allocations,
+        error: outcome.error.clone(),
+        warnings: &setup.warnings,
+    };
+    match report::write_outputs(dir, &report, monitor) {
+        Ok(files) => {
+            log(format_args!(
+                "wrote {} files to {}",
+                files.len(),
+                dir.display()
+            ));
+            true
+        }
+        Err(e) => {
+            log(format_args!("error: {e}"));
+            false
+        }
+    }
+}
+
+struct LoopThread<'a, B: PlantBackend> {
+    rt: RtSettings,
+    ipc: IpcConfig,
+    core_cfg: CoreConfig,
+    backend: B,
+    records: rtdrive_rt::Producer<rtdrive_rt::CycleRecord>,
+    events: rtdrive_rt::Producer<crate::core::PlantEvent>,
+    shared: Arc<SharedStatus>,
+    shutdown: &'a AtomicBool,
+    lockstep_timeout: Duration,
+    ready: mpsc::SyncSender<RtReport>,
+    go: mpsc::Receiver<Go>,
+}
+
+/// The loop thread: RT setup, wait for the go, ports, backend, loop.
+fn loop_thread_main<B: PlantBackend>(t: LoopThread<'_, B>) -> LoopOutcome {
+    let mut report = rtdrive_rt::apply(&t.rt);
+    // Keep the /dev/cpu_dma_latency request for as long as the loop runs.
+    let _dma_guard = report.take_cpu_dma_latency_guard();
+    let _ = t.ready.send(report);
+    let mut outcome = LoopOutcome {
+        end: None,
+        error: None,
+        counters: Counters::default(),
+        command_seq_gaps: 0,
+        final_state: FinalState::default(),
+        diverged_at: None,
+        first_tick_ns: None,
+        loop_cpu: None,
+        loop_thread: None,
+        loop_wall_s: None,
+        allocations: LoopAllocations::default(),
+    };
+    if !matches!(t.go.recv(), Ok(Go::Run)) {
+        return outcome;
+    }
+    let started = (|| -> Result<_, StartError> {
+        let node = open_node(&t.ipc, &plant_node_name(&t.ipc))?;
+        let ports = LoopPorts::open(&node, &t.ipc)?;
+        let mut core = PlantCore::new(t.core_cfg, t.backend, t.records, t.events, t.shared);
+        core.start()?;
+        // From here on the thread's small allocations (only iceoryx2's, inside publish) come
+        // from its own pool: no lock, no system call.
+        rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)?;
+        Ok((node, PlantLoop::new(core, ports)))
+    })();
+    let (node, mut plant) = match started {
+        Ok(v) => v,
+        Err(e) => {
+            outcome.end = Some(EndReason::Failed);
+            outcome.error = Some(e.to_string());
+            return outcome;
+        }
+    };
+    let t0 = monotonic_now_ns();
+    let alloc_before = rtdrive_rt::rt_alloc::thread_stats();
+    let result: Result<EndReason, LoopError> = if t.core_cfg.realtime {
+        let mut alarm = match TickAlarm::for_current_thread() {
+            Ok(a) => Some(a),
+            Err(e) => {
+                plant.alarm_unavailable(e.raw_os_error().unwrap_or(0));
+                None
+            }
+        };
+        let timing = RealtimeTiming::for_period(t.core_cfg.period.ns);
+        plant.run_realtime(t.shutdown, alarm.as_mut(), timing)
+    } else {
+        plant.run_lockstep(t.shutdown, t.lockstep_timeout)
+    };
+    let t1 = monotonic_now_ns();
+    let alloc_after = rtdrive_rt::rt_alloc::thread_stats();
+    outcome.allocations = LoopAllocations {
+        pool: alloc_after.pool_allocations - alloc_before.pool_allocations,
+        system: alloc_after.system_allocations - alloc_before.system_allocations,
+        pool_exhausted: alloc_after.exhausted - alloc_before.exhausted,
+    };
+    if let Err(e) = &result {
+        outcome.error = Some(format!("loop: {e}"));
+        plant.fail();
+    }
+    let core = plant.core();
+    let (sample, s) = core.last_sample();
+    let st = sample.state;
+    outcome.end = core.end();
+    outcome.counters = core.counters();
+    outcome.command_seq_gaps = plant.command_seq_gaps();
+    outcome.final_state = FinalState {
+        x: st.x,
+        y: st.y,
+        theta: st.theta,
+        v: st.v,
+        omega: st.omega,
+        t: s,
+    };
+    outcome.diverged_at = core.diverged_at();
+    outcome.first_tick_ns = core.first_tick_ns();
+    outcome.loop_cpu = report::current_cpu();
+    outcome.loop_thread = Usage::thread();
+    let from = core.first_tick_ns().unwrap_or(t0).min(t1);
+    outcome.loop_wall_s = Some((t1 - from) as f64 * 1e-9);
+    drop(plant);
+    drop(node);
+    outcome
+}

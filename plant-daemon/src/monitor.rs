@@ -1,0 +1,270 @@
+//! The non-RT side: draining the loop's rings into histograms, logging its events, and
+//! publishing `PlantStatus`.
+//!
+//! # Overview
+//!
+//! [`Monitor`] owns the consumer ends of the two [`Handoff`](rtdrive_rt::Handoff) rings the loop
+//! thread fills ([`CycleRecord`]s and [`PlantEvent`]s), the [`CycleHistograms`], and optionally a
+//! [`PlantStatusPublisher`] on the non-RT thread's own node. [`Monitor::poll`] is called at
+//! `status_hz` (and once more at the end): it drains both rings, writes one log line per event
+//! (rate-limited for late and invalid commands: one summary line per poll) and publishes a
+//! status sample.
+//!
+//! # Why
+//!
+//! Everything that formats, allocates or may block on I/O (stderr, histograms) is here, on a
+//! thread whose latency does not matter. The RT thread only pushes `Copy` values and never waits
+//! for this side: a full ring drops the newest item and counts it.
+//!
+//! Histograms: `wake_lateness` (real-time clock only: in lockstep nothing sleeps to a deadline)
+//! and `e2e` (state published → command received; includes late commands' latencies, which the
+//! loop reports through [`PlantEvent::LateCommand`]).
+
+use std::sync::Arc;
+
+use rtdrive_ipc::{PlantStatus, PlantStatusPublisher};
+use rtdrive_rt::cycle::{HistogramError, Measure, MeasureHistogram};
+use rtdrive_rt::{monotonic_now_ns, Consumer, CycleHistograms, CycleRecord, HistogramSummary};
+
+use crate::core::{PlantEvent, SharedStatus};
+
+/// `PlantStatus::flags` bits.
+pub mod status_flags {
+    /// The watchdog is zeroing the input.
+    pub const WATCHDOG_ACTIVE: u32 = 1 << 0;
+    /// The run is over.
+    pub const ENDED: u32 = 1 << 1;
+    /// Lockstep clock (simulated time only).
+    pub const LOCKSTEP: u32 = 1 << 2;
+    /// The backend is a simulator.
+    pub const SIMULATED: u32 = 1 << 3;
+}
+
+/// The histograms a plant reports, by report name.
+pub const MEASURES: [(&str, Measure); 2] = [
+    ("wake_lateness", Measure::WakeLateness),
+    ("e2e", Measure::EndToEnd),
+];
+
+/// Writes one log line to stderr.
+pub fn log(args: std::fmt::Arguments<'_>) {
+    eprintln!("rtdrive-plant: {args}");
+}
+
+/// See the [module docs](self).
+pub struct Monitor {
+    records: Consumer<CycleRecord>,
+    events: Consumer<PlantEvent>,
+    shared: Arc<SharedStatus>,
+    hist: CycleHistograms,
+    status: Option<PlantStatusPublisher>,
+    status_seq: u64,
+    realtime: bool,
+    status_flags: u32,
+    pid: u32,
+}
+
+impl Monitor {
+    /// A monitor over the consumer ends of the loop's rings.
+    pub fn new(
+        records: Consumer<CycleRecord>,
+        events: Consumer<PlantEvent>,
+        shared: Arc<SharedStatus>,
+        realtime: bool,
+        simulated: bool,
+    ) -> Result<Self, HistogramError> {
+        let mut status_flags = 0;
+        if !realtime {
+            status_flags |= status_flags::LOCKSTEP;
+        }
+        if simulated {
+            status_flags |= status_flags::SIMULATED;
+        }
+        Ok(Monitor {
+            records,
+            events,
+            shared,
+            hist: CycleHistograms::new()?,
+            status: None,
+            status_seq: 0,
+            realtime,
+            status_flags,
+            pid: std::process::id(),
+        })
+    }
+
+    /// Publishes `PlantStatus` through `publisher` from now on.
+    pub fn set_status_publisher(&mut self, publisher: PlantStatusPublisher) {
+        self.status = Some(publisher);
+    }
+
+    /// Drains both rings, logs, and publishes a status sample.
+    pub fn poll(&mut self) {
+        let realtime = self.realtime;
+        let hist = &mut self.hist;
+        self.records.drain(|r| {
+            if realtime {
+                hist.record(&r);
+            } else if let Some(e2e) = r.end_to_end_ns() {
+                hist.record_value(Measure::EndToEnd, e2e, r.index);
+            }
+        });
+        self.hist.set_dropped_records(self.records.dropped());
+        self.drain_events();
+        self.publish_status();
+    }
+
+    fn drain_events(&mut self) {
+        let mut late = 0u64;
+        let mut late_max: Option<u64> = None;
+        let mut late_example = None;
+        let mut invalid = 0u64;
+        let mut invalid_example = None;
+        let hist = &mut self.hist;
+        let mut lines = Vec::new();
+        self.events.drain(|e| match e {
+            PlantEvent::LateCommand {
+                published,
+                answers_seq,
+                latency_ns,
+            } => {
+                late += 1;
+                if let Some(l) = latency_ns {
+                    hist.record_value(Measure::EndToEnd, l, answers_seq);
+                    late_max = Some(late_max.map_or(l, |m: u64| m.max(l)));
+                }
+                late_example.get_or_insert((answers_seq, published));
+            }
+            PlantEvent::InvalidCommand {
+                published,
+                seq,
+                reason,
+            } => {
+                invalid += 1;
+                invalid_example.get_or_insert((seq, published, reason));
+            }
+            other => lines.push(describe(&other)),
+        });
+        for l in lines {
+            log(format_args!("{l}"));
+        }
+        if let Some((answers, published)) = late_example {
+            let lat = late_max
+                .map(|l| format!(", latency up to {:.1} us", l as f64 / 1e3))
+                .unwrap_or_default();
+            let why = if answers == published {
+                "arrived after the tick that ended its period".to_string()
+            } else {
+                format!("state {published} was already the newest")
+            };
+            log(format_args!(
+                "{late} late command(s), not applied (e.g. answering state {answers}: {why}{lat})"
+            ));
+        }
+        if let Some((seq, published, reason)) = invalid_example {
+            log(format_args!(
+                "{invalid} invalid command(s) rejected (e.g. command {seq}: {reason}; newest state {published})"
+            ));
+        }
+    }
+
+    fn publish_status(&mut self) {
+        let Some(publisher) = &self.status else {
+            return;
+        };
+        let snap = self.shared.snapshot();
+        let e2e = self.hist.summary(Measure::EndToEnd);
+        let mut flags = self.status_flags;
+        if snap.watchdog_active {
+            flags |= status_flags::WATCHDOG_ACTIVE;
+        }
+        if snap.ended {
+            flags |= status_flags::ENDED;
+        }
+        self.status_seq += 1;
+        let status = PlantStatus {
+            seq: self.status_seq,
+            t_ns: monotonic_now_ns(),
+            ticks: snap.ticks,
+            watchdog_trips: snap.watchdog_trips,
+            late_commands: snap.late_commands,
+            commands: snap.commands,
+            e2e_p50_ns: e2e.p50,
+            e2e_p99_ns: e2e.p99,
+            e2e_max_ns: e2e.max,
+            sim_time_s: snap.sim_time_s,
+            pid: self.pid,
+            flags,
+        };
+        if let Err(e) = publisher.publish(&status) {
+            log(format_args!("cannot publish plant status: {e}"));
+        } else {
+            let _ = publisher.notify();
+        }
+    }
+
+    /// One measure's histogram.
+    pub fn measure(&self, m: Measure) -> &MeasureHistogram {
+        self.hist.measure(m)
+    }
+
+    /// `{name: summary}` of the reported measures.
+    pub fn summaries(&self) -> Vec<(&'static str, HistogramSummary)> {
+        MEASURES
+            .iter()
+            .map(|(name, m)| (*name, self.hist.summary(*m)))
+            .collect()
+    }
+
+    /// Records the loop dropped because its ring was full.
+    pub fn dropped_records(&self) -> u64 {
+        self.records.dropped()
+    }
+
+    /// Events the loop dropped because its ring was full.
+    pub fn dropped_events(&self) -> u64 {
+        self.events.dropped()
+    }
+}
+
+/// The log line of an event.
+pub fn describe(e: &PlantEvent) -> String {
+    match e {
+        PlantEvent::Started { first_tick_ns } => {
+            format!("loop started; tick 0 at CLOCK_MONOTONIC {first_tick_ns} ns")
+        }
+        PlantEvent::WatchdogTripped { tick, missing } => format!(
+            "watchdog tripped at tick {tick}: no fresh command for {missing} period(s); applying zero input"
+        ),
+        PlantEvent::WatchdogCleared { tick, zeroed } => format!(
+            "watchdog cleared at tick {tick}: commands are back after {zeroed} zeroed period(s)"
+        ),
+        PlantEvent::LateCommand {
+            published,
+            answers_seq,
+            ..
+        } => format!("late command answering state {answers_seq} (newest {published})"),
+        PlantEvent::InvalidCommand {
+            published,
+            seq,
+            reason,
+        } => format!("invalid command {seq} rejected: {reason} (newest state {published})"),
+        PlantEvent::Skipped { tick, ticks } => format!(
+            "loop thread stalled: {ticks} tick(s) skipped before tick {tick} (their periods were still advanced)"
+        ),
+        PlantEvent::NotifyFailed { tick, error } => {
+            format!("tick {tick}: cannot notify the state event: {error}")
+        }
+        PlantEvent::Diverged { tick, t_s } => format!(
+            "state diverged at tick {tick} (t = {t_s:.3} s): ending the run"
+        ),
+        PlantEvent::AlarmUnavailable { errno } => format!(
+            "cannot create the listen-window timer ({}): commands are drained at ticks only",
+            std::io::Error::from_raw_os_error(*errno)
+        ),
+        PlantEvent::Ended { seq, reason } => format!(
+            "run ended ({}): final state {seq} published with END_OF_RUN",
+            reason.as_str()
+        ),
+    }
+}

@@ -1,0 +1,182 @@
+//! Shared helpers of the integration tests: a private instance and root path per test, the
+//! plant binary with light RT settings, and a minimal controller.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use rtdrive_ipc::{
+    open_node, CommandPublisher, IpcConfig, IpcNode, Listener, ServiceKind, StateSample,
+    StateSubscriber, WheelTorqueCommand,
+};
+
+/// The scenario every test runs (dynamic tracking, 1 kHz, force/moment inputs).
+pub fn scenario() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/tracking-bounded-torque.toml")
+}
+
+/// A test's instance, root path and output directory; removes them when dropped.
+pub struct Env {
+    pub ipc: IpcConfig,
+    pub out: PathBuf,
+}
+
+impl Env {
+    /// Instance `<tag>-<pid>`, root `/tmp/rtdrive-test-<pid>-<tag>/` (≤ 48 bytes).
+    pub fn new(tag: &str) -> Self {
+        let pid = std::process::id();
+        let mut ipc = IpcConfig::for_instance(format!("{tag}-{pid}"));
+        ipc.root_path = format!("/tmp/rtdrive-test-{pid}-{tag}/");
+        assert!(ipc.root_path.len() <= 48, "{}", ipc.root_path);
+        let out = std::env::temp_dir().join(format!("rtdrive-plant-out-{pid}-{tag}"));
+        let _ = std::fs::remove_dir_all(&out);
+        Env { ipc, out }
+    }
+
+    /// The plant binary with this env's instance, root path and `--out`, short light RT
+    /// settings (SCHED_FIFO at a low priority, nothing locked or pinned) and `extra` args.
+    pub fn plant(&self, extra: &[&str]) -> Command {
+        self.plant_to(&self.out, extra)
+    }
+
+    /// [`plant`](Self::plant) with another `--out` directory.
+    pub fn plant_to(&self, out: &Path, extra: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_rtdrive-plant"));
+        c.arg("--scenario")
+            .arg(scenario())
+            .arg("--instance")
+            .arg(&self.ipc.instance)
+            .arg("--service-set")
+            .arg(format!("ipc.root_path={}", self.ipc.root_path))
+            .arg("--out")
+            .arg(out);
+        for s in [
+            "plant.rt.fifo_priority=10",
+            "plant.rt.lock_memory=false",
+            "plant.rt.prefault_stack_bytes=65536",
+            "plant.rt.hold_cpu_dma_latency=false",
+        ] {
+            c.arg("--service-set").arg(s);
+        }
+        c.args(extra);
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        c
+    }
+
+    /// Opens a node named like a benchmark harness of this instance.
+    pub fn node(&self) -> IpcNode {
+        open_node(&self.ipc, &format!("rtdrive-bench-{}", self.ipc.instance)).unwrap()
+    }
+
+    /// `DIR/plant.json`, parsed.
+    pub fn report(&self) -> serde_json::Value {
+        let path = self.out.join("plant.json");
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        serde_json::from_str(&text).unwrap()
+    }
+}
+
+impl Drop for Env {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.ipc.root_path);
+        let _ = std::fs::remove_dir_all(&self.out);
+    }
+}
+
+/// Waits for `child` at most `limit`; kills it and panics when it takes longer.
+pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    loop {
+        match child.try_wait().unwrap() {
+            Some(_) => return child.wait_with_output().unwrap(),
+            None if start.elapsed() > limit => {
+                let _ = child.kill();
+                let out = child.wait_with_output().unwrap();
+                panic!(
+                    "plant still running after {limit:?}; stderr:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            None => std::thread::sleep(Duration::from_millis(10)),
+        }
+    }
+}
+
+/// Exit code, with stderr in the panic message when killed by a signal.
+pub fn code(status: ExitStatus, stderr: &[u8]) -> i32 {
+    status.code().unwrap_or_else(|| {
+        panic!(
+            "plant killed by a signal: {status}; stderr:\n{}",
+            String::from_utf8_lossy(stderr)
+        )
+    })
+}
+
+/// A minimal controller: answers every state with a command of its choice.
+pub struct MiniController {
+    pub state_rx: StateSubscriber,
+    pub state_wake: Listener,
+    pub cmd_tx: CommandPublisher,
+    pub seq: u64,
+    /// Every state received, in order.
+    pub states: Vec<StateSample>,
+}
+
+impl MiniController {
+    /// Opens the ports on `node` (before the plant starts, so nothing is missed).
+    pub fn open(node: &IpcNode, ipc: &IpcConfig) -> Self {
+        MiniController {
+            state_rx: StateSubscriber::builder(node, ipc)
+                .buffer_size(16)
+                .create()
+                .unwrap(),
+            state_wake: Listener::create(node, ipc, ServiceKind::State).unwrap(),
+            cmd_tx: CommandPublisher::create(node, ipc).unwrap(),
+            seq: 0,
+            states: Vec::new(),
+        }
+    }
+
+    /// Waits up to `wait` for states and answers each with `answer(state)` (`None`: no
+    /// answer). Returns the END_OF_RUN state once it arrives.
+    pub fn serve(
+        &mut self,
+        wait: Duration,
+        mut answer: impl FnMut(&StateSample) -> Option<(u32, [f64; 2])>,
+    ) -> Option<StateSample> {
+        let _ = self.state_wake.wait_timeout(wait);
+        while let Some(s) = self.state_rx.try_receive().unwrap() {
+            self.states.push(s);
+            if s.has(StateSample::END_OF_RUN) {
+                return Some(s);
+            }
+            if let Some((kind, u)) = answer(&s) {
+                self.seq += 1;
+                let now = rtdrive_rt::monotonic_now_ns();
+                self.cmd_tx
+                    .publish(&WheelTorqueCommand {
+                        seq: self.seq,
+                        answers_seq: s.seq,
+                        t_release_ns: now,
+                        t_publish_ns: now,
+                        u,
+                        kind,
+                        mode: 0,
+                        flags: 0,
+                    })
+                    .unwrap();
+                self.cmd_tx.notify().unwrap();
+            }
+        }
+        None
+    }
+}
+
+/// A counter of the report.
+pub fn counter(report: &serde_json::Value, name: &str) -> u64 {
+    report["counters"][name]
+        .as_u64()
+        .unwrap_or_else(|| panic!("counter {name} missing in {report}"))
+}

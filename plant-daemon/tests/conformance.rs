@@ -1,0 +1,172 @@
+//! The backend conformance suite (`rtdrive_plant::conformance`) run against the simulator, for
+//! each model and input kind it takes. A hardware bridge runs the same suite against its
+//! hardware-in-the-loop fake.
+
+use rtdrive_control::plant::PlantModel;
+use rtdrive_control::{PlantInput, PlantState, RobotParams};
+use rtdrive_plant::backend::{Period, SimulatorBackend};
+use rtdrive_plant::conformance::{checks, run_all, Spec};
+
+const ROBOT: RobotParams = RobotParams {
+    wheel_radius: 0.1,
+    axle_length: 0.5,
+    mass: 5.0,
+    inertia: 1.0,
+};
+
+fn at_rest(theta: f64) -> PlantState {
+    PlantState {
+        x: 1.5,
+        y: -2.0,
+        theta,
+        v: 0.0,
+        omega: 0.0,
+    }
+}
+
+fn assert_passes(name: &str, model: PlantModel, theta: f64, spec: Spec) {
+    let outcomes = run_all(
+        || SimulatorBackend::new(ROBOT, model, at_rest(theta)),
+        &spec,
+    );
+    assert_eq!(outcomes.len(), checks::<SimulatorBackend>().len());
+    let failed: Vec<String> = outcomes
+        .iter()
+        .filter_map(|o| o.result.as_ref().err().map(|f| f.to_string()))
+        .collect();
+    for o in &outcomes {
+        println!(
+            "{name}: {} {}",
+            o.check,
+            if o.result.is_ok() { "ok" } else { "FAILED" }
+        );
+    }
+    assert!(failed.is_empty(), "{name}: {failed:#?}");
+}
+
+#[test]
+fn dynamic_simulator_with_wheel_torques() {
+    for (rate, theta) in [(1000.0, 0.0), (250.0, 2.0), (50.0, -0.7)] {
+        let spec = Spec::exact(
+            Period::from_rate(rate),
+            200,
+            PlantInput::WheelTorques {
+                right: 0.2,
+                left: 0.2,
+            },
+            PlantInput::WheelTorques {
+                right: 0.3,
+                left: -0.1,
+            },
+        );
+        assert_passes("dynamic/torques", PlantModel::Dynamic, theta, spec);
+    }
+}
+
+#[test]
+fn dynamic_simulator_with_force_and_moment() {
+    let spec = Spec::exact(
+        Period::from_rate(1000.0),
+        300,
+        PlantInput::ForceMoment {
+            force: 2.0,
+            moment: 0.0,
+        },
+        PlantInput::ForceMoment {
+            force: 1.0,
+            moment: 0.5,
+        },
+    );
+    assert_passes("dynamic/force", PlantModel::Dynamic, 0.3, spec);
+}
+
+#[test]
+fn kinematic_simulator_with_wheel_speeds() {
+    let spec = Spec::exact(
+        Period::from_rate(1000.0),
+        300,
+        PlantInput::WheelSpeeds {
+            right: 2.0,
+            left: 2.0,
+        },
+        PlantInput::WheelSpeeds {
+            right: 3.0,
+            left: 1.0,
+        },
+    );
+    assert_passes("kinematic/speeds", PlantModel::Kinematic, 1.0, spec);
+}
+
+/// The suite is not vacuous: a backend that ignores `safe_stop` or drifts at rest fails it.
+#[test]
+fn the_suite_catches_broken_backends() {
+    use rtdrive_plant::backend::{BackendError, BackendInfo, PlantBackend, Sample, StartContext};
+
+    /// Wraps the simulator and breaks one rule.
+    struct Broken {
+        sim: SimulatorBackend,
+        ignore_safe_stop: bool,
+        creep: bool,
+    }
+
+    impl PlantBackend for Broken {
+        fn name(&self) -> &'static str {
+            "broken"
+        }
+        fn info(&self) -> BackendInfo {
+            self.sim.info()
+        }
+        fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
+            self.sim.start(ctx)
+        }
+        fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
+            if self.creep && input.components() == [0.0, 0.0] {
+                return self.sim.apply(&PlantInput::WheelTorques {
+                    right: 1e-6,
+                    left: 1e-6,
+                });
+            }
+            self.sim.apply(input)
+        }
+        fn advance(&mut self, period: Period) -> Result<(), BackendError> {
+            self.sim.advance(period)
+        }
+        fn sample(&mut self) -> Result<Sample, BackendError> {
+            self.sim.sample()
+        }
+        fn safe_stop(&mut self) {
+            if !self.ignore_safe_stop {
+                self.sim.safe_stop();
+            }
+        }
+    }
+
+    let spec = Spec::exact(
+        Period::from_rate(1000.0),
+        100,
+        PlantInput::WheelTorques {
+            right: 0.2,
+            left: 0.2,
+        },
+        PlantInput::WheelTorques {
+            right: 0.3,
+            left: -0.1,
+        },
+    );
+    let failing = |ignore_safe_stop: bool, creep: bool| -> Vec<&'static str> {
+        run_all(
+            || Broken {
+                sim: SimulatorBackend::new(ROBOT, PlantModel::Dynamic, at_rest(0.0)),
+                ignore_safe_stop,
+                creep,
+            },
+            &spec,
+        )
+        .into_iter()
+        .filter(|o| o.result.is_err())
+        .map(|o| o.check)
+        .collect()
+    };
+    assert_eq!(failing(true, false), vec!["safe_stop_zeroes_the_effect"]);
+    assert!(failing(false, true).contains(&"zero_input_keeps_rest"));
+}
