@@ -257,10 +257,17 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
     let _ = go_tx.send(Go::Run);
 
     let status_period = Duration::from_secs_f64(1.0 / plant.status_hz);
+    let mut systemd = rtdrive_config::daemon::SystemdNotifier::new();
+    systemd.ready(&format!(
+        "plant {} at {} Hz",
+        cfg.scenario.setup.name, cfg.scenario.setup.rate_hz
+    ));
     // Until the loop thread says it is done (or vanished).
     while let Err(mpsc::RecvTimeoutError::Timeout) = done_rx.recv_timeout(status_period) {
         monitor.poll();
+        systemd.progress(monitor.progress());
     }
+    systemd.stopping();
     let outcome = loop_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;

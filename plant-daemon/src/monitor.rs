@@ -93,6 +93,11 @@ impl Monitor {
         })
     }
 
+    /// Loop cycles recorded so far: the progress systemd's watchdog is fed with.
+    pub fn progress(&self) -> u64 {
+        self.hist.counters().cycles
+    }
+
     /// Publishes `PlantStatus` through `publisher` from now on.
     pub fn set_status_publisher(&mut self, publisher: PlantStatusPublisher) {
         self.status = Some(publisher);
