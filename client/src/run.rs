@@ -307,17 +307,21 @@ fn daemon_args(
     a
 }
 
-/// The setpoint that starts the scenario: its own reference for tracking. A regulation scenario
-/// already has its goal (the origin of its frame) and no setpoint is sent: a `Goal` would restart
-/// the angle lift from principal angles, which changes the paper's lifted start.
-fn scenario_setpoint(setup: &Setup) -> Option<Setpoint> {
+/// The setpoint that starts the scenario: its own reference for tracking, its goal (the origin
+/// of the scenario's frame) for regulation. The controller keeps its lift for a goal equal to the
+/// one it has, so the paper's lifted start angles survive.
+fn scenario_setpoint(setup: &Setup) -> Setpoint {
     match setup.controller.law() {
-        Law::Tracking { reference: r, .. } => Some(Setpoint {
+        Law::Tracking { reference: r, .. } => Setpoint {
             kind: SetpointKind::Reference as u32,
             reference: [r.x0, r.y0, r.theta0, r.v, r.omega],
             ..Default::default()
-        }),
-        _ => None,
+        },
+        _ => Setpoint {
+            kind: SetpointKind::Goal as u32,
+            goal: [0.0, 0.0, 0.0],
+            ..Default::default()
+        },
     }
 }
 
@@ -415,7 +419,8 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
             ),
         ));
     }
-    if let Some(sp) = scenario_setpoint(setup) {
+    {
+        let sp = scenario_setpoint(setup);
         monitor
             .publish_setpoint(&sp)
             .map_err(|e| anyhow!("cannot send the setpoint: {e}"))?;

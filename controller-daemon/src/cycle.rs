@@ -604,14 +604,18 @@ impl ControlCycle {
         }
         match sp.setpoint_kind() {
             Ok(SetpointKind::Goal) if self.regulation => {
-                self.goal = Pose {
+                let goal = Pose {
                     x: sp.goal[0],
                     y: sp.goal[1],
                     theta: sp.goal[2],
                 };
                 self.safe_stop = false;
-                // The lift restarts at the next sample, in the new goal frame.
-                self.lift_restart = true;
+                if goal != self.goal {
+                    // The lift restarts at the next sample, in the new goal frame; the same goal
+                    // again keeps it (and the scenario's lifted start angles).
+                    self.goal = goal;
+                    self.lift_restart = true;
+                }
                 true
             }
             Ok(SetpointKind::Reference) if !self.regulation => {
