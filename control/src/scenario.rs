@@ -449,11 +449,16 @@ impl Scenario {
                             "limits: configured rho0 = {configured} cannot guarantee |nu_d| <= {v_max} and \
                              |omega_d| <= {omega_max}: the limits need rho0 >= {needed:.2} (SPEC §3.4)"
                         )),
-                        Rho0Verdict::SigmaTooLarge { sigma, sigma_max } => warnings.push(format!(
-                            "limits: configured rho0 = {rho0} cannot guarantee |omega_d| <= {omega_max}: \
-                             sigma = {sigma} must be below omega_max/pi = {sigma_max:.4} for any rho0 to do so \
-                             (SPEC §3.4)"
-                        )),
+                        Rho0Verdict::SigmaTooLarge { sigma, sigma_max } => {
+                            // The least any sigma allows: the rule at sigma = 0.
+                            let floor = crate::kinematic::rho0_needed(lambda, 0.0, v_max, omega_max, rho)
+                                .unwrap_or(f64::INFINITY);
+                            warnings.push(format!(
+                                "limits: configured rho0 = {rho0} cannot guarantee |omega_d| <= {omega_max}: \
+                                 sigma = {sigma} must be below omega_max/pi = {sigma_max:.4} for any rho0 to do so, \
+                                 and even sigma -> 0 needs rho0 >= {floor:.2} (SPEC §3.4)"
+                            ))
+                        }
                     }
                     if matches!(self.variant, Variant::Adaptive | Variant::AdaptiveQ) {
                         warnings.push(format!(

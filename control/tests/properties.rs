@@ -702,3 +702,30 @@ fn tracking_6_4_bounded_torques_one_switch_and_v1d_decreasing_in_track_mode() {
         }
     }
 }
+
+#[test]
+fn rho0_warnings_name_the_configured_and_the_needed_value() {
+    let w = load("parking-velocity-limits.toml")
+        .build()
+        .unwrap()
+        .warnings;
+    assert!(
+        w.iter()
+            .any(|m| m.contains("rho0 = 660") && m.contains("7854.46")),
+        "{w:?}"
+    );
+    let mut s = load("parking-guaranteed-limits.toml");
+    assert!(s
+        .build()
+        .unwrap()
+        .warnings
+        .iter()
+        .all(|m| !m.contains("cannot guarantee")));
+    s.limits.rho0 = Some(5000.0);
+    let w = s.build().unwrap().warnings;
+    assert!(
+        w.iter()
+            .any(|m| m.contains("rho0 = 5000") && m.contains("10491.18")),
+        "{w:?}"
+    );
+}
