@@ -222,6 +222,26 @@ fn us(ns: u64) -> String {
 /// Checks what the statuses can tell about the two daemons' configurations.
 fn disagreement(m: &Monitor) -> Option<String> {
     let c = m.controller.as_ref()?;
+    // Both statuses name the scenario they run (a digest of it after overrides) and the period.
+    if let Some(p) = m.plant.as_ref() {
+        if c.scenario_digest != 0 && p.scenario_digest != 0 {
+            if c.period_ns != p.period_ns {
+                return Some(format!(
+                    "the controller runs at a period of {} ns but the plant at {} ns: they were \
+                     started with different rate_hz; restart both from the same scenario file",
+                    c.period_ns, p.period_ns
+                ));
+            }
+            if c.scenario_digest != p.scenario_digest {
+                return Some(format!(
+                    "the controller runs scenario digest {:016x} but the plant {:016x}: they were \
+                     started from different scenario files or overrides; restart both from the same one",
+                    c.scenario_digest, p.scenario_digest
+                ));
+            }
+            return None;
+        }
+    }
     let plant_rate = m.plant_tick_rate()?;
     let c_rate = c.rate_hz;
     if c_rate > 0.0 && ((plant_rate - c_rate) / c_rate).abs() > 0.05 {

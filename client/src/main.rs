@@ -14,6 +14,7 @@
 //! | 2 | bad configuration or usage (including command-line errors) |
 //! | 3 | a real-time requirement was not met (a daemon with `require_realtime = true` could not apply its settings) |
 
+mod bench;
 mod daemon_report;
 mod deadlines;
 mod instance;
@@ -51,6 +52,7 @@ enum Command {
     Status(instance::StatusArgs),
     Goal(instance::GoalArgs),
     Stop(instance::StopArgs),
+    Bench(bench::BenchArgs),
 }
 
 /// How a command that ran to its end went.
@@ -95,6 +97,7 @@ fn main() -> ExitCode {
         Command::Status(args) => instance::status(&args),
         Command::Goal(args) => instance::goal(&args),
         Command::Stop(args) => instance::stop(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(Outcome::Success) => ExitCode::SUCCESS,

@@ -43,6 +43,9 @@ pub struct LoopCounters {
     pub publish_errors: AtomicU64,
     pub receive_errors: AtomicU64,
     pub setpoints: AtomicU64,
+    pub setpoints_rejected: AtomicU64,
+    /// `seq` of the last setpoint received.
+    pub last_setpoint_seq: AtomicU64,
     /// Commands published.
     pub commands: AtomicU64,
 }
@@ -67,6 +70,8 @@ impl LoopCounters {
             publish_errors: g(&self.publish_errors),
             receive_errors: g(&self.receive_errors),
             setpoints: g(&self.setpoints),
+            setpoints_rejected: g(&self.setpoints_rejected),
+            last_setpoint_seq: g(&self.last_setpoint_seq),
             commands: g(&self.commands),
         }
     }
@@ -86,6 +91,8 @@ pub struct CounterSnapshot {
     pub publish_errors: u64,
     pub receive_errors: u64,
     pub setpoints: u64,
+    pub setpoints_rejected: u64,
+    pub last_setpoint_seq: u64,
     pub commands: u64,
 }
 
@@ -584,12 +591,16 @@ impl ControlCycle {
     fn poll_setpoints(&mut self, io: &mut CycleIo, cycle: u64) {
         while let Ok(Some(sp)) = io.setpoint_rx.try_receive() {
             LoopCounters::bump(&self.counters.setpoints);
+            self.counters
+                .last_setpoint_seq
+                .store(sp.seq, Ordering::Relaxed);
             if self.apply_setpoint(&sp) {
                 let _ = self.out.events.push(Event::Setpoint {
                     cycle,
                     kind: sp.kind,
                 });
             } else {
+                LoopCounters::bump(&self.counters.setpoints_rejected);
                 let _ = self.out.events.push(Event::SetpointRejected {
                     cycle,
                     kind: sp.kind,

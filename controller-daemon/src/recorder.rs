@@ -28,6 +28,17 @@ pub struct Inlets {
 /// [`CsvRecorder::create_with_buffer`]).
 const CSV_BUFFER_BYTES: usize = 16 << 10;
 
+/// What the controller's status says it runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Identity {
+    pub scenario_digest: u64,
+    pub period_ns: u64,
+    /// `ControllerStatus::law`.
+    pub law: u32,
+    /// `ControllerStatus::clock`.
+    pub clock: u32,
+}
+
 /// Accumulates a run.
 pub struct Recorder {
     inlets: Inlets,
@@ -43,6 +54,7 @@ pub struct Recorder {
     last_status_cycles: u64,
     last_status_ns: u64,
     rate_hz: f64,
+    identity: Identity,
 }
 
 impl Recorder {
@@ -51,6 +63,7 @@ impl Recorder {
         inlets: Inlets,
         counters: Arc<LoopCounters>,
         setup: &Setup,
+        identity: Identity,
         csv: Option<&Path>,
     ) -> anyhow::Result<Self> {
         let csv = match csv {
@@ -74,6 +87,7 @@ impl Recorder {
             last_status_cycles: 0,
             last_status_ns: monotonic_now_ns(),
             rate_hz: setup.rate_hz,
+            identity,
         })
     }
 
@@ -147,8 +161,15 @@ impl Recorder {
             wake_max_ns: wake.max,
             compute_p99_ns: compute.p99,
             mode: mode as u32,
+            scenario_digest: self.identity.scenario_digest,
+            period_ns: self.identity.period_ns,
+            last_setpoint_seq: c.last_setpoint_seq,
+            setpoints_applied: c.setpoints - c.setpoints_rejected,
+            setpoints_rejected: c.setpoints_rejected,
             pid: std::process::id(),
             flags: 0,
+            law: self.identity.law,
+            clock: self.identity.clock,
         }
     }
 

@@ -6,14 +6,14 @@
 //! the files when the loop is over — also after SIGTERM, so nothing is lost.
 
 use crate::cycle::{ControlCycle, CycleIo, Event, Flow, LoopCounters, Outlets};
-use crate::recorder::{Inlets, Recorder};
+use crate::recorder::{Identity, Inlets, Recorder};
 use crate::report::{ControllerReport, Outcome};
 use rtdrive_config::daemon::{shutdown_flag, DaemonConfig, SystemdNotifier};
 use rtdrive_config::service::Clock;
 use rtdrive_control::sim::Row;
 use rtdrive_ipc::{
-    node_name, open_node, role_alive, CommandPublisher, ControllerStatusPublisher, Listener, Role,
-    ServiceKind, SetpointSubscriber, StateSubscriber,
+    node_name, open_node, role_alive, CommandPublisher, ControllerStatusPublisher, Listener,
+    PlantStatus, Role, ServiceKind, SetpointSubscriber, StateSubscriber, StatusSubscriber,
 };
 use rtdrive_rt::{CycleRecord, Handoff, Ticker};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -53,6 +53,17 @@ enum Ended {
 /// Blocks in the RT thread's allocation pool (64 B each): far more than the loop holds at once.
 const RT_POOL_BLOCKS: usize = 4096;
 
+/// `ControllerStatus::law` of a law family.
+pub fn law_id(law: rtdrive_control::scenario::LawKind) -> u32 {
+    use rtdrive_control::scenario::LawKind;
+    match law {
+        LawKind::Kinematic => 1,
+        LawKind::Dynamic => 2,
+        LawKind::DynamicActuator => 3,
+        LawKind::Tracking => 4,
+    }
+}
+
 /// Runs the controller until the end of the run or a signal.
 pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let setup = config.scenario.setup.clone();
@@ -88,6 +99,12 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         },
         Arc::clone(&counters),
         &setup,
+        Identity {
+            scenario_digest: config.scenario.digest(),
+            period_ns: timing.period_ns,
+            law: law_id(setup.law),
+            clock: u32::from(clock == Clock::Lockstep),
+        },
         csv.as_deref(),
     )?;
 
@@ -173,7 +190,23 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
 
     let status_every = Duration::from_secs_f64(1.0 / service.controller.status_hz);
     let mut last_status = std::time::Instant::now();
+    // The plant's status says which scenario and period it runs: a plant started from another
+    // file (any backend, any start order) is a configuration error.
+    let mut plant_status = StatusSubscriber::<PlantStatus>::create(&status_node, &ipc).ok();
+    let ours = (config.scenario.digest(), timing.period_ns);
+    let mut mismatch = false;
     while !rt_done.load(Ordering::Acquire) {
+        if let Some(Ok(Some(ps))) = plant_status.as_mut().map(|s| s.take_latest()) {
+            if ps.scenario_digest != 0 && (ps.scenario_digest, ps.period_ns) != ours && !mismatch {
+                mismatch = true;
+                eprintln!(
+                    "rtdrive-controller: error: the plant (pid {}) runs scenario digest {:016x} at period {} ns, \
+                     this controller {:016x} at {} ns: the controller and plant configs disagree; stopping",
+                    ps.pid, ps.scenario_digest, ps.period_ns, ours.0, ours.1
+                );
+                shutdown.store(true, Ordering::Relaxed);
+            }
+        }
         std::thread::sleep(Duration::from_millis(10));
         recorder.drain();
         systemd.progress(counters.snapshot().cycles);
@@ -217,6 +250,9 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         rt_loop_allocations: ended.as_ref().map(|(_, a)| *a).unwrap_or_default(),
     };
     recorder.finish(report, config.out.as_deref())?;
+    if mismatch {
+        return Err(RunError::Mismatch);
+    }
     ended.map(|_| ())
 }
 

@@ -311,7 +311,7 @@ impl Payload for Setpoint {
 /// Periodic health and performance report of the controller (service `status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rtdrive.ControllerStatus.v1")]
+#[type_name("rtdrive.ControllerStatus.v2")]
 pub struct ControllerStatus {
     /// Sequence number of this report.
     pub seq: u64,
@@ -346,12 +346,27 @@ pub struct ControllerStatus {
     pub wake_max_ns: u64,
     /// 99th percentile of the law's compute time, ns.
     pub compute_p99_ns: u64,
+    /// Digest of the scenario the controller runs (after overrides); equal digests, same
+    /// scenario. See [`PlantStatus::scenario_digest`].
+    pub scenario_digest: u64,
+    /// Configured control period, ns.
+    pub period_ns: u64,
+    /// `seq` of the last setpoint received (0: none yet).
+    pub last_setpoint_seq: u64,
+    /// Setpoints applied.
+    pub setpoints_applied: u64,
+    /// Setpoints rejected (not finite, unknown kind, or not for this law).
+    pub setpoints_rejected: u64,
     /// A [`ControlMode`] as `u32`.
     pub mode: u32,
     /// Process id of the controller.
     pub pid: u32,
     /// Free-form flags (defined by the controller).
     pub flags: u32,
+    /// The law family: 1 kinematic, 2 dynamic, 3 dynamic with actuator adaptation, 4 tracking.
+    pub law: u32,
+    /// The clock: 0 realtime, 1 lockstep.
+    pub clock: u32,
 }
 
 impl Default for ControllerStatus {
@@ -374,9 +389,16 @@ impl Default for ControllerStatus {
             wake_p99_ns: 0,
             wake_max_ns: 0,
             compute_p99_ns: 0,
+            scenario_digest: 0,
+            period_ns: 0,
+            last_setpoint_seq: 0,
+            setpoints_applied: 0,
+            setpoints_rejected: 0,
             mode: ControlMode::Regulate as u32,
             pid: 0,
             flags: 0,
+            law: 0,
+            clock: 0,
         }
     }
 }
@@ -399,7 +421,7 @@ impl StatusPayload for ControllerStatus {}
 /// Periodic health and latency report of the plant (service `plant_status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rtdrive.PlantStatus.v1")]
+#[type_name("rtdrive.PlantStatus.v2")]
 pub struct PlantStatus {
     /// Sequence number of this report.
     pub seq: u64,
@@ -421,10 +443,17 @@ pub struct PlantStatus {
     pub e2e_max_ns: u64,
     /// Plant time, s.
     pub sim_time_s: f64,
+    /// Digest of the scenario the plant runs (after overrides); a controller with another
+    /// digest runs another scenario.
+    pub scenario_digest: u64,
+    /// Configured period, ns.
+    pub period_ns: u64,
     /// Process id of the plant.
     pub pid: u32,
     /// Free-form flags (defined by the plant).
     pub flags: u32,
+    /// The clock: 0 realtime, 1 lockstep.
+    pub clock: u32,
 }
 
 impl Payload for PlantStatus {
@@ -439,8 +468,8 @@ impl StatusPayload for PlantStatus {}
 const _: () = assert!(core::mem::size_of::<StateSample>() == 88);
 const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 64);
 const _: () = assert!(core::mem::size_of::<Setpoint>() == 88);
-const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 168);
-const _: () = assert!(core::mem::size_of::<PlantStatus>() == 88);
+const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 216);
+const _: () = assert!(core::mem::size_of::<PlantStatus>() == 112);
 
 #[cfg(test)]
 mod tests {

@@ -174,6 +174,10 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
     let (ev_tx, ev_rx) = Handoff::new(RING_CAPACITY)?.split();
     let shared = Arc::new(SharedStatus::default());
     let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
+    monitor.set_identity(
+        cfg.scenario.digest(),
+        (1e9 / cfg.scenario.setup.rate_hz).round() as u64,
+    );
 
     let (ready_tx, ready_rx) = mpsc::sync_channel::<RtReport>(1);
     let (go_tx, go_rx) = mpsc::sync_channel::<Go>(1);

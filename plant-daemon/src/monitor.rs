@@ -62,6 +62,8 @@ pub struct Monitor {
     realtime: bool,
     status_flags: u32,
     pid: u32,
+    scenario_digest: u64,
+    period_ns: u64,
 }
 
 impl Monitor {
@@ -90,7 +92,15 @@ impl Monitor {
             realtime,
             status_flags,
             pid: std::process::id(),
+            scenario_digest: 0,
+            period_ns: 0,
         })
+    }
+
+    /// What the status says this plant runs: the scenario digest and the period.
+    pub fn set_identity(&mut self, scenario_digest: u64, period_ns: u64) {
+        self.scenario_digest = scenario_digest;
+        self.period_ns = period_ns;
     }
 
     /// Loop cycles recorded so far: the progress systemd's watchdog is fed with.
@@ -198,8 +208,11 @@ impl Monitor {
             e2e_p99_ns: e2e.p99,
             e2e_max_ns: e2e.max,
             sim_time_s: snap.sim_time_s,
+            scenario_digest: self.scenario_digest,
+            period_ns: self.period_ns,
             pid: self.pid,
             flags,
+            clock: u32::from(!self.realtime),
         };
         if let Err(e) = publisher.publish(&status) {
             log(format_args!("cannot publish plant status: {e}"));

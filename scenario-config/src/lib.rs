@@ -38,6 +38,17 @@ pub struct LoadedScenario {
     pub setup: Setup,
 }
 
+impl LoadedScenario {
+    /// A digest of the scenario as it will run (after overrides): two processes with equal
+    /// digests run the same scenario. FNV-1a over the scenario's canonical (`Debug`) form.
+    pub fn digest(&self) -> u64 {
+        let text = format!("{:?}", self.scenario);
+        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        })
+    }
+}
+
 /// Loads and validates a scenario file.
 pub fn load(path: impl AsRef<Path>) -> Result<LoadedScenario, ConfigError> {
     load_with_overrides(path, &[] as &[&str])
