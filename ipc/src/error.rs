@@ -173,4 +173,16 @@ pub enum WaitError {
         #[source]
         source: ListenerWaitError,
     },
+    /// `ppoll` on the listener's socket failed ([`Listener::wait_until`](crate::Listener::wait_until)
+    /// only).
+    #[error(
+        "cannot poll the listener of event service `{service}`: {}",
+        std::io::Error::from_raw_os_error(*.errno)
+    )]
+    Poll {
+        /// The service.
+        service: ServiceId,
+        /// The OS error of `ppoll`.
+        errno: i32,
+    },
 }

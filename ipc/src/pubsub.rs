@@ -16,7 +16,8 @@
 //! counting allocator):
 //!
 //! * [`Subscriber::try_receive`], [`Subscriber::take_latest`], [`Publisher::notify`],
-//!   [`Listener::wait_timeout`](crate::Listener::wait_timeout): no allocation.
+//!   [`Listener::wait_timeout`](crate::Listener::wait_timeout),
+//!   [`Listener::wait_until`](crate::Listener::wait_until): no allocation.
 //! * [`Publisher::publish`]: exactly **one** small allocation (and its free), made by
 //!   iceoryx2 0.10 itself: every loan wraps its bookkeeping in an `Rc`
 //!   (`ChunkMutSharedState::new` in `iceoryx2/src/port/details/chunk_mut_shared_state.rs`,

@@ -4,7 +4,8 @@
 //! counting is switched on (thread-local, so the test harness's own threads do not
 //! disturb the count). After creating all ports and a warm-up (which establishes the
 //! shared-memory connections between the ports), 1000 rounds of publish → notify →
-//! wait → take_latest / try_receive are counted: notify, wait and receive must not
+//! wait (`wait_timeout`, and `wait_until` both woken and timing out) → take_latest /
+//! try_receive are counted: notify, wait and receive must not
 //! allocate at all; publish makes exactly the one allocation iceoryx2 0.10 makes per
 //! loan (see [`ALLOCS_PER_PUBLISH`]) and no more.
 
@@ -74,6 +75,17 @@ const ALLOCS_PER_PUBLISH: u64 = 1;
 
 const ROUNDS: u64 = 1000;
 
+/// `CLOCK_MONOTONIC` in ns, the clock of `Listener::wait_until`.
+fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out-pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 #[test]
 fn hot_path_allocations_after_warm_up() {
     let env = TestEnv::new("noalloc");
@@ -117,6 +129,19 @@ fn hot_path_allocations_after_warm_up() {
             Ok::<_, Box<dyn std::error::Error>>(state_wake.wait_timeout(Duration::from_secs(1))?)
         });
         assert!(r.unwrap().is_notified());
+        tally(n, false);
+
+        // The precise wait: woken by a notification, and timing out at a deadline
+        // (both the ppoll path and the try_wait it consumes with).
+        let (r, n) = count_allocs(|| {
+            state_tx.notify()?;
+            let woken = state_wake.wait_until(now_ns() + 1_000_000_000)?;
+            let timed_out = state_wake.wait_until(now_ns() + 20_000)?;
+            Ok::<_, Box<dyn std::error::Error>>((woken, timed_out))
+        });
+        let (woken, timed_out) = r.unwrap();
+        assert!(woken.is_notified());
+        assert_eq!(timed_out, Wake::TimedOut);
         tally(n, false);
 
         let (got, n) = count_allocs(|| state_rx.take_latest());

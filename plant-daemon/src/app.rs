@@ -40,7 +40,6 @@ use rtdrive_ipc::{
 };
 use rtdrive_rt::{monotonic_now_ns, Handoff, RtReport, RtSettings};
 
-use crate::alarm::TickAlarm;
 use crate::backend::{input_kind_name, BackendError, Period, PlantBackend, SimulatorBackend};
 use crate::core::{CoreConfig, Counters, EndReason, PlantCore, SharedStatus};
 use crate::driver::{LoopError, LoopPorts, PlantLoop, RealtimeTiming};
@@ -491,15 +490,8 @@ fn loop_thread_main<B: PlantBackend>(t: LoopThread<'_, B>) -> LoopOutcome {
     let t0 = monotonic_now_ns();
     let alloc_before = rtdrive_rt::rt_alloc::thread_stats();
     let result: Result<EndReason, LoopError> = if t.core_cfg.realtime {
-        let mut alarm = match TickAlarm::for_current_thread() {
-            Ok(a) => Some(a),
-            Err(e) => {
-                plant.alarm_unavailable(e.raw_os_error().unwrap_or(0));
-                None
-            }
-        };
         let timing = RealtimeTiming::for_period(t.core_cfg.period.ns);
-        plant.run_realtime(t.shutdown, alarm.as_mut(), timing)
+        plant.run_realtime(t.shutdown, timing)
     } else {
         plant.run_lockstep(t.shutdown, t.lockstep_timeout)
     };

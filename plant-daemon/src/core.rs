@@ -102,8 +102,8 @@ pub struct Counters {
     pub skipped_ticks: u64,
     /// Failed state-event notifications.
     pub notify_errors: u64,
-    /// Listen-window waits that returned only after the next tick was due (the alarm did not
-    /// end them: a stall of the thread, or a lost alarm signal).
+    /// Listen-window waits that returned only after the next tick was due (the wait's
+    /// lateness after the window's close exceeded the guard, or the thread stalled).
     pub listen_overruns: u64,
 }
 
@@ -193,12 +193,6 @@ pub enum PlantEvent {
         tick: u64,
         /// Simulated time.
         t_s: f64,
-    },
-    /// The listen-window alarm could not be created (`errno`): commands are only drained at
-    /// ticks, without arrival timestamps between them.
-    AlarmUnavailable {
-        /// The OS error.
-        errno: i32,
     },
     /// The run ended.
     Ended {
@@ -443,14 +437,9 @@ impl<B: PlantBackend> PlantCore<B> {
         self.events.push(PlantEvent::Started { first_tick_ns });
     }
 
-    /// A listen-window wait returned after the tick it had to end before.
+    /// A listen-window wait returned after the next tick was due.
     pub fn listen_overrun(&mut self) {
         self.counters.listen_overruns += 1;
-    }
-
-    /// The listen-window alarm could not be created.
-    pub fn alarm_unavailable(&mut self, errno: i32) {
-        self.events.push(PlantEvent::AlarmUnavailable { errno });
     }
 
     /// A notification of the state event failed.

@@ -14,13 +14,17 @@
 //!
 //! * [`PlantLoop::realtime_cycle`] / [`run_realtime`](PlantLoop::run_realtime) — ticks on the
 //!   absolute grid `k · period_ns` through [`Ticker`], tick 0 at the first grid point at least
-//!   two periods ahead. Between ticks it blocks in `Listener::wait_timeout` on the command event
-//!   and drains on every wake, so each command is timestamped on arrival; the window closes
-//!   `guard_ns` before the next tick by a [`TickAlarm`] signal (see [`crate::alarm`] for why the
-//!   wait's own timeout cannot be used), and the ticker sleeps the rest. Nothing spins.
+//!   two periods ahead. Between ticks it blocks in [`Listener::wait_until`] on the command event
+//!   and drains on every wake, so each command is timestamped on arrival; the window closes at
+//!   the absolute time `guard_ns` before the next tick (`wait_until` is a `ppoll` on the
+//!   listener's socket with a high-resolution timeout; `Listener::wait_timeout` cannot be used:
+//!   its socket timeout is rounded to the kernel's jiffy, 4 ms at `CONFIG_HZ=250`), and the
+//!   ticker's `clock_nanosleep` sleeps the rest (see [`RealtimeTiming::for_period`] for the
+//!   guard). Nothing spins.
 //! * [`PlantLoop::lockstep_cycle`] / [`run_lockstep`](PlantLoop::run_lockstep) — no timers:
-//!   publish state j, block on the command event until the command answering j arrives (or
-//!   `lockstep_timeout` passes: watchdog), advance, repeat.
+//!   publish state j, block on the command event (`wait_until`, in chunks of at most 100 ms)
+//!   until the command answering j arrives (or `lockstep_timeout` passes: watchdog), advance,
+//!   repeat.
 //!
 //! Both check the shutdown flag once per tick (and in every wake of a wait); once it is raised,
 //! the next tick is the last: a normal state, at most a period later, carrying `END_OF_RUN`.
@@ -35,7 +39,6 @@ use rtdrive_ipc::{
 use rtdrive_rt::ticker::TickerError;
 use rtdrive_rt::{monotonic_now_ns, Release, Ticker};
 
-use crate::alarm::TickAlarm;
 use crate::backend::{BackendError, PlantBackend};
 use crate::core::{EndReason, PlantCore};
 
@@ -85,26 +88,34 @@ impl LoopPorts {
 pub struct RealtimeTiming {
     /// The listen window closes this long before each tick (the ticker sleeps the rest).
     pub guard_ns: u64,
-    /// Re-fire interval of the alarm after its first expiry (see [`crate::alarm`]).
-    pub repeat_ns: u64,
 }
 
 impl RealtimeTiming {
-    /// Below this much time left in the window no wait is started.
-    pub const MIN_WAIT_NS: u64 = 10_000;
+    /// Upper bound of the default guard.
+    pub const MAX_GUARD_NS: u64 = 50_000;
 
-    /// The default for `period_ns`: guard `min(200 µs, period / 5)`, repeat = guard / 2.
+    /// The default for `period_ns`: guard `min(50 µs, period / 10)`.
     ///
-    /// The guard must exceed the alarm's own wake-up latency (p99 ≈ 80 µs on the reference VM;
-    /// with 50 µs, 20 % of the windows overran into the tick), so that the tick itself is always
-    /// released by the ticker's `clock_nanosleep`. Commands arriving inside the guard are drained
-    /// right after the tick and timestamped there; a controller released a quarter period after
-    /// the tick answers long before the guard starts.
+    /// The guard is meant to cover `wait_until`'s lateness after its deadline (timer expiry and
+    /// wake-up of the loop thread) plus the drain after it, so that the tick is released by the
+    /// ticker's `clock_nanosleep`. On the reference VM (2 vCPU, no PREEMPT_RT) that lateness is
+    /// 13–15 µs at p50, 26–50 µs at p99, ≈ 100 µs at worst (`tests/wait_precision.rs`): the
+    /// 50 µs guard at 1 kHz and the 20 µs guard at 5 kHz let the ticker release 99.5 % and
+    /// 96 % of the ticks. At 10 kHz the 10 µs guard is below even the median lateness: nearly
+    /// every window ends a few µs after the tick is due (`listen_overruns` ≈ ticks) and the
+    /// tick goes out straight after the wait returns (plant wake lateness p50 5 µs, p99 19 µs).
+    /// That measured better than a 20 µs guard (`period / 5`), which pays two timer wake-ups per
+    /// period (three 5 s runs each: loop utilisation 0.49 instead of 0.33, 1.7–2.6 % instead
+    /// of 0.5–0.7 % missing commands, 186–392 instead of 36–109 skipped ticks).
+    ///
+    /// A window that ends after the tick only delays that tick by the excess. Commands
+    /// arriving inside the guard are drained right after the tick and judged by their
+    /// `t_publish_ns`, so the guard costs no command, only the arrival timestamp of one that
+    /// answers within it (a controller released a quarter period after the tick answers well
+    /// before).
     pub fn for_period(period_ns: u64) -> Self {
-        let guard_ns = (period_ns / 5).min(200_000);
         RealtimeTiming {
-            guard_ns,
-            repeat_ns: (guard_ns / 2).max(1_000),
+            guard_ns: (period_ns / 10).min(Self::MAX_GUARD_NS),
         }
     }
 }
@@ -115,12 +126,6 @@ pub fn grid_start(now_ns: u64, period_ns: u64) -> u64 {
         .saturating_add(2 * period_ns)
         .div_ceil(period_ns)
         .saturating_mul(period_ns)
-}
-
-/// A wait timeout iceoryx2 honours: at least 1 µs (its `timeval` drops the nanoseconds, and a
-/// zero `SO_RCVTIMEO` means "block forever").
-fn wait_duration(ns: u64) -> Duration {
-    Duration::from_nanos(ns.max(1_000))
 }
 
 /// The loop: ports plus core. See the [module docs](self).
@@ -149,11 +154,6 @@ impl<B: PlantBackend> PlantLoop<B> {
     /// commands published while the plant was not subscribed).
     pub fn command_seq_gaps(&self) -> u64 {
         self.ports.cmd_rx.stats().missed
-    }
-
-    /// Reports that the listen-window alarm is unavailable (logged by the non-RT thread).
-    pub fn alarm_unavailable(&mut self, errno: i32) {
-        self.core.alarm_unavailable(errno);
     }
 
     /// Takes every pending command off the subscriber; each is timestamped when taken and must
@@ -223,18 +223,11 @@ impl<B: PlantBackend> PlantLoop<B> {
     /// One real-time cycle: sleep to the tick, drain what arrived since the window closed, tick
     /// (advance, publish, notify), then listen for commands until the window closes. Returns the
     /// end of the run when it ended at this tick.
-    ///
-    /// `alarm: None` degrades to draining commands only at ticks (no arrival timestamps).
     pub fn realtime_cycle(
         &mut self,
         clock: &mut RealtimeClock,
-        alarm: Option<&mut TickAlarm>,
         shutdown: &AtomicBool,
     ) -> Result<Option<EndReason>, LoopError> {
-        let mut alarm = alarm;
-        if let Some(a) = alarm.as_deref_mut() {
-            a.disarm();
-        }
         let rel = clock.ticker.wait();
         if shutdown.load(Ordering::Relaxed) {
             self.core.request_end(EndReason::Signal);
@@ -245,11 +238,7 @@ impl<B: PlantBackend> PlantLoop<B> {
         }
         let next = clock.ticker.next_release_ns();
         let close = next.saturating_sub(clock.timing.guard_ns);
-        if let Some(a) = alarm {
-            if a.arm(close, clock.timing.repeat_ns).is_ok() {
-                self.listen_until(close, next, shutdown)?;
-            }
-        }
+        self.listen_until(close, next, shutdown)?;
         Ok(None)
     }
 
@@ -258,21 +247,19 @@ impl<B: PlantBackend> PlantLoop<B> {
     pub fn run_realtime(
         &mut self,
         shutdown: &AtomicBool,
-        mut alarm: Option<&mut TickAlarm>,
         timing: RealtimeTiming,
     ) -> Result<EndReason, LoopError> {
         let mut clock = self.start_realtime(timing)?;
         loop {
-            if let Some(end) = self.realtime_cycle(&mut clock, alarm.as_deref_mut(), shutdown)? {
-                if let Some(a) = alarm.as_deref_mut() {
-                    a.disarm();
-                }
+            if let Some(end) = self.realtime_cycle(&mut clock, shutdown)? {
                 return Ok(end);
             }
         }
     }
 
-    /// Blocks on the command event until `close`, draining on every wake.
+    /// Blocks on the command event until the absolute time `close` ([`Listener::wait_until`]),
+    /// draining on every wake; `deadline` is the next tick (a command must beat it, and a wait
+    /// that returns after it counts as a listen overrun).
     fn listen_until(
         &mut self,
         close: u64,
@@ -280,21 +267,21 @@ impl<B: PlantBackend> PlantLoop<B> {
         shutdown: &AtomicBool,
     ) -> Result<(), LoopError> {
         loop {
-            let now = monotonic_now_ns();
-            if now.saturating_add(RealtimeTiming::MIN_WAIT_NS) >= close
-                || shutdown.load(Ordering::Relaxed)
-            {
+            if shutdown.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            match self.ports.cmd_wake.wait_timeout(wait_duration(close - now)) {
-                Ok(Wake::Notified { .. }) | Ok(Wake::TimedOut) => {}
-                Err(WaitError::Interrupted { .. }) => {}
+            let closed = match self.ports.cmd_wake.wait_until(close) {
+                Ok(Wake::Notified { .. }) | Err(WaitError::Interrupted { .. }) => false,
+                Ok(Wake::TimedOut) => true,
                 Err(e) => return Err(e.into()),
-            }
+            };
             if monotonic_now_ns() > deadline {
                 self.core.listen_overrun();
             }
             self.drain_commands(deadline)?;
+            if closed {
+                return Ok(());
+            }
         }
     }
 
@@ -316,7 +303,8 @@ impl<B: PlantBackend> PlantLoop<B> {
         clock: &mut LockstepClock,
         shutdown: &AtomicBool,
     ) -> Result<Option<EndReason>, LoopError> {
-        const CHUNK: Duration = Duration::from_millis(100);
+        // The flag is checked at least this often (a signal may be delivered to another thread).
+        const CHUNK_NS: u64 = 100_000_000;
         let now = monotonic_now_ns();
         let rel = Release {
             index: clock.index,
@@ -344,8 +332,8 @@ impl<B: PlantBackend> PlantLoop<B> {
                 self.core.lockstep_timeout();
                 return Ok(None);
             }
-            let wait = wait_duration(deadline - now).min(CHUNK);
-            match self.ports.cmd_wake.wait_timeout(wait) {
+            let until = deadline.min(now.saturating_add(CHUNK_NS));
+            match self.ports.cmd_wake.wait_until(until) {
                 Ok(_) | Err(WaitError::Interrupted { .. }) => {}
                 Err(e) => return Err(e.into()),
             }
@@ -403,17 +391,9 @@ mod tests {
     }
 
     #[test]
-    fn wait_durations_never_round_to_zero() {
-        assert_eq!(wait_duration(0), Duration::from_micros(1));
-        assert_eq!(wait_duration(999), Duration::from_micros(1));
-        assert_eq!(wait_duration(5_000), Duration::from_micros(5));
-    }
-
-    #[test]
     fn guard_is_small() {
-        let t = RealtimeTiming::for_period(1_000_000);
-        assert_eq!((t.guard_ns, t.repeat_ns), (200_000, 100_000));
-        let t = RealtimeTiming::for_period(100_000);
-        assert_eq!((t.guard_ns, t.repeat_ns), (20_000, 10_000));
+        assert_eq!(RealtimeTiming::for_period(1_000_000).guard_ns, 50_000);
+        assert_eq!(RealtimeTiming::for_period(200_000).guard_ns, 20_000);
+        assert_eq!(RealtimeTiming::for_period(100_000).guard_ns, 10_000);
     }
 }

@@ -15,7 +15,6 @@
 //! | [`command`] | wire command → plant input | loop |
 //! | [`core`] | per-tick rules: fresh/late/missing commands, watchdog, end of run | loop |
 //! | [`driver`] | ports and clocks around the core (realtime, lockstep) | loop |
-//! | [`alarm`] | POSIX timer that ends the listen window on time | loop |
 //! | [`monitor`] | histograms, log lines, `PlantStatus` | non-RT |
 //! | [`report`] | `plant.json`, `.hgrm`, `.hist`, written atomically | non-RT |
 //! | [`app`] | configuration, threads, exit codes | main |
@@ -23,7 +22,6 @@
 //! The loop thread allocates nothing per tick except the one small block iceoryx2 0.10 makes
 //! inside every `publish` (`tests/no_alloc.rs`), formats nothing and never spins.
 
-pub mod alarm;
 pub mod app;
 pub mod backend;
 pub mod command;

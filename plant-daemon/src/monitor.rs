@@ -276,10 +276,6 @@ pub fn describe(e: &PlantEvent) -> String {
         PlantEvent::Diverged { tick, t_s } => format!(
             "state diverged at tick {tick} (t = {t_s:.3} s): ending the run"
         ),
-        PlantEvent::AlarmUnavailable { errno } => format!(
-            "cannot create the listen-window timer ({}): commands are drained at ticks only",
-            std::io::Error::from_raw_os_error(*errno)
-        ),
         PlantEvent::Ended { seq, reason } => format!(
             "run ended ({}): final state {seq} published with END_OF_RUN",
             reason.as_str()

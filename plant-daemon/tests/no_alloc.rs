@@ -2,8 +2,8 @@
 //!
 //! The loop thread of this test runs the daemon's own per-cycle code
 //! ([`PlantLoop::realtime_cycle`]: ticker sleep, drain, advance, publish + notify, listen
-//! window with the alarm; [`PlantLoop::lockstep_cycle`]: advance, publish + notify, blocking
-//! wait, drain) against a controller on another thread that answers every state. Allocations
+//! window until its deadline with `Listener::wait_until`; [`PlantLoop::lockstep_cycle`]:
+//! advance, publish + notify, blocking wait, drain) against a controller on another thread that answers every state. Allocations
 //! are counted per thread, so only the loop's own count: after a warm-up that establishes the
 //! iceoryx2 connections, N cycles must make exactly N allocations — the one small block
 //! iceoryx2 0.10 makes inside every `publish` (see `rtdrive_ipc::pubsub`), one publish per
@@ -19,7 +19,6 @@ use rtdrive_ipc::{
     open_node, CommandKind, CommandPublisher, IpcConfig, IpcNode, Listener, ServiceKind,
     StateSubscriber, WheelTorqueCommand,
 };
-use rtdrive_plant::alarm::TickAlarm;
 use rtdrive_plant::backend::{Period, SimulatorBackend};
 use rtdrive_plant::core::{CoreConfig, PlantCore, SharedStatus};
 use rtdrive_plant::driver::{LoopPorts, PlantLoop, RealtimeTiming};
@@ -115,25 +114,20 @@ fn realtime_cycles_allocate_only_inside_publish() {
     let shutdown = AtomicBool::new(false);
     let ((stats, commands), answered) = with_controller(&env, || {
         let (mut lp, node) = plant_loop(&env, true);
-        let mut alarm = TickAlarm::for_current_thread().unwrap();
         let mut clock = lp
             .start_realtime(RealtimeTiming::for_period(1_000_000))
             .unwrap();
         for _ in 0..WARM_UP {
-            assert!(lp
-                .realtime_cycle(&mut clock, Some(&mut alarm), &shutdown)
-                .unwrap()
-                .is_none());
+            assert!(lp.realtime_cycle(&mut clock, &shutdown).unwrap().is_none());
         }
         let before = lp.core().counters();
         let (r, stats) = measure_allocations(|| {
             for _ in 0..CYCLES {
-                lp.realtime_cycle(&mut clock, Some(&mut alarm), &shutdown)?;
+                lp.realtime_cycle(&mut clock, &shutdown)?;
             }
             Ok::<_, rtdrive_plant::driver::LoopError>(())
         });
         r.unwrap();
-        alarm.disarm();
         let after = lp.core().counters();
         assert_eq!(after.ticks - before.ticks, CYCLES);
         drop((lp, node)); // ports before their node

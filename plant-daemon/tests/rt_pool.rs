@@ -13,7 +13,6 @@ use rtdrive_ipc::{
     open_node, CommandKind, CommandPublisher, Listener, ServiceKind, StateSubscriber,
     WheelTorqueCommand,
 };
-use rtdrive_plant::alarm::TickAlarm;
 use rtdrive_plant::backend::{Period, SimulatorBackend};
 use rtdrive_plant::core::{CoreConfig, PlantCore, SharedStatus};
 use rtdrive_plant::driver::{LoopPorts, PlantLoop, RealtimeTiming};
@@ -81,24 +80,20 @@ fn realtime_cycles_never_call_the_system_allocator() {
     );
     core.start().unwrap();
     let mut lp = PlantLoop::new(core, ports);
-    let mut alarm = TickAlarm::for_current_thread().unwrap();
     reserve_for_current_thread(1024).unwrap();
     let shutdown = AtomicBool::new(false);
     let mut clock = lp
         .start_realtime(RealtimeTiming::for_period(1_000_000))
         .unwrap();
     for _ in 0..WARM_UP {
-        lp.realtime_cycle(&mut clock, Some(&mut alarm), &shutdown)
-            .unwrap();
+        lp.realtime_cycle(&mut clock, &shutdown).unwrap();
     }
     let before = thread_stats();
     let commands_before = lp.core().counters().commands;
     for _ in 0..CYCLES {
-        lp.realtime_cycle(&mut clock, Some(&mut alarm), &shutdown)
-            .unwrap();
+        lp.realtime_cycle(&mut clock, &shutdown).unwrap();
     }
     let after = thread_stats();
-    alarm.disarm();
     let commands = lp.core().counters().commands - commands_before;
     stop.store(true, Ordering::Relaxed);
     ctl.join().unwrap();

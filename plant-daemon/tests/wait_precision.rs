@@ -1,49 +1,65 @@
-//! Evidence for `rtdrive_plant::alarm`: how long `Listener::wait_timeout` really sleeps for
-//! timeouts shorter than a control period, and how precisely the alarm ends the same wait.
+//! Evidence for the plant's listen window (`rtdrive_plant::driver`): how long
+//! `Listener::wait_timeout` really sleeps for timeouts shorter than a control period, and how
+//! late `Listener::wait_until` returns after its absolute deadline — the number the window's
+//! guard before each tick must cover.
 //!
 //! Prints only (timings vary by machine): run with
 //! `cargo test -p rtdrive-plant --test wait_precision -- --ignored --nocapture`.
-//! On the reference VM (CONFIG_HZ=250) a 50–750 µs timeout sleeps ≈ 8 ms (the socket timeout
-//! runs on jiffies), while the alarm ends the wait 20–70 µs after its deadline.
+//! The loop thread's RT settings are applied as far as permitted (`SCHED_FIFO` 80, timer slack
+//! 1 ns, memory locked; a failed step is printed). On the reference VM (2 vCPU, CONFIG_HZ=250)
+//! a 50–750 µs `wait_timeout` sleeps ≈ 8 ms (the socket timeout runs on jiffies), while
+//! `wait_until` returns a few µs after its deadline (see `RealtimeTiming::for_period`).
 
 mod common;
 
 use std::time::Duration;
 
-use rtdrive_ipc::{open_node, Listener, ServiceKind, WaitError};
-use rtdrive_plant::alarm::TickAlarm;
-use rtdrive_rt::monotonic_now_ns;
+use rtdrive_ipc::{open_node, Listener, ServiceKind, Wake};
+use rtdrive_rt::{monotonic_now_ns, RtSettings};
+
+const TRIES: usize = 200;
+
+fn percentiles(mut v: Vec<u64>) -> String {
+    v.sort_unstable();
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    format!(
+        "min {} p50 {} p90 {} p99 {} max {}",
+        v[0],
+        at(0.5),
+        at(0.9),
+        at(0.99),
+        v[v.len() - 1]
+    )
+}
 
 #[test]
 #[ignore = "prints timings; run explicitly"]
-fn wait_timeout_vs_alarm() {
+fn wait_timeout_vs_wait_until() {
+    let report = rtdrive_rt::apply(&RtSettings::default());
+    for step in &report.steps {
+        println!("rt: {step}");
+    }
     let env = common::Env::new("waitp");
     let node = open_node(&env.ipc, "rtdrive-bench-waitp").unwrap();
     let listener = Listener::create(&node, &env.ipc, ServiceKind::Command).unwrap();
-    let mut alarm = TickAlarm::for_current_thread().unwrap();
-    for us in [50u64, 200, 500, 750] {
+    for us in [20u64, 50, 200, 500, 750] {
         let mut by_timeout = Vec::new();
-        let mut by_alarm = Vec::new();
         for _ in 0..20 {
             let t0 = monotonic_now_ns();
             let _ = listener.wait_timeout(Duration::from_micros(us));
             by_timeout.push((monotonic_now_ns() - t0) / 1_000);
-
-            let deadline = monotonic_now_ns() + us * 1_000;
-            alarm.arm(deadline, 50_000).unwrap();
-            let r = listener.wait_timeout(Duration::from_millis(50));
-            let late = monotonic_now_ns().saturating_sub(deadline) / 1_000;
-            alarm.disarm();
-            assert!(matches!(r, Err(WaitError::Interrupted { .. })), "{r:?}");
-            by_alarm.push(late);
         }
-        by_timeout.sort();
-        by_alarm.sort();
+        let mut late = Vec::new();
+        for _ in 0..TRIES {
+            let deadline = monotonic_now_ns() + us * 1_000;
+            assert_eq!(listener.wait_until(deadline).unwrap(), Wake::TimedOut);
+            late.push(monotonic_now_ns().saturating_sub(deadline) / 1_000);
+        }
         println!(
-            "timeout {us:>4} us: wait_timeout slept {}..{} us (median {}); \
-             alarm ended the wait {}..{} us late (median {})",
-            by_timeout[0], by_timeout[19], by_timeout[10], by_alarm[0], by_alarm[19], by_alarm[10]
+            "{us:>4} us: wait_timeout slept {} us; wait_until returned {} us after its deadline",
+            percentiles(by_timeout),
+            percentiles(late)
         );
     }
-    drop((alarm, listener, node));
+    drop((listener, node));
 }
