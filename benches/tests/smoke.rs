@@ -1,0 +1,185 @@
+//! A short run of the whole harness (`--quick --rates 1000`: 1 s per stage): every file is
+//! written and every table cell is filled. Nothing about the values is asserted beyond "there
+//! are samples": timings depend on the machine.
+//!
+//! The product stage needs the client and the daemons; they are built here (same profile as
+//! this test) because `cargo test` only builds the binaries of the package under test. Without
+//! `cyclictest` (package `rt-tests`) its stage must say "cyclictest not installed".
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use clap::Parser;
+use rtdrive_benches::harness::{self, BenchArgs};
+
+#[derive(Debug, Parser)]
+struct Cli {
+    #[command(flatten)]
+    bench: BenchArgs,
+}
+
+fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_rtdrive-bench-peer"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// Builds the client and the daemons beside the peer binary.
+fn build_product_binaries(dir: &Path) {
+    let profile = if dir.ends_with("release") {
+        vec!["--release"]
+    } else {
+        vec!["--profile", "test"]
+    };
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(cargo)
+        .args([
+            "build",
+            "--bins",
+            "-p",
+            "rtdrive",
+            "-p",
+            "rtdrive-controller",
+            "-p",
+            "rtdrive-plant",
+        ])
+        .args(profile)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .status()
+        .expect("cargo runs");
+    assert!(status.success(), "building the product's binaries failed");
+}
+
+#[test]
+fn quick_run_writes_every_file_and_fills_every_cell() {
+    let bins = bin_dir();
+    build_product_binaries(&bins);
+    let out = std::env::temp_dir().join(format!("rtdrive-bench-smoke-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let args = Cli::try_parse_from([
+        "bench",
+        "--quick",
+        "--rates",
+        "1000",
+        "--out",
+        out.to_str().unwrap(),
+        "--bin-dir",
+        bins.to_str().unwrap(),
+        "--scenario",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/tracking-bounded-torque.toml"
+        ),
+        // Bounded wall time even on a busy machine: no waiting for quiet cores.
+        "--quiet-wait",
+        "0",
+    ])
+    .unwrap()
+    .bench;
+    let report = harness::run(&args).expect("the harness runs");
+
+    // Every table cell and every required ratio has a value.
+    assert!(
+        report.missing_cells.is_empty(),
+        "missing cells: {:#?}",
+        report.missing_cells
+    );
+    let rate = &report.rates[0];
+    let ids: Vec<&str> = rate.stages.iter().map(|s| s.id.as_str()).collect();
+    assert_eq!(ids, ["timer", "cyclictest", "product", "uds", "udp"]);
+    for st in rate.stages.iter().chain(&report.pingpong.stages) {
+        if st.skipped {
+            continue;
+        }
+        assert_eq!(st.status, "ok", "{}: {}", st.id, st.status);
+        for key in &st.expected {
+            let row = st
+                .row(key)
+                .unwrap_or_else(|| panic!("{} has no {key}", st.id));
+            assert!(row.summary.count > 0, "{} {key}: no samples", st.id);
+            assert!(row.summary.min <= row.summary.p50 && row.summary.p50 <= row.summary.max);
+            // Each histogram is on disk in both formats.
+            for f in [&row.hgrm, &row.hist] {
+                let f = out.join(
+                    f.as_ref()
+                        .unwrap_or_else(|| panic!("{} {key}: file", st.id)),
+                );
+                assert!(f.is_file(), "{} missing", f.display());
+            }
+        }
+    }
+    let cyclictest = rate.stage("cyclictest").unwrap();
+    if rtdrive_benches::cyclictest::find().is_none() {
+        assert!(cyclictest.status.contains("cyclictest not installed"));
+    } else {
+        assert_eq!(cyclictest.status, "ok");
+        assert!(rate.ratios.timer_p99_vs_cyclictest.is_some());
+    }
+    let ids: Vec<&str> = report
+        .pingpong
+        .stages
+        .iter()
+        .map(|s| s.id.as_str())
+        .collect();
+    assert_eq!(
+        ids,
+        [
+            "iceoryx2-spin",
+            "iceoryx2-block",
+            "uds-spin",
+            "uds-block",
+            "udp-spin",
+            "udp-block"
+        ]
+    );
+
+    // The files of the run.
+    for f in ["summary.json", "machine.json", "report.txt", "report.md"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let ratios = &summary["rates"][0]["ratios"];
+    for k in [
+        "wake_p99_vs_timer",
+        "wake_p999_vs_timer",
+        "e2e_p99_vs_uds",
+        "oneway_p50_vs_uds",
+    ] {
+        assert!(ratios[k].as_f64().is_some(), "ratios.{k} = {}", ratios[k]);
+    }
+    let machine: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("machine.json")).unwrap()).unwrap();
+    for k in [
+        "cpu_model",
+        "kernel_release",
+        "preemption",
+        "clocksource",
+        "governor",
+        "cores",
+        "rt_settings",
+        "rt_in_force",
+    ] {
+        assert!(!machine[k].is_null(), "machine.{k} missing");
+    }
+    for png in [
+        "1000hz-wake_lateness-histogram.png",
+        "1000hz-e2e-histogram.png",
+        "1000hz-e2e-percentiles.png",
+        "1000hz-wake_lateness-percentiles.png",
+        "pingpong-oneway-percentiles.png",
+        "pingpong-oneway-histogram.png",
+    ] {
+        let p = out.join("plots").join(png);
+        assert!(
+            std::fs::metadata(&p).is_ok_and(|m| m.len() > 0),
+            "{} missing",
+            p.display()
+        );
+    }
+    let text = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(text.contains("product wake-up lateness p99   / timer baseline p99"));
+    assert!(!text.contains(" n/a\n") || rate.ratios.e2e_p99_vs_udp.is_none());
+    let _ = std::fs::remove_dir_all(&out);
+}
