@@ -28,7 +28,8 @@ use thiserror::Error;
 
 const WIDTH: u32 = 1400;
 const HEIGHT: u32 = 800;
-const FONT: &str = "sans-serif";
+/// The family name plot text uses; [`load_font`] registers a TTF under it.
+pub const FONT: &str = "sans-serif";
 
 /// A plot could not be drawn or written.
 #[derive(Debug, Error)]
@@ -85,6 +86,9 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
     "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
     "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
+    "/System/Library/Fonts/Supplemental/Arial.ttf",
+    "/Library/Fonts/Arial.ttf",
+    "C:\\Windows\\Fonts\\arial.ttf",
 ];
 
 /// Registers a font once per process: `RTDRIVE_FONT` if set (empty: none), else the first of

@@ -18,8 +18,7 @@ use plotters::prelude::*;
 use rtdrive_config::channels::{self, Channel};
 use rtdrive_control::scenario::{LawKind, Setup};
 use rtdrive_control::sim::{Row, RunSummary};
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::path::Path;
 
 const WIDTH: u32 = 1600;
 const HEIGHT: u32 = 900;
@@ -27,7 +26,8 @@ const HEIGHT: u32 = 900;
 const TIME_BUCKETS: u64 = 800;
 /// Most points a path keeps before it is thinned.
 const PATH_CAP: usize = 20_000;
-pub(crate) const FONT: &str = "sans-serif";
+/// The registered plot font (shared with the benchmark plots, which register it).
+pub(crate) use rtdrive_benches::plot::{load_font, FONT};
 /// Most input channels a law has.
 const MAX_INPUTS: usize = 4;
 
@@ -559,47 +559,4 @@ fn frame(
         BLACK.stroke_width(1),
     ))?;
     Ok(())
-}
-
-/// Standard places of a sans-serif TTF, Debian's `fonts-dejavu-core` first.
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
-    "/System/Library/Fonts/Supplemental/Arial.ttf",
-    "/Library/Fonts/Arial.ttf",
-    "C:\\Windows\\Fonts\\arial.ttf",
-];
-
-/// Registers a font for plot text once per process: `RTDRIVE_FONT` if set (empty: none),
-/// else the first of [`FONT_PATHS`] that loads. Returns the path, or why there is none.
-pub(crate) fn load_font() -> Result<PathBuf, String> {
-    static FONT_LOADED: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    FONT_LOADED
-        .get_or_init(|| {
-            let candidates: Vec<PathBuf> = match std::env::var_os("RTDRIVE_FONT") {
-                Some(p) if p.is_empty() => return Err("RTDRIVE_FONT is empty".into()),
-                Some(p) => vec![PathBuf::from(p)],
-                None => FONT_PATHS.iter().map(PathBuf::from).collect(),
-            };
-            for path in &candidates {
-                if let Ok(bytes) = std::fs::read(path) {
-                    // plotters keeps fonts for the life of the process; this runs once.
-                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                    if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
-                        return Ok(path.clone());
-                    }
-                }
-            }
-            let tried: Vec<String> = candidates.iter().map(|p| p.display().to_string()).collect();
-            Err(format!(
-                "no usable TrueType font (tried {})",
-                tried.join(", ")
-            ))
-        })
-        .clone()
 }
