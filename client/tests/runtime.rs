@@ -7,6 +7,9 @@
 //! Tests that start daemons take a lock and run one at a time: they pin real-time threads to
 //! both cores, and two at once would only make each other slower.
 
+mod common;
+
+use common::{config, rtdrive, stderr, stdout};
 use rtdrive_ipc::{node_name, open_node, CommandSubscriber, IpcConfig, Role, WheelTorqueCommand};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -14,12 +17,6 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
-
-fn config(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../config")
-        .join(name)
-}
 
 fn bin_dir() -> PathBuf {
     Path::new(env!("CARGO_BIN_EXE_rtdrive"))
@@ -86,21 +83,6 @@ fn temp_dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn rtdrive(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// The last stdout line as JSON.

@@ -1,35 +1,17 @@
 //! `rtdrive sim` end to end: runs the real binary on the shipped scenarios and checks its outputs
 //! and exit codes.
 
-use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn config(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../config")
-        .join(name)
-}
+use common::{config, rtdrive, stderr, stdout};
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::Command;
 
 fn temp_dir() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("rtdrive-sim-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-fn rtdrive(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8(o.stdout.clone()).unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8(o.stderr.clone()).unwrap()
 }
 
 #[test]

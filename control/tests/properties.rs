@@ -239,6 +239,46 @@ fn dynamic_actuator_lyapunov_identity() {
     dynamic_identity(true);
 }
 
+/// A random tracking point x = (x, y, θ, v, ω, t), positions within ±`half_width`.
+fn random_tracking_point(rng: &mut Rng, half_width: f64) -> [f64; 6] {
+    [
+        rng.range(-half_width, half_width),
+        rng.range(-half_width, half_width),
+        rng.range(-PI, PI),
+        rng.range(-2.0, 2.0),
+        rng.range(-1.5, 1.5),
+        rng.range(0.0, 30.0),
+    ]
+}
+
+/// The robot state of a tracking point.
+fn tracking_state(x: &[f64; 6]) -> TrackingState {
+    TrackingState {
+        x: x[0],
+        y: x[1],
+        theta: x[2],
+        v: x[3],
+        omega: x[4],
+    }
+}
+
+/// The closed-loop vector field of a tracking point under a law's torques (t advances at 1).
+fn tracking_field(
+    s: &TrackingState,
+    out: &rtdrive_control::tracking::TrackingOutput,
+    m: f64,
+    iz: f64,
+) -> [f64; 6] {
+    [
+        s.v * s.theta.cos(),
+        s.v * s.theta.sin(),
+        s.omega,
+        out.tau_v / m,
+        out.tau_omega / iz,
+        1.0,
+    ]
+}
+
 /// Fraction of random states at which the tracker's identity fails, for one form of (21)/(22).
 fn tracker_identity_failures(form: TrackerForm, positive_rates: &mut usize) -> f64 {
     let g = gains_64();
@@ -246,34 +286,12 @@ fn tracker_identity_failures(form: TrackerForm, positive_rates: &mut usize) -> f
     let mut rng = Rng(64);
     let mut failures = 0;
     for _ in 0..SAMPLES {
-        // x = (x, y, θ, v, ω, t)
-        let x0 = [
-            rng.range(-8.0, 8.0),
-            rng.range(-8.0, 8.0),
-            rng.range(-PI, PI),
-            rng.range(-2.0, 2.0),
-            rng.range(-1.5, 1.5),
-            rng.range(0.0, 30.0),
-        ];
-        let st = |x: &[f64; 6]| TrackingState {
-            x: x[0],
-            y: x[1],
-            theta: x[2],
-            v: x[3],
-            omega: x[4],
-        };
-        let s = st(&x0);
+        let x0 = random_tracking_point(&mut rng, 8.0);
+        let s = tracking_state(&x0);
         let r = REF_64.at(x0[5]);
         let out = track_law_form(&g, m, iz, &s, &r, form);
-        let f = [
-            s.v * s.theta.cos(),
-            s.v * s.theta.sin(),
-            s.omega,
-            out.tau_v / m,
-            out.tau_omega / iz,
-            1.0,
-        ];
-        let v = |x: &[f64; 6]| track_lyapunov(&g, &st(x), &REF_64.at(x[5]), form);
+        let f = tracking_field(&s, &out, m, iz);
+        let v = |x: &[f64; 6]| track_lyapunov(&g, &tracking_state(x), &REF_64.at(x[5]), form);
         let fd = rate_along(&v, &f, &x0, 1e-4);
         let closed = track_lyapunov_rate(&g, &s, &r, form);
         if !agrees(fd, closed, 1.0) {
@@ -314,37 +332,16 @@ fn approach_lyapunov_identity() {
     let mut rng = Rng(65);
     let mut checked = 0;
     while checked < SAMPLES {
-        let x0 = [
-            rng.range(-15.0, 15.0),
-            rng.range(-15.0, 15.0),
-            rng.range(-PI, PI),
-            rng.range(-2.0, 2.0),
-            rng.range(-1.5, 1.5),
-            rng.range(0.0, 30.0),
-        ];
-        let st = |x: &[f64; 6]| TrackingState {
-            x: x[0],
-            y: x[1],
-            theta: x[2],
-            v: x[3],
-            omega: x[4],
-        };
-        let s = st(&x0);
+        let x0 = random_tracking_point(&mut rng, 15.0);
+        let s = tracking_state(&x0);
         let r = REF_64.at(x0[5]);
         let out = approach_law(&g, m, iz, &s, &r);
         // α is wrapped: stay away from the ±π cut and from e → 0, where V2d is not smooth.
         if out.dist < 0.5 || out.alpha.abs() > PI - 0.05 {
             continue;
         }
-        let f = [
-            s.v * s.theta.cos(),
-            s.v * s.theta.sin(),
-            s.omega,
-            out.tau_v / m,
-            out.tau_omega / iz,
-            1.0,
-        ];
-        let v = |x: &[f64; 6]| approach_lyapunov(&g, &st(x), &REF_64.at(x[5]));
+        let f = tracking_field(&s, &out, m, iz);
+        let v = |x: &[f64; 6]| approach_lyapunov(&g, &tracking_state(x), &REF_64.at(x[5]));
         let fd = rate_along(&v, &f, &x0, 1e-5);
         let closed = approach_lyapunov_rate(&g, &s, &r);
         assert!(
