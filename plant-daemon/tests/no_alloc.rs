@@ -16,14 +16,11 @@ use std::sync::{Arc, Barrier};
 use std::time::Duration;
 
 use rtdrive_ipc::{
-    open_node, CommandKind, CommandPublisher, IpcConfig, IpcNode, Listener, ServiceKind,
-    StateSubscriber, WheelTorqueCommand,
+    open_node, CommandKind, CommandPublisher, IpcConfig, Listener, ServiceKind, StateSubscriber,
+    WheelTorqueCommand,
 };
-use rtdrive_plant::backend::{Period, SimulatorBackend};
-use rtdrive_plant::core::{CoreConfig, PlantCore, SharedStatus};
-use rtdrive_plant::driver::{LoopPorts, PlantLoop, RealtimeTiming};
+use rtdrive_plant::driver::RealtimeTiming;
 use rtdrive_rt::alloc_counter::{measure_allocations, CountingAllocator};
-use rtdrive_rt::Handoff;
 
 #[global_allocator]
 static ALLOC: CountingAllocator = CountingAllocator::new();
@@ -65,34 +62,6 @@ fn controller(ipc: IpcConfig, ready: Arc<Barrier>, stop: Arc<AtomicBool>) -> u64
     seq
 }
 
-/// The loop under test and the node its ports live on (drop the loop first).
-fn plant_loop(env: &common::Env, realtime: bool) -> (PlantLoop<SimulatorBackend>, IpcNode) {
-    let setup = rtdrive_config::load(common::scenario()).unwrap().setup;
-    let node = open_node(&env.ipc, &format!("rtdrive-plant-{}", env.ipc.instance)).unwrap();
-    let ports = LoopPorts::open(&node, &env.ipc).unwrap();
-    // Rings large enough for the whole test; their consumers are not needed (dropping them
-    // would only make the pushes count drops, which allocates nothing either).
-    let (rec, _rec_rx) = Handoff::new(4096).unwrap().split();
-    let (ev, _ev_rx) = Handoff::new(4096).unwrap().split();
-    let cfg = CoreConfig {
-        period: Period::from_rate(setup.rate_hz),
-        steps: setup.steps,
-        watchdog_periods: 3,
-        zero: setup.controller.safe_input(),
-        divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
-        realtime,
-    };
-    let mut core = PlantCore::new(
-        cfg,
-        SimulatorBackend::from_setup(&setup),
-        rec,
-        ev,
-        Arc::new(SharedStatus::default()),
-    );
-    core.start().unwrap();
-    (PlantLoop::new(core, ports), node)
-}
-
 fn with_controller<R>(env: &common::Env, f: impl FnOnce() -> R) -> (R, u64) {
     let ready = Arc::new(Barrier::new(2));
     let stop = Arc::new(AtomicBool::new(false));
@@ -113,7 +82,7 @@ fn realtime_cycles_allocate_only_inside_publish() {
     let env = common::Env::new("naRT");
     let shutdown = AtomicBool::new(false);
     let ((stats, commands), answered) = with_controller(&env, || {
-        let (mut lp, node) = plant_loop(&env, true);
+        let (mut lp, node) = common::plant_loop(&env, true);
         let mut clock = lp
             .start_realtime(RealtimeTiming::for_period(1_000_000))
             .unwrap();
@@ -151,7 +120,7 @@ fn lockstep_cycles_allocate_only_inside_publish() {
     let env = common::Env::new("naLS");
     let shutdown = AtomicBool::new(false);
     let ((stats, commands), _) = with_controller(&env, || {
-        let (mut lp, node) = plant_loop(&env, false);
+        let (mut lp, node) = common::plant_loop(&env, false);
         let mut clock = lp.start_lockstep(Duration::from_secs(2));
         for _ in 0..WARM_UP {
             lp.lockstep_cycle(&mut clock, &shutdown).unwrap();

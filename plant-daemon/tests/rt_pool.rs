@@ -13,11 +13,8 @@ use rtdrive_ipc::{
     open_node, CommandKind, CommandPublisher, Listener, ServiceKind, StateSubscriber,
     WheelTorqueCommand,
 };
-use rtdrive_plant::backend::{Period, SimulatorBackend};
-use rtdrive_plant::core::{CoreConfig, PlantCore, SharedStatus};
-use rtdrive_plant::driver::{LoopPorts, PlantLoop, RealtimeTiming};
+use rtdrive_plant::driver::RealtimeTiming;
 use rtdrive_rt::rt_alloc::{reserve_for_current_thread, thread_stats, RtAllocator};
-use rtdrive_rt::Handoff;
 
 #[global_allocator]
 static ALLOCATOR: RtAllocator = RtAllocator::new();
@@ -58,28 +55,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
             }
         })
     };
-    let setup = rtdrive_config::load(common::scenario()).unwrap().setup;
-    let node = open_node(&env.ipc, "rtdrive-bench-pool-plant").unwrap();
-    let ports = LoopPorts::open(&node, &env.ipc).unwrap();
-    let (rec, _rec_rx) = Handoff::new(4096).unwrap().split();
-    let (ev, _ev_rx) = Handoff::new(4096).unwrap().split();
-    let cfg = CoreConfig {
-        period: Period::from_rate(setup.rate_hz),
-        steps: setup.steps,
-        watchdog_periods: 3,
-        zero: setup.controller.safe_input(),
-        divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
-        realtime: true,
-    };
-    let mut core = PlantCore::new(
-        cfg,
-        SimulatorBackend::from_setup(&setup),
-        rec,
-        ev,
-        Arc::new(SharedStatus::default()),
-    );
-    core.start().unwrap();
-    let mut lp = PlantLoop::new(core, ports);
+    let (mut lp, node) = common::plant_loop(&env, true);
     reserve_for_current_thread(1024).unwrap();
     let shutdown = AtomicBool::new(false);
     let mut clock = lp

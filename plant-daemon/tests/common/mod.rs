@@ -180,3 +180,42 @@ pub fn counter(report: &serde_json::Value, name: &str) -> u64 {
         .as_u64()
         .unwrap_or_else(|| panic!("counter {name} missing in {report}"))
 }
+
+/// A started plant loop (simulator, the test scenario) on its own node. The consumers of its
+/// record and event rings are kept alive but never read (the rings are large enough for a
+/// test). Drop the loop before the node.
+pub fn plant_loop(
+    env: &Env,
+    realtime: bool,
+) -> (
+    rtdrive_plant::driver::PlantLoop<rtdrive_plant::backend::SimulatorBackend>,
+    rtdrive_ipc::IpcNode,
+) {
+    use rtdrive_plant::backend::{Period, SimulatorBackend};
+    use rtdrive_plant::core::{CoreConfig, PlantCore, SharedStatus};
+    use rtdrive_plant::driver::{LoopPorts, PlantLoop};
+    let setup = rtdrive_config::load(scenario()).unwrap().setup;
+    let node =
+        rtdrive_ipc::open_node(&env.ipc, &format!("rtdrive-plant-{}", env.ipc.instance)).unwrap();
+    let ports = LoopPorts::open(&node, &env.ipc).unwrap();
+    let (rec, rec_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
+    let (ev, ev_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
+    std::mem::forget((rec_rx, ev_rx));
+    let cfg = CoreConfig {
+        period: Period::from_rate(setup.rate_hz),
+        steps: setup.steps,
+        watchdog_periods: 3,
+        zero: setup.controller.safe_input(),
+        divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
+        realtime,
+    };
+    let mut core = PlantCore::new(
+        cfg,
+        SimulatorBackend::from_setup(&setup),
+        rec,
+        ev,
+        std::sync::Arc::new(SharedStatus::default()),
+    );
+    core.start().unwrap();
+    (PlantLoop::new(core, ports), node)
+}
