@@ -2,8 +2,9 @@
 # The cost of recording, measured with the real daemons: rounds of `rtdrive run` at RATE Hz,
 # alternating without and with `--record`, SECONDS each (interleaved, so that drifts of a shared
 # VM hit both modes alike). Per round it prints the controller's wake-up lateness and the
-# plant's end-to-end latency (p50/p90, µs), the CPU time of the controller's non-RT (recorder)
-# thread, the recording's size, and every drop counter.
+# plant's end-to-end latency (p50/p90, µs), the CPU time of the controller's recording thread
+# (`rec_cpu_s`) and of its main non-RT thread (`main_cpu_s`: histograms, CSV, status), the
+# recording's size, and every drop counter.
 #
 #   benches/scripts/recording-cost.sh [RATE] [SECONDS] [ROUNDS] [SCENARIO]
 #   (defaults: 10000 5 6 config/dynamic-adaptive.toml; binaries from target/release)
@@ -15,7 +16,7 @@ ROUNDS=${3:-6}
 SCENARIO=${4:-config/dynamic-adaptive.toml}
 BIN=${RTDRIVE_BIN:-${CARGO_TARGET_DIR:-target}/release}
 WORK=$(mktemp -d /tmp/rtdrive-recording-cost.XXXXXX)
-printf '%-5s %-6s %9s %9s %9s %9s %11s %10s %11s %7s\n' round mode wake_p50 wake_p90 e2e_p50 e2e_p90 rec_cpu_s mcap_MB MB_per_min drops
+printf '%-5s %-6s %9s %9s %9s %9s %11s %11s %10s %11s %7s\n' round mode wake_p50 wake_p90 e2e_p50 e2e_p90 rec_cpu_s main_cpu_s mcap_MB MB_per_min drops
 for round in $(seq 1 "$ROUNDS"); do
     # Alternate which mode goes first, too.
     if (( round % 2 )); then modes="off on"; else modes="on off"; fi
@@ -25,7 +26,7 @@ for round in $(seq 1 "$ROUNDS"); do
         [[ $mode == on ]] && extra=(--record "$dir/run.mcap")
         "$BIN/rtdrive" run "$SCENARIO" --clock realtime --set rate_hz="$RATE" \
             --set duration_s="$SECONDS_PER_ROUND" --out "$dir" --instance "rc$$" \
-            --service-set ipc.root_path=/tmp/rtdrive-rc$$/ "${extra[@]}" >/dev/null 2>"$dir.log" \
+            --service-set ipc.root_path=/tmp/rtdrive-rc$$/ ${RTDRIVE_SERVICE_SET:+--service-set "$RTDRIVE_SERVICE_SET"} "${extra[@]}" >/dev/null 2>"$dir.log" \
             || { echo "round $round $mode failed, see $dir.log"; exit 1; }
         python3 - "$dir" "$mode" "$round" "$SECONDS_PER_ROUND" <<'PY'
 import json, os, sys
@@ -39,7 +40,8 @@ drops = (c["records"].get("dropped_records", 0) + rec.get("dropped_cycle_logs", 
          + p["counters"].get("dropped_records", 0) + p["counters"].get("dropped_events", 0)
          + ((p.get("recording") or {}).get("dropped_cycle_logs", 0)))
 print(f"{rnd:<5} {mode:<6} {w['p50']/1e3:9.1f} {w['p90']/1e3:9.1f} {e['p50']/1e3:9.1f} "
-      f"{e['p90']/1e3:9.1f} {c.get('recorder_thread_cpu_s') or 0:11.3f} {size/1e6:10.2f} "
+      f"{e['p90']/1e3:9.1f} {rec.get('thread_cpu_s') or 0:11.3f} {c.get('main_thread_cpu_s') or 0:11.3f} "
+      f"{size/1e6:10.2f} "
       f"{size/1e6*60/secs:11.1f} {drops:7d}")
 PY
     done

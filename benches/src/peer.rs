@@ -800,6 +800,7 @@ fn ponger(a: &PeerArgs) -> Result<(), PeerError> {
                         answers_seq: s.seq,
                         t_release_ns: s.t_pub_ns,
                         t_publish_ns: monotonic_now_ns(),
+                        incarnation: s.incarnation,
                         ..WheelTorqueCommand::default()
                     };
                     if link.send(&c).is_ok() {

@@ -549,6 +549,7 @@ mod tests {
             let s = ctl.try_recv().unwrap().unwrap();
             ctl.send(&WheelTorqueCommand {
                 answers_seq: s.seq,
+                incarnation: s.incarnation,
                 ..Default::default()
             })
             .unwrap();

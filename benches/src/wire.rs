@@ -99,6 +99,7 @@ impl Wire for StateSample {
         field!(buf, StateSample, self, wheel_speed_r);
         field!(buf, StateSample, self, wheel_speed_l);
         field!(buf, StateSample, self, flags);
+        field!(buf, StateSample, self, incarnation);
     }
 
     fn decode(buf: &[u8]) -> Result<Self, WireError> {
@@ -116,6 +117,7 @@ impl Wire for StateSample {
             wheel_speed_r: f(offset_of!(StateSample, wheel_speed_r)),
             wheel_speed_l: f(offset_of!(StateSample, wheel_speed_l)),
             flags: u32::from_ne_bytes(get4(buf, offset_of!(StateSample, flags))),
+            incarnation: u32::from_ne_bytes(get4(buf, offset_of!(StateSample, incarnation))),
         })
     }
 }
@@ -140,6 +142,7 @@ impl Wire for WheelTorqueCommand {
         field!(buf, WheelTorqueCommand, self, kind);
         field!(buf, WheelTorqueCommand, self, mode);
         field!(buf, WheelTorqueCommand, self, flags);
+        field!(buf, WheelTorqueCommand, self, incarnation);
     }
 
     fn decode(buf: &[u8]) -> Result<Self, WireError> {
@@ -159,6 +162,7 @@ impl Wire for WheelTorqueCommand {
             kind: u32_at(offset_of!(WheelTorqueCommand, kind)),
             mode: u32_at(offset_of!(WheelTorqueCommand, mode)),
             flags: u32_at(offset_of!(WheelTorqueCommand, flags)),
+            incarnation: u32_at(offset_of!(WheelTorqueCommand, incarnation)),
         })
     }
 }
@@ -189,6 +193,7 @@ mod tests {
             wheel_speed_r: 4.0,
             wheel_speed_l: 3.0,
             flags: StateSample::VALID_POSE | StateSample::END_OF_RUN,
+            incarnation: 1,
         };
         let mut buf = [0xffu8; MAX_SIZE];
         s.encode(&mut buf);
@@ -215,6 +220,7 @@ mod tests {
             kind: 2,
             mode: 1,
             flags: WheelTorqueCommand::SATURATED,
+            incarnation: 1,
         };
         let mut buf = [0u8; MAX_SIZE];
         c.encode(&mut buf);

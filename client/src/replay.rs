@@ -288,7 +288,8 @@ pub fn replay_rows(
             events,
             log,
         },
-    );
+    )
+    .keep_estimates_on_restart(service.controller.keep_estimates_on_plant_restart);
     let mut io = ReplayTransport::default();
     let mut last_t_pub = 0;
     report.ended = "recording_ended".into();

@@ -601,6 +601,95 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
 }
 
 #[test]
+fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() {
+    use rtdrive_record::{read_file, EventKind, Record, Topic};
+    let _one = daemons();
+    let dir = temp_dir("restart-plant");
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let recording = dir.join("controller.mcap");
+    let record = ["--record", recording.to_str().unwrap()];
+    let mut controller = spawn_daemon(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &[&long[..], &record[..]].concat(),
+        &dir,
+    );
+    wait_status(&inst, "the controller", |_| true);
+    // Every plant but the last dies by SIGKILL (a crash) and the next one starts at once, as
+    // systemd's `Restart=` starts it; the last is stopped by SIGTERM, which ends the run.
+    const PLANTS: usize = 5;
+    for i in 0..PLANTS {
+        let out = dir.join(format!("plant-{i}"));
+        std::fs::create_dir_all(&out).unwrap();
+        let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &out);
+        let pid = plant.0.id();
+        wait_status(&inst, "the plant to run", |s| {
+            s["plant_pids"][0] == pid && s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
+        });
+        if i + 1 < PLANTS {
+            signal(&plant.0, libc::SIGKILL);
+            let _ = wait_exit(&mut plant.0);
+        } else {
+            signal(&plant.0, libc::SIGTERM);
+            assert!(wait_exit(&mut plant.0).success());
+        }
+    }
+    assert!(wait_exit(&mut controller.0).success(), "the run ended");
+    let last: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(format!("plant-{}/plant.json", PLANTS - 1))).unwrap(),
+    )
+    .unwrap();
+    let c = &last["counters"];
+    assert!(
+        c["first_command_tick"].as_u64().is_some_and(|t| t <= 5),
+        "the last plant's first commanded period ended at tick {}: {c}",
+        c["first_command_tick"]
+    );
+
+    // The controller's view of every restart: the new incarnation's first state it acted on,
+    // and its first law command (not the safe output) — within 5 periods of that plant's start.
+    let rec = read_file(&recording).unwrap();
+    let restarts: Vec<_> = rec
+        .of(Topic::ControllerEvent)
+        .filter_map(|m| match &m.record {
+            Record::ControllerEvent(e) if e.event_kind() == EventKind::PlantRestarted => {
+                Some(e.seq)
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(restarts.len(), PLANTS - 1, "{restarts:?}");
+    let mut first_law_command = std::collections::BTreeMap::new();
+    let safe = WheelTorqueCommand::STALE_INPUT | WheelTorqueCommand::INVALID_INPUT;
+    for m in rec.of(Topic::Command) {
+        if let Record::Command(cmd) = &m.record {
+            if cmd.flags & safe == 0 {
+                first_law_command
+                    .entry(cmd.incarnation)
+                    .or_insert(cmd.answers_seq);
+            }
+        }
+    }
+    assert_eq!(first_law_command.len(), PLANTS, "{first_law_command:?}");
+    assert!(
+        first_law_command.values().all(|&seq| seq <= 4),
+        "first state answered by a law command, per plant: {first_law_command:?}; restarts seen at seq {restarts:?}"
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("controller.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        report["counters"]["plant_restarts"].as_u64(),
+        Some(PLANTS as u64 - 1),
+        "{}",
+        report["counters"]
+    );
+}
+
+#[test]
 fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
     let _one = daemons();
     let dir = temp_dir("kill-controller");

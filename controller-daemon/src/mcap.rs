@@ -9,7 +9,7 @@
 //! state channel). Setpoints, events and every status published go in too.
 
 use rtdrive_edge::args::DaemonConfig;
-use rtdrive_edge::record::{options, run_info, RecordingReport};
+use rtdrive_edge::record::{options, run_info, RecordingReport, RecordingSink};
 use rtdrive_ipc::{ControlMode, ControllerStatus, SetpointKind, StateSample, WheelTorqueCommand};
 use rtdrive_loop::controller::{CycleLog, Event, InvalidReason};
 use rtdrive_record::schema::{planar_pose, timestamp, WORLD_FRAME};
@@ -171,6 +171,18 @@ impl McapSink {
         let ev = |kind: EventKind| rtdrive_record::Event::new(kind, now_ns, t);
         let record = match *e {
             Event::PlantStarted { seq, .. } => ev(EventKind::RunStarted).with_seq(seq),
+            Event::PlantRestarted {
+                seq,
+                previous,
+                incarnation,
+                estimates_kept,
+                ..
+            } => ev(EventKind::PlantRestarted)
+                .with_seq(seq)
+                .with_reason(format!(
+                    "incarnation {previous:08x} -> {incarnation:08x}, estimates {}",
+                    if estimates_kept { "kept" } else { "reset" }
+                )),
             Event::StaleBegan {
                 last_seq, age_ns, ..
             } => ev(EventKind::StaleBegan)
@@ -240,6 +252,39 @@ impl McapSink {
         }
         report.error = self.error;
         report
+    }
+}
+
+/// What the controller's main thread forwards to the recording thread.
+#[derive(Debug, Clone, Copy)]
+pub enum Forwarded {
+    /// An event of the loop and when the main thread took it, ns.
+    Event(Event, u64),
+    /// A status the daemon published.
+    Status(ControllerStatus),
+}
+
+impl RecordingSink for McapSink {
+    type Log = CycleLog;
+    type Message = Forwarded;
+
+    fn log(&mut self, log: &CycleLog) {
+        self.cycle(log);
+    }
+
+    fn message(&mut self, message: Forwarded) {
+        match message {
+            Forwarded::Event(e, now_ns) => self.event(&e, now_ns),
+            Forwarded::Status(s) => self.status(&s),
+        }
+    }
+
+    fn flush_due(&mut self, now_ns: u64) {
+        McapSink::flush_due(self, now_ns);
+    }
+
+    fn finish(self, dropped_logs: u64) -> RecordingReport {
+        McapSink::finish(self, dropped_logs)
     }
 }
 

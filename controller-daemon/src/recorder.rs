@@ -3,19 +3,24 @@
 //! It drains the RT thread's rings into HDR histograms, the run's CSV and the scenario outcome
 //! (peaks, switches, estimates), turns events into log lines, publishes `ControllerStatus` a few
 //! times a second, and writes the report and histogram files at the end. It runs on the main
-//! thread, which is not real-time, so allocation, formatting and file I/O are fine here.
+//! thread, which is not real-time, so allocation, formatting and file I/O are fine here. The
+//! MCAP recording runs on a thread of its own ([`RecordingThread`]): it takes the cycle logs
+//! from their ring directly, and this thread forwards it the events and statuses.
 
-use crate::mcap::McapSink;
+use crate::mcap::{Forwarded, McapSink};
 use crate::report::{ControllerReport, Outcome};
 use rtdrive_control::scenario::Setup;
 use rtdrive_control::sim::{switch_label, Peaks, Row};
 use rtdrive_control::Mode;
+use rtdrive_edge::record::RecordingThread;
 use rtdrive_ipc::{ControlMode, ControllerStatus, ControllerStatusPublisher};
+use rtdrive_loop::controller::CycleLog;
 use rtdrive_loop::controller::{
     CounterSnapshot, Event, InvalidReason, LoopCounters, Mismatch, OutletReceivers,
 };
 use rtdrive_record::csv::CsvRecorder;
 use rtdrive_rt::cycle::Measure;
+use rtdrive_rt::Consumer;
 use rtdrive_rt::{monotonic_now_ns, CycleHistograms};
 use std::path::Path;
 use std::sync::Arc;
@@ -37,13 +42,17 @@ pub struct Identity {
 
 /// Accumulates a run.
 pub struct Recorder {
-    inlets: OutletReceivers,
+    records: Consumer<rtdrive_rt::CycleRecord>,
+    rows: Consumer<Row>,
+    events: Consumer<Event>,
+    /// The cycle logs' ring while nothing records them (emptied and discarded).
+    unrecorded_logs: Option<Consumer<CycleLog>>,
     histograms: CycleHistograms,
     counters: Arc<LoopCounters>,
     peaks: Peaks,
     switches: Vec<(f64, String)>,
     last_row: Option<Row>,
-    rows: u64,
+    rows_taken: u64,
     csv: Option<CsvRecorder>,
     csv_error: Option<String>,
     status_seq: u64,
@@ -51,18 +60,36 @@ pub struct Recorder {
     last_status_ns: u64,
     rate_hz: f64,
     identity: Identity,
-    mcap: Option<McapSink>,
+    mcap: Option<RecordingThread<McapSink>>,
 }
 
 impl Recorder {
-    /// `csv`: where to write the run's CSV, if anywhere.
+    /// `csv`: where to write the run's CSV, if anywhere; `mcap`: the recording, if any (its
+    /// thread starts here).
     pub fn new(
         inlets: OutletReceivers,
         counters: Arc<LoopCounters>,
         setup: &Setup,
         identity: Identity,
         csv: Option<&Path>,
+        mcap: Option<McapSink>,
     ) -> anyhow::Result<Self> {
+        let OutletReceivers {
+            records,
+            rows,
+            events,
+            log,
+        } = inlets;
+        let (mcap, unrecorded_logs) = match mcap {
+            Some(sink) => (
+                Some(
+                    RecordingThread::spawn("rtdrive-ctl-rec", sink, log)
+                        .map_err(|e| anyhow::anyhow!("cannot start the recording thread: {e}"))?,
+                ),
+                None,
+            ),
+            None => (None, Some(log)),
+        };
         let csv = match csv {
             Some(p) => Some(
                 CsvRecorder::create_with_buffer(p, setup, CSV_BUFFER_BYTES)
@@ -71,13 +98,16 @@ impl Recorder {
             None => None,
         };
         Ok(Recorder {
-            inlets,
+            records,
+            rows,
+            events,
+            unrecorded_logs,
             histograms: CycleHistograms::new()?,
             counters,
             peaks: Peaks::default(),
             switches: Vec::new(),
             last_row: None,
-            rows: 0,
+            rows_taken: 0,
             csv,
             csv_error: None,
             status_seq: 0,
@@ -85,20 +115,14 @@ impl Recorder {
             last_status_ns: monotonic_now_ns(),
             rate_hz: setup.rate_hz,
             identity,
-            mcap: None,
+            mcap,
         })
-    }
-
-    /// Records the run into `sink` too.
-    pub fn with_mcap(mut self, sink: McapSink) -> Self {
-        self.mcap = Some(sink);
-        self
     }
 
     /// Takes everything the RT thread handed over so far.
     pub fn drain(&mut self) {
-        self.inlets.records.drain_into(&mut self.histograms);
-        while let Some(row) = self.inlets.rows.pop() {
+        self.records.drain_into(&mut self.histograms);
+        while let Some(row) = self.rows.pop() {
             self.peaks.update(&row);
             if let Some(sw) = row.step.switch {
                 self.switches.push((row.t, switch_label(&sw)));
@@ -111,29 +135,18 @@ impl Recorder {
             if let Some(csv) = &mut self.csv {
                 csv.record(&row);
             }
-            self.rows += 1;
+            self.rows_taken += 1;
             self.last_row = Some(row);
         }
-        // Cycle logs before events: a setpoint's event is about a cycle already logged.
-        match &mut self.mcap {
-            Some(sink) => {
-                while let Some(log) = self.inlets.log.pop() {
-                    sink.cycle(&log);
-                }
-            }
-            None => {
-                self.inlets.log.drain(|_| {});
-            }
+        if let Some(logs) = &mut self.unrecorded_logs {
+            logs.drain(|_| {});
         }
         let now = monotonic_now_ns();
-        while let Some(e) = self.inlets.events.pop() {
+        while let Some(e) = self.events.pop() {
             log_event(&e);
-            if let Some(sink) = &mut self.mcap {
-                sink.event(&e, now);
+            if let Some(rec) = &self.mcap {
+                rec.forward(Forwarded::Event(e, now));
             }
-        }
-        if let Some(sink) = &mut self.mcap {
-            sink.flush_due(now);
         }
     }
 
@@ -198,8 +211,8 @@ impl Recorder {
     /// Publishes the status (errors are logged, never fatal: status is best effort).
     pub fn publish_status(&mut self, tx: &ControllerStatusPublisher) {
         let status = self.status();
-        if let Some(sink) = &mut self.mcap {
-            sink.status(&status);
+        if let Some(rec) = &self.mcap {
+            rec.forward(Forwarded::Status(status));
         }
         if let Err(e) = tx.publish(&status) {
             eprintln!("rtdrive-controller: warning: status not published: {e}");
@@ -230,7 +243,7 @@ impl Recorder {
             .map(|m| (histogram_name(*m).to_string(), self.histograms.summary(*m)))
             .collect();
         report.outcome = Outcome {
-            steps: self.rows,
+            steps: self.rows_taken,
             peaks: self.peaks,
             estimates: self.last_row.map(|r| r.estimates).unwrap_or_default(),
             switches: self.switches.clone(),
@@ -238,8 +251,8 @@ impl Recorder {
             last_sim_time_s: self.last_row.map(|r| r.t),
         };
         report.csv_error = self.csv_error.clone();
-        report.dropped_rows = self.inlets.rows.dropped();
-        report.dropped_events = self.inlets.events.dropped();
+        report.dropped_rows = self.rows.dropped();
+        report.dropped_events = self.events.dropped();
         for (n, what) in [
             (report.dropped_rows, "rows"),
             (report.dropped_events, "events"),
@@ -250,16 +263,16 @@ impl Recorder {
                 );
             }
         }
-        if let Some(sink) = self.mcap.take() {
-            // (finishing the file — summary and index — is the recorder's work too)
-            let dropped = self.inlets.log.dropped();
-            let r = sink.finish(dropped);
+        if let Some(rec) = self.mcap.take() {
+            // The thread writes what is left, the summary and the index.
+            let r = rec.finish();
+            let dropped = r.dropped_cycle_logs;
             if dropped > 0 {
                 eprintln!("rtdrive-controller: warning: {dropped} cycle logs dropped from the recording (ring full)");
             }
             report.recording = Some(r);
         }
-        report.recorder_thread_cpu_s = crate::report::thread_cpu_s();
+        report.main_thread_cpu_s = rtdrive_rt::thread_cpu_s();
         if let Some(dir) = out {
             std::fs::create_dir_all(dir)?;
             for m in Measure::ALL
@@ -301,7 +314,12 @@ pub use rtdrive_edge::files::write_atomically;
 fn log_event(e: &Event) {
     let p = "rtdrive-controller:";
     match *e {
-        Event::PlantStarted { cycle, seq } => eprintln!("{p} cycle {cycle}: first state (seq {seq}) from the plant"),
+        Event::PlantStarted { cycle, seq, incarnation } => eprintln!("{p} cycle {cycle}: first state (seq {seq}) from the plant (incarnation {incarnation:08x})"),
+        Event::PlantRestarted { cycle, seq, previous, incarnation, estimates_kept } => eprintln!(
+            "{p} warning: cycle {cycle}: the plant restarted (incarnation {previous:08x} -> {incarnation:08x}, first state seq {seq}): \
+             sequence, mode and reference clock start again, estimates {}",
+            if estimates_kept { "kept" } else { "reset to the scenario's" }
+        ),
         Event::StaleBegan { cycle, last_seq, age_ns } => eprintln!(
             "{p} warning: cycle {cycle}: state stale (last seq {last_seq}, {:.3} ms old): commanding zero, adaptation frozen",
             age_ns as f64 * 1e-6

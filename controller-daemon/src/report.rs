@@ -59,10 +59,10 @@ pub struct ControllerReport {
     pub ended_by: String,
     /// Allocations of the RT thread during the loop (pool-served vs system allocator).
     pub rt_loop_allocations: crate::run::LoopAllocations,
-    /// CPU time (user + system, s) of the non-RT thread — histograms, status, CSV and the MCAP
-    /// recording — over the whole run, from `getrusage(RUSAGE_THREAD)` at the end.
+    /// CPU time (user + system, s) of the main (non-RT) thread — histograms, status, CSV —
+    /// over the whole run. The MCAP recording's thread is `recording.thread_cpu_s`.
     #[serde(default)]
-    pub recorder_thread_cpu_s: Option<f64>,
+    pub main_thread_cpu_s: Option<f64>,
     /// The MCAP recording, when one was made.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<rtdrive_edge::record::RecordingReport>,
@@ -91,15 +91,4 @@ impl LoopTimingJson {
             deadline_ns: t.deadline_ns,
         }
     }
-}
-
-/// CPU time (user + system, s) of the calling thread.
-pub fn thread_cpu_s() -> Option<f64> {
-    // SAFETY: getrusage writes only into the struct it is given.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut u) } != 0 {
-        return None;
-    }
-    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    Some(s(u.ru_utime) + s(u.ru_stime))
 }

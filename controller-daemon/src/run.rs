@@ -100,7 +100,7 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
     }
-    let recorder = Recorder::new(
+    let mut recorder = Recorder::new(
         inlets,
         Arc::clone(&counters),
         &setup,
@@ -111,14 +111,14 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
             clock: u32::from(clock == Clock::Lockstep),
         },
         csv.as_deref(),
+        match config.record_path("controller") {
+            Some(path) => {
+                eprintln!("rtdrive-controller: recording into {}", path.display());
+                Some(McapSink::create(&path, &config)?)
+            }
+            None => None,
+        },
     )?;
-    let mut recorder = match config.record_path("controller") {
-        Some(path) => {
-            eprintln!("rtdrive-controller: recording into {}", path.display());
-            recorder.with_mcap(McapSink::create(&path, &config)?)
-        }
-        None => recorder,
-    };
 
     let (ready_tx, ready_rx) = mpsc::channel::<Ready>();
     let rt_done = Arc::new(AtomicBool::new(false));
@@ -258,7 +258,7 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         },
         rt_loop_allocations: ended.as_ref().map(|(_, a)| *a).unwrap_or_default(),
         recording: None,
-        recorder_thread_cpu_s: None,
+        main_thread_cpu_s: None,
     };
     recorder.finish(report, config.out.as_deref())?;
     if mismatch {
@@ -285,7 +285,8 @@ fn rt_main(
         open_node(ipc, &node_name(Role::Controller, &instance)).map_err(IpcSetupError::into_run)?;
     let mut io = IpcControllerTransport::open(&node, ipc).map_err(IpcSetupError::into_run)?;
     let timing = service.timing(setup.rate_hz);
-    let mut cycle = ControlCycle::for_setup(setup, timing, counters, outlets);
+    let mut cycle = ControlCycle::for_setup(setup, timing, counters, outlets)
+        .keep_estimates_on_restart(service.controller.keep_estimates_on_plant_restart);
     // The loop's only allocations (inside iceoryx2's publish) come from this thread's pool.
     rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)
         .map_err(anyhow::Error::from)?;

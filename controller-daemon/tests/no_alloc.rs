@@ -1,5 +1,6 @@
 //! The control cycle allocates nothing of its own: a counting global allocator watches
-//! `ControlCycle::on_release` over many cycles, fresh, stale and invalid.
+//! `ControlCycle::on_release` over many cycles, fresh, stale and invalid, and a plant restart
+//! (a new incarnation: the law starts again from a copy of its initial state).
 //!
 //! iceoryx2 0.10 makes exactly one ~48-byte allocation per publish (an `Rc` around each loan,
 //! freed when the sample is sent; see `rtdrive_ipc::pubsub`). The daemon installs
@@ -78,7 +79,13 @@ fn control_cycle_never_calls_the_system_allocator() {
         while command_rx.try_receive().unwrap().is_some() {}
     }
     let (mut pool, mut system, mut published) = (0, 0, 0);
+    let mut incarnation = 0;
     for k in 50..2050u64 {
+        if k == 1500 {
+            // The plant restarts: a new incarnation counting from seq 1 again.
+            incarnation = 7;
+            seq = 0;
+        }
         // Fresh samples, an invalid one every 100 cycles, and a stale stretch.
         let stale = (1000..1100).contains(&k);
         if k == 1000 {
@@ -89,7 +96,10 @@ fn control_cycle_never_calls_the_system_allocator() {
             seq += 1;
             let x = if k % 100 == 0 { f64::NAN } else { 10.0 };
             state_tx
-                .publish(&sample(seq, seq as f64 * 1e-3, x, monotonic_now_ns()))
+                .publish(&StateSample {
+                    incarnation,
+                    ..sample(seq, seq as f64 * 1e-3, x, monotonic_now_ns())
+                })
                 .unwrap();
         }
         let before = counters.snapshot().commands;
@@ -105,6 +115,7 @@ fn control_cycle_never_calls_the_system_allocator() {
     }
     let c = counters.snapshot();
     assert!(c.steps > 1800 && c.invalid >= 19 && c.stale >= 90, "{c:?}");
+    assert_eq!(c.plant_restarts, 1, "{c:?}");
     assert!(published >= 1900, "{c:?}");
     assert_eq!(system, 0, "the cycle never calls the system allocator");
     assert_eq!(
@@ -123,7 +134,10 @@ fn control_cycle_never_calls_the_system_allocator() {
             seq += 1;
             let x = if k % 100 == 0 { f64::NAN } else { 10.0 };
             state_tx
-                .publish(&sample(seq, seq as f64 * 1e-3, x, monotonic_now_ns()))
+                .publish(&StateSample {
+                    incarnation,
+                    ..sample(seq, seq as f64 * 1e-3, x, monotonic_now_ns())
+                })
                 .unwrap();
         } else {
             // Nothing published: let the stale deadline pass.

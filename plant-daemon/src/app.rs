@@ -192,7 +192,12 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         log(format_args!("warning: {w}"));
     }
 
-    let core_cfg = CoreConfig::for_setup(setup, plant.watchdog_periods, realtime);
+    let mut core_cfg = CoreConfig::for_setup(setup, plant.watchdog_periods, realtime);
+    core_cfg.incarnation = new_incarnation();
+    log(format_args!(
+        "incarnation {:08x} (stamped on every state; commands must echo it)",
+        core_cfg.incarnation
+    ));
     let (rec_tx, rec_rx) = Handoff::new(RING_CAPACITY)?.split();
     let (ev_tx, ev_rx) = Handoff::new(RING_CAPACITY)?.split();
     let record_path = cfg.record_path("plant");
@@ -203,10 +208,13 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     monitor.set_identity(
         cfg.scenario.digest(),
         (1e9 / cfg.scenario.setup.rate_hz).round() as u64,
+        core_cfg.incarnation,
     );
     if let Some(path) = &record_path {
         log(format_args!("recording into {}", path.display()));
-        monitor.set_recording(tick_rx, crate::mcap::McapSink::create(path, cfg)?);
+        monitor
+            .set_recording(tick_rx, crate::mcap::McapSink::create(path, cfg)?)
+            .map_err(|e| anyhow::anyhow!("cannot start the recording thread: {e}"))?;
     }
 
     let (ready_tx, ready_rx) = mpsc::sync_channel::<RtReport>(1);
@@ -576,4 +584,25 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     drop(plant);
     drop(node);
     outcome
+}
+
+/// A random, non-zero incarnation for this start of the plant (`getrandom`; the clock and the
+/// pid if the kernel has no entropy to give).
+fn new_incarnation() -> u32 {
+    let mut buf = [0u8; 4];
+    // SAFETY: writes at most 4 bytes into `buf`.
+    let n = unsafe { libc::getrandom(buf.as_mut_ptr().cast(), buf.len(), libc::GRND_NONBLOCK) };
+    let mut id = if n == 4 {
+        u32::from_ne_bytes(buf)
+    } else {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        (t ^ (t >> 32) ^ u64::from(std::process::id()).rotate_left(16)) as u32
+    };
+    if id == 0 {
+        id = 1;
+    }
+    id
 }

@@ -1,9 +1,9 @@
 //! The plant's MCAP recording (`--record FILE.mcap`, `[record] path`), written on the non-RT
-//! thread: one `/rtdrive/plant/tick` per period (the input applied, fresh / held / watchdog
+//! recording thread ([`rtdrive_edge::record::RecordingThread`]): one `/rtdrive/plant/tick` per period (the input applied, fresh / held / watchdog
 //! zero), the loop's events on `/rtdrive/plant/events` and every status published.
 
 use rtdrive_edge::args::DaemonConfig;
-use rtdrive_edge::record::{options, run_info, RecordingReport};
+use rtdrive_edge::record::{options, run_info, RecordingReport, RecordingSink};
 use rtdrive_ipc::PlantStatus;
 use rtdrive_loop::plant::{PlantEvent, TickChoice, TickLog};
 use rtdrive_record::{Event, EventKind, PlantTick, Record, Recorder};
@@ -151,5 +151,38 @@ impl McapSink {
         }
         report.error = self.error.take();
         report
+    }
+}
+
+/// What the plant's main thread forwards to the recording thread.
+#[derive(Debug, Clone, Copy)]
+pub enum Forwarded {
+    /// An event of the loop and when the main thread took it, ns.
+    Event(PlantEvent, u64),
+    /// A status the daemon published.
+    Status(PlantStatus),
+}
+
+impl RecordingSink for McapSink {
+    type Log = TickLog;
+    type Message = Forwarded;
+
+    fn log(&mut self, log: &TickLog) {
+        self.tick(log);
+    }
+
+    fn message(&mut self, message: Forwarded) {
+        match message {
+            Forwarded::Event(e, now_ns) => self.event(&e, now_ns),
+            Forwarded::Status(s) => self.status(&s),
+        }
+    }
+
+    fn flush_due(&mut self, now_ns: u64) {
+        McapSink::flush_due(self, now_ns);
+    }
+
+    fn finish(mut self, dropped_logs: u64) -> RecordingReport {
+        McapSink::finish(&mut self, dropped_logs)
     }
 }

@@ -26,8 +26,9 @@ use rtdrive_ipc::{PlantStatus, PlantStatusPublisher};
 use rtdrive_rt::cycle::{HistogramError, Measure, MeasureHistogram};
 use rtdrive_rt::{monotonic_now_ns, Consumer, CycleHistograms, CycleRecord, HistogramSummary};
 
-use crate::mcap::McapSink;
+use crate::mcap::{Forwarded, McapSink};
 use rtdrive_edge::record::RecordingReport;
+use rtdrive_edge::record::RecordingThread;
 use rtdrive_loop::plant::{PlantEvent, SharedStatus, TickLog};
 
 /// `PlantStatus::flags` bits.
@@ -66,8 +67,9 @@ pub struct Monitor {
     pid: u32,
     scenario_digest: u64,
     period_ns: u64,
-    /// The recording: the tick log's consumer end and the file.
-    recording: Option<(Consumer<TickLog>, McapSink)>,
+    incarnation: u32,
+    /// The recording, on its own thread (it drains the tick log's ring itself).
+    recording: Option<RecordingThread<McapSink>>,
     recording_report: Option<RecordingReport>,
 }
 
@@ -99,26 +101,34 @@ impl Monitor {
             pid: std::process::id(),
             scenario_digest: 0,
             period_ns: 0,
+            incarnation: 0,
             recording: None,
             recording_report: None,
         })
     }
 
-    /// Records the ticks of `ticks` and the events and statuses into `sink` from now on.
-    pub fn set_recording(&mut self, ticks: Consumer<TickLog>, sink: McapSink) {
-        self.recording = Some((ticks, sink));
+    /// Records the ticks of `ticks` and the events and statuses into `sink` from now on, on
+    /// the recording thread this starts.
+    pub fn set_recording(
+        &mut self,
+        ticks: Consumer<TickLog>,
+        sink: McapSink,
+    ) -> std::io::Result<()> {
+        self.recording = Some(RecordingThread::spawn("rtdrive-plant-rec", sink, ticks)?);
+        Ok(())
     }
 
     /// Finishes the recording (after the last [`poll`](Self::poll)); its report.
     pub fn finish_recording(&mut self) -> Option<RecordingReport> {
-        if let Some((ticks, mut sink)) = self.recording.take() {
-            let dropped = ticks.dropped();
+        if let Some(rec) = self.recording.take() {
+            let report = rec.finish();
+            let dropped = report.dropped_cycle_logs;
             if dropped > 0 {
                 log(format_args!(
                     "warning: {dropped} tick logs dropped from the recording (ring full)"
                 ));
             }
-            self.recording_report = Some(sink.finish(dropped));
+            self.recording_report = Some(report);
         }
         self.recording_report.clone()
     }
@@ -129,9 +139,10 @@ impl Monitor {
     }
 
     /// What the status says this plant runs: the scenario digest and the period.
-    pub fn set_identity(&mut self, scenario_digest: u64, period_ns: u64) {
+    pub fn set_identity(&mut self, scenario_digest: u64, period_ns: u64, incarnation: u32) {
         self.scenario_digest = scenario_digest;
         self.period_ns = period_ns;
+        self.incarnation = incarnation;
     }
 
     /// Loop cycles recorded so far: the progress systemd's watchdog is fed with.
@@ -156,16 +167,8 @@ impl Monitor {
             }
         });
         self.hist.set_dropped_records(self.records.dropped());
-        if let Some((ticks, sink)) = &mut self.recording {
-            while let Some(t) = ticks.pop() {
-                sink.tick(&t);
-            }
-        }
         self.drain_events();
         self.publish_status();
-        if let Some((_, sink)) = &mut self.recording {
-            sink.flush_due(monotonic_now_ns());
-        }
     }
 
     fn drain_events(&mut self) {
@@ -206,10 +209,10 @@ impl Monitor {
                 other => lines.push(describe(&other)),
             }
         });
-        if let Some((_, sink)) = &mut self.recording {
+        if let Some(rec) = &self.recording {
             let now = monotonic_now_ns();
-            for e in &all {
-                sink.event(e, now);
+            for e in all {
+                rec.forward(Forwarded::Event(e, now));
             }
         }
         for l in lines {
@@ -262,12 +265,13 @@ impl Monitor {
             sim_time_s: snap.sim_time_s,
             scenario_digest: self.scenario_digest,
             period_ns: self.period_ns,
+            incarnation: self.incarnation,
             pid: self.pid,
             flags,
             clock: u32::from(!self.realtime),
         };
-        if let Some((_, sink)) = &mut self.recording {
-            sink.status(&status);
+        if let Some(rec) = &self.recording {
+            rec.forward(Forwarded::Status(status));
         }
         if let Err(e) = publisher.publish(&status) {
             log(format_args!("cannot publish plant status: {e}"));

@@ -53,6 +53,7 @@ fn controller(ipc: IpcConfig, ready: Arc<Barrier>, stop: Arc<AtomicBool>) -> u64
                 t_publish_ns: now,
                 u: [0.5, 0.01],
                 kind: CommandKind::ForceMoment as u32,
+                incarnation: s.incarnation,
                 ..Default::default()
             })
             .unwrap();

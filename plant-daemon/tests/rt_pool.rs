@@ -47,6 +47,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
                         t_publish_ns: rtdrive_rt::monotonic_now_ns(),
                         u: [0.5, 0.0],
                         kind: CommandKind::ForceMoment as u32,
+                        incarnation: s.incarnation,
                         ..Default::default()
                     })
                     .unwrap();

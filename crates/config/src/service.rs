@@ -52,6 +52,10 @@ pub struct ControllerSettings {
     pub status_hz: f64,
     /// Capacity of the RT → non-RT record rings, records.
     pub handoff_capacity: usize,
+    /// When the plant restarts (a new incarnation), keep the law's adapted parameter
+    /// estimates (they describe the robot, not the run); `false`: start again from the
+    /// scenario's `[estimate]`.
+    pub keep_estimates_on_plant_restart: bool,
 }
 
 impl Default for ControllerSettings {
@@ -68,6 +72,7 @@ impl Default for ControllerSettings {
             deadline_us: None,
             status_hz: 5.0,
             handoff_capacity: 16384,
+            keep_estimates_on_plant_restart: true,
         }
     }
 }
@@ -346,6 +351,21 @@ pub struct RecordSettings {
     /// Decimation of the Foxglove pose and transform channels, Hz (the full-rate state is on
     /// `/rtdrive/controller/state` regardless).
     pub pose_hz: f64,
+    /// Chunk compression of the recordings.
+    pub compression: RecordCompression,
+}
+
+/// `[record] compression`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordCompression {
+    /// zstd level 1: the smallest files, what Foxglove and the MCAP tools default to.
+    #[default]
+    Zstd,
+    /// LZ4: less CPU per message, larger files.
+    Lz4,
+    /// None: the least CPU, about twice zstd's size.
+    None,
 }
 
 impl Default for RecordSettings {
@@ -355,6 +375,7 @@ impl Default for RecordSettings {
             max_bytes: 0,
             max_total_bytes: 0,
             pose_hz: 50.0,
+            compression: RecordCompression::Zstd,
         }
     }
 }

@@ -245,6 +245,21 @@ impl Controller {
         self.lift = Lift::new(q.phi, crate::angles::wrap(q.beta));
     }
 
+    /// Starts the run again from `initial` (the law as the scenario made it): lift, tracking
+    /// mode and the integrators' run state; the current tracking reference stays. With
+    /// `keep_estimates` the adapted parameter estimates stay too (they describe the robot, not
+    /// the run). Copies plain data only: no allocation.
+    pub fn restart_from(&mut self, initial: &Controller, keep_estimates: bool) {
+        let mut fresh = initial.clone();
+        match (&mut fresh.law, &self.law) {
+            (Law::Kinematic(f), Law::Kinematic(c)) if keep_estimates => f.keep_estimate_of(c),
+            (Law::Dynamic(f), Law::Dynamic(c)) if keep_estimates => f.keep_estimate_of(c),
+            (Law::Tracking { reference: f, .. }, Law::Tracking { reference: c, .. }) => *f = *c,
+            _ => {}
+        }
+        *self = fresh;
+    }
+
     /// The safe output: the zero of the law's input kind.
     pub fn safe_input(&self) -> PlantInput {
         match self.law {

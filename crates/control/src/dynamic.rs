@@ -115,6 +115,11 @@ impl DynamicRegulator {
         self.adapt_actuator
     }
 
+    /// Takes the estimate of `other`, a regulator of the same scenario.
+    pub fn keep_estimate_of(&mut self, other: &DynamicRegulator) {
+        self.estimate = other.estimate;
+    }
+
     /// The current estimates.
     pub fn estimate(&self) -> DynamicParams {
         self.estimate

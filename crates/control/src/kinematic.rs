@@ -133,6 +133,11 @@ impl KinematicRegulator {
         self.eta_hat
     }
 
+    /// Takes the estimate (η̂) of `other`, a regulator of the same scenario.
+    pub fn keep_estimate_of(&mut self, other: &KinematicRegulator) {
+        self.eta_hat = other.eta_hat;
+    }
+
     /// The calibration a user reads: R̂ = 1/η̂1, L̂ = η̂2/η̂1.
     pub fn estimate(&self) -> WheelGeometry {
         WheelGeometry {

@@ -1,7 +1,8 @@
 //! What every daemon's MCAP recording carries about its run, and what it reports.
 
 use crate::args::DaemonConfig;
-use rtdrive_record::{RecorderOptions, RecordingSummary, Retention, RunInfo};
+use rtdrive_config::service::RecordCompression;
+use rtdrive_record::{Compression, RecorderOptions, RecordingSummary, Retention, RunInfo};
 use std::path::PathBuf;
 
 /// Builds the run information every recording of `role` carries: the scenario and service
@@ -46,6 +47,11 @@ pub fn options(cfg: &DaemonConfig, role: &str, path: &std::path::Path) -> Record
             .unwrap_or_else(|| role.to_string())
     };
     RecorderOptions {
+        compression: match r.compression {
+            RecordCompression::Zstd => Compression::Zstd,
+            RecordCompression::Lz4 => Compression::Lz4,
+            RecordCompression::None => Compression::None,
+        },
         max_file_bytes: (r.max_bytes > 0).then_some(r.max_bytes),
         retention: (r.max_total_bytes > 0).then_some(Retention {
             max_total_bytes: r.max_total_bytes,
@@ -71,6 +77,9 @@ pub struct RecordingReport {
     pub dropped_cycle_logs: u64,
     /// The first write error; recording stopped there (the loop went on).
     pub error: Option<String>,
+    /// CPU time (user + system) of the recording thread over the run, s: what recording costs.
+    #[serde(default)]
+    pub thread_cpu_s: Option<f64>,
 }
 
 impl RecordingReport {
@@ -103,5 +112,107 @@ pub fn log_pruned(
             "recording: deleted {} (record.max_total_bytes)",
             p.display()
         ));
+    }
+}
+
+/// What a daemon's recording writes: the loop's per-cycle logs (from their wait-free ring) and
+/// the messages the daemon's main thread forwards (events, statuses).
+pub trait RecordingSink: Send + 'static {
+    /// The loop's per-cycle (per-tick) log.
+    type Log: Copy + Send + 'static;
+    /// What the main thread forwards.
+    type Message: Send + 'static;
+    /// Writes one log.
+    fn log(&mut self, log: &Self::Log);
+    /// Writes one forwarded message.
+    fn message(&mut self, message: Self::Message);
+    /// Writes the open chunk out if it is older than the flush interval.
+    fn flush_due(&mut self, now_ns: u64);
+    /// Finishes the file; `dropped_logs`: logs the loop could not hand off.
+    fn finish(self, dropped_logs: u64) -> RecordingReport;
+}
+
+/// How often the recording thread drains the log ring when nothing is forwarded.
+const RECORDING_POLL: std::time::Duration = std::time::Duration::from_millis(10);
+
+/// A daemon's recorder on a thread of its own.
+///
+/// Why a thread of its own rather than the daemon's main thread: writing and compressing the
+/// file is the costliest non-real-time work (a few % of a core at 10 kHz), and a slow or full
+/// disk can block a `write` for a long time. On its own thread it delays neither the status,
+/// the histograms nor the systemd watchdog the main thread keeps, and its CPU time is measured
+/// alone ([`RecordingReport::thread_cpu_s`]).
+///
+/// Order: the thread takes the forwarded messages, then drains the log ring, then writes the
+/// messages. A message about a cycle (an event the loop pushed after that cycle's log) is
+/// therefore always written after that cycle's log.
+pub struct RecordingThread<S: RecordingSink> {
+    forward: Option<std::sync::mpsc::Sender<S::Message>>,
+    thread: std::thread::JoinHandle<RecordingReport>,
+}
+
+impl<S: RecordingSink> RecordingThread<S> {
+    /// Starts the thread `name`, which records the logs of `logs` into `sink`.
+    pub fn spawn(
+        name: &str,
+        mut sink: S,
+        mut logs: rtdrive_rt::handoff::Consumer<S::Log>,
+    ) -> std::io::Result<Self> {
+        let (forward, forwarded) = std::sync::mpsc::channel::<S::Message>();
+        let thread = std::thread::Builder::new()
+            .name(name.to_string())
+            .spawn(move || {
+                use std::sync::mpsc::RecvTimeoutError;
+                let mut pending = Vec::new();
+                loop {
+                    let mut open = match forwarded.recv_timeout(RECORDING_POLL) {
+                        Ok(m) => {
+                            pending.push(m);
+                            true
+                        }
+                        Err(RecvTimeoutError::Timeout) => true,
+                        Err(RecvTimeoutError::Disconnected) => false,
+                    };
+                    while open {
+                        match forwarded.try_recv() {
+                            Ok(m) => pending.push(m),
+                            Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                            Err(std::sync::mpsc::TryRecvError::Disconnected) => open = false,
+                        }
+                    }
+                    logs.drain(|l| sink.log(&l));
+                    for m in pending.drain(..) {
+                        sink.message(m);
+                    }
+                    sink.flush_due(rtdrive_rt::monotonic_now_ns());
+                    if !open {
+                        break;
+                    }
+                }
+                let mut report = sink.finish(logs.dropped());
+                report.thread_cpu_s = rtdrive_rt::thread_cpu_s();
+                report
+            })?;
+        Ok(RecordingThread {
+            forward: Some(forward),
+            thread,
+        })
+    }
+
+    /// Hands `message` to the recorder (never blocks).
+    pub fn forward(&self, message: S::Message) {
+        if let Some(f) = &self.forward {
+            // A thread that ended early reports why at finish.
+            let _ = f.send(message);
+        }
+    }
+
+    /// Lets the thread write what is left, finish the file and end; its report.
+    pub fn finish(mut self) -> RecordingReport {
+        self.forward = None;
+        self.thread.join().unwrap_or_else(|_| RecordingReport {
+            error: Some("the recording thread panicked".into()),
+            ..Default::default()
+        })
     }
 }

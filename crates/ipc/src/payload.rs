@@ -165,6 +165,11 @@ pub struct StateSample {
     pub wheel_speed_l: f64,
     /// Bit set of `StateSample::VALID_*`, [`StateSample::SIMULATED`], [`StateSample::END_OF_RUN`].
     pub flags: u32,
+    /// The plant process's incarnation: a random non-zero id drawn at every start. A change
+    /// tells the controller the plant restarted (its `seq` begins again); commands echo it
+    /// (`WheelTorqueCommand::incarnation`), so a plant only accepts answers to its own states.
+    /// (It occupies what was the struct's tail padding: the layout is unchanged.)
+    pub incarnation: u32,
 }
 
 impl StateSample {
@@ -233,6 +238,10 @@ pub struct WheelTorqueCommand {
     /// Bit set of [`WheelTorqueCommand::SATURATED`], [`WheelTorqueCommand::STALE_INPUT`],
     /// [`WheelTorqueCommand::INVALID_INPUT`], [`WheelTorqueCommand::LEAVING`].
     pub flags: u32,
+    /// [`StateSample::incarnation`] of the state this command answers: a plant rejects a
+    /// command of another incarnation (an answer to the previous process's seq). A foreign
+    /// controller copies it from the state it answers.
+    pub incarnation: u32,
 }
 
 impl WheelTorqueCommand {
@@ -461,6 +470,8 @@ pub struct PlantStatus {
     pub flags: u32,
     /// The clock: 0 realtime, 1 lockstep.
     pub clock: u32,
+    /// The plant process's incarnation ([`StateSample::incarnation`]).
+    pub incarnation: u32,
 }
 
 impl Payload for PlantStatus {

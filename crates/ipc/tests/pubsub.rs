@@ -18,6 +18,7 @@ fn state(seq: u64) -> StateSample {
         wheel_speed_r: 3.0,
         wheel_speed_l: 4.0,
         flags: StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::SIMULATED,
+        incarnation: 1,
     }
 }
 
@@ -31,6 +32,7 @@ fn command(seq: u64) -> WheelTorqueCommand {
         kind: CommandKind::WheelTorques.into(),
         mode: ControlMode::Track.into(),
         flags: WheelTorqueCommand::SATURATED,
+        incarnation: 1,
     }
 }
 

@@ -34,6 +34,14 @@ pub enum CommandReject {
         /// The newest state published.
         published: u64,
     },
+    /// It answers a state of another plant incarnation (the previous plant process).
+    #[error("answers plant incarnation {incarnation:08x}, this plant is {ours:08x}")]
+    OtherIncarnation {
+        /// The command's `incarnation`.
+        incarnation: u32,
+        /// This plant's.
+        ours: u32,
+    },
 }
 
 /// The [`CommandKind`] that carries `input` on the wire.

@@ -63,6 +63,8 @@ pub struct LoopCounters {
     pub last_setpoint_seq: AtomicU64,
     /// Commands published.
     pub commands: AtomicU64,
+    /// Samples of a new plant incarnation after the first (plant restarts seen).
+    pub plant_restarts: AtomicU64,
 }
 
 impl LoopCounters {
@@ -89,6 +91,7 @@ impl LoopCounters {
             setpoints_rejected: g(&self.setpoints_rejected),
             last_setpoint_seq: g(&self.last_setpoint_seq),
             commands: g(&self.commands),
+            plant_restarts: g(&self.plant_restarts),
         }
     }
 }
@@ -112,6 +115,8 @@ pub struct CounterSnapshot {
     pub setpoints_rejected: u64,
     pub last_setpoint_seq: u64,
     pub commands: u64,
+    #[serde(default)]
+    pub plant_restarts: u64,
 }
 
 /// Something the non-RT thread should log. Small and `Copy`: the RT thread never formats.
@@ -121,6 +126,17 @@ pub enum Event {
     PlantStarted {
         cycle: u64,
         seq: u64,
+        incarnation: u32,
+    },
+    /// A sample of another plant incarnation arrived: the plant restarted. Sequence tracking,
+    /// the law's mode and lift and the reference clock started again (the estimates were
+    /// kept unless configured otherwise).
+    PlantRestarted {
+        cycle: u64,
+        seq: u64,
+        previous: u32,
+        incarnation: u32,
+        estimates_kept: bool,
     },
     /// States went stale: the safe output is commanded and adaptation frozen.
     StaleBegan {
@@ -301,6 +317,12 @@ pub struct ControlCycle {
     goal: Pose,
     /// Plant time at which the current tracking reference started.
     reference_t0: f64,
+    /// The plant incarnation the samples come from (`None` before the first).
+    incarnation: Option<u32>,
+    /// The law as it started: what a restarted plant's run starts from again.
+    initial_controller: Controller,
+    /// Keep the adapted estimates when the plant restarts (they describe the robot).
+    keep_estimates_on_restart: bool,
     last_seq: Option<u64>,
     last_t_pub_ns: u64,
     /// State-released cycle: when to take the stale path if no new state has arrived.
@@ -353,6 +375,9 @@ impl ControlCycle {
         let regulation = kind != CommandKind::ForceMoment;
         let range_bound = rtdrive_control::sim::divergence_scale(initial);
         ControlCycle {
+            initial_controller: controller.clone(),
+            incarnation: None,
+            keep_estimates_on_restart: true,
             controller,
             limits,
             kind,
@@ -385,6 +410,54 @@ impl ControlCycle {
 
     pub fn controller(&self) -> &Controller {
         &self.controller
+    }
+
+    /// Whether a restarted plant keeps the adapted estimates (default) or starts the law from
+    /// the scenario's initial estimates again.
+    pub fn keep_estimates_on_restart(mut self, keep: bool) -> Self {
+        self.keep_estimates_on_restart = keep;
+        self
+    }
+
+    /// The newest sample's plant incarnation is the one tracked; a new one (the plant
+    /// restarted) starts the run's state again: sequence tracking (this sample is new by
+    /// definition), the law's mode and lift, the reference clock. Parameter estimates are kept
+    /// unless [`keep_estimates_on_restart`](Self::keep_estimates_on_restart) says otherwise.
+    /// A restarted simulator starts from the scenario's initial state, so the lift starts from
+    /// the scenario's lifted angles; any other plant (the robot did not move) or a changed
+    /// goal restarts the lift from the measured pose.
+    fn track_incarnation(&mut self, s: &StateSample, cycle: u64) {
+        match self.incarnation {
+            None => {
+                let _ = self.out.events.push(Event::PlantStarted {
+                    cycle,
+                    seq: s.seq,
+                    incarnation: s.incarnation,
+                });
+            }
+            Some(previous) if previous != s.incarnation => {
+                self.controller
+                    .restart_from(&self.initial_controller, self.keep_estimates_on_restart);
+                self.reference_t0 = s.sim_time_s;
+                let origin = Pose {
+                    x: 0.0,
+                    y: 0.0,
+                    theta: 0.0,
+                };
+                self.lift_restart = !s.has(StateSample::SIMULATED) || self.goal != origin;
+                self.last_seq = None;
+                LoopCounters::bump(&self.counters.plant_restarts);
+                let _ = self.out.events.push(Event::PlantRestarted {
+                    cycle,
+                    seq: s.seq,
+                    previous,
+                    incarnation: s.incarnation,
+                    estimates_kept: self.keep_estimates_on_restart,
+                });
+            }
+            Some(_) => {}
+        }
+        self.incarnation = Some(s.incarnation);
     }
 
     /// Realtime clock, offset release: one timer release.
@@ -477,8 +550,10 @@ impl ControlCycle {
         self.stale_at_ns = tick_of(now_ns, p) + p + self.timing.max_state_age_ns;
     }
 
+    /// A sample not handled yet: a newer `seq` of the same plant incarnation, or any sample of
+    /// another incarnation (a restarted plant counts from 0 again).
     fn is_new(&self, s: &StateSample) -> bool {
-        self.last_seq.is_none_or(|last| s.seq > last)
+        self.incarnation != Some(s.incarnation) || self.last_seq.is_none_or(|last| s.seq > last)
     }
 
     /// Drains the state queue to the newest state, counting the ones it skipped.
@@ -516,12 +591,7 @@ impl ControlCycle {
                 let age = now.saturating_sub(s.t_pub_ns);
                 rec.set_state_age_ns(Some(age));
                 self.log.state = Some(s);
-                if self.last_seq.is_none() {
-                    let _ = self.out.events.push(Event::PlantStarted {
-                        cycle: release.index,
-                        seq: s.seq,
-                    });
-                }
+                self.track_incarnation(&s, release.index);
                 self.last_seq = Some(s.seq);
                 self.last_t_pub_ns = s.t_pub_ns;
                 if let Some(what) = self.mismatch(&s) {
@@ -578,12 +648,7 @@ impl ControlCycle {
         LoopCounters::bump(&self.counters.cycles);
         self.poll_setpoints(io, index);
         rec.set_state_age_ns(Some(now.saturating_sub(s.t_pub_ns)));
-        if self.last_seq.is_none() {
-            let _ = self.out.events.push(Event::PlantStarted {
-                cycle: index,
-                seq: s.seq,
-            });
-        }
+        self.track_incarnation(s, index);
         self.last_seq = Some(s.seq);
         self.last_t_pub_ns = s.t_pub_ns;
         let flow = if let Some(what) = self.mismatch(s) {
@@ -835,6 +900,7 @@ impl ControlCycle {
             kind: self.kind as u32,
             mode: mode as u32,
             flags,
+            incarnation: self.incarnation.unwrap_or(0),
         };
         self.log.command = Some(command);
         if io.publish_command(&command).is_err() {

@@ -68,6 +68,9 @@ pub struct CoreConfig {
     pub divergence_scale: f64,
     /// Wall-clock run (`false`: lockstep).
     pub realtime: bool,
+    /// This plant process's incarnation ([`StateSample::incarnation`]): stamped on every state;
+    /// only commands that echo it are applied. The daemon draws a random one at every start.
+    pub incarnation: u32,
 }
 
 impl CoreConfig {
@@ -85,6 +88,7 @@ impl CoreConfig {
             zero: setup.controller.safe_input(),
             divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
             realtime,
+            incarnation: 1,
         }
     }
 }
@@ -130,6 +134,12 @@ pub struct Counters {
     /// Listen-window waits that returned only after the next tick was due (the wait's
     /// lateness after the window's close exceeded the guard, or the thread stalled).
     pub listen_overruns: u64,
+    /// Commands rejected because they answer another plant incarnation (a controller still
+    /// answering the previous plant process); counted in `invalid_commands` too.
+    pub other_incarnation_commands: u64,
+    /// The tick that ended the first period run under a fresh command: how many periods it
+    /// took this plant to get control (after a restart: how fast control resumed).
+    pub first_command_tick: Option<u64>,
 }
 
 /// How a run ended.
@@ -545,8 +555,19 @@ impl<B: PlantBackend> PlantCore<B> {
         if self.end.is_some() {
             return Ok(());
         }
+        // Leaving zeroes the input whatever incarnation it answers: the safe direction.
         if cmd.flags & WheelTorqueCommand::LEAVING != 0 {
             return self.controller_left(cmd);
+        }
+        if cmd.incarnation != self.cfg.incarnation {
+            self.counters.other_incarnation_commands += 1;
+            return self.invalid(
+                cmd,
+                CommandReject::OtherIncarnation {
+                    incarnation: cmd.incarnation,
+                    ours: self.cfg.incarnation,
+                },
+            );
         }
         let Some(published) = self.published else {
             // Nothing published yet: it belongs to another run.
@@ -645,6 +666,7 @@ impl<B: PlantBackend> PlantCore<B> {
         let timed_out = std::mem::take(&mut self.timed_out);
         if let Some(u) = self.fresh.take() {
             self.counters.commands += 1;
+            self.counters.first_command_tick.get_or_insert(tick);
             self.missing_run = 0;
             self.held = u;
             self.held_seq = self.fresh_seq;
@@ -800,6 +822,7 @@ impl<B: PlantBackend> PlantCore<B> {
             wheel_speed_r: self.sample.wheel_speeds[0],
             wheel_speed_l: self.sample.wheel_speeds[1],
             flags,
+            incarnation: self.cfg.incarnation,
         }
     }
 
@@ -920,6 +943,7 @@ mod tests {
             },
             divergence_scale: rtdrive_control::sim::divergence_scale(&s0),
             realtime: true,
+            incarnation: 1,
         };
         let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
         core.start().unwrap();
@@ -958,6 +982,7 @@ mod tests {
                 t_publish_ns: t,
                 u: [force, 0.0],
                 kind: CommandKind::ForceMoment as u32,
+                incarnation: 1,
                 ..Default::default()
             };
             let deadline = 10 * P + (answers + 1) * P;
@@ -986,6 +1011,7 @@ mod tests {
             t_publish_ns: r.now + 1_000,
             u: [7.0, 0.0],
             kind: CommandKind::ForceMoment as u32,
+            incarnation: 1,
             flags: WheelTorqueCommand::LEAVING,
             ..Default::default()
         };
@@ -1004,6 +1030,50 @@ mod tests {
             .events()
             .iter()
             .any(|e| matches!(e, PlantEvent::ControllerLeft { seq: 999 })));
+    }
+
+    #[test]
+    fn a_command_answering_another_incarnation_is_rejected_and_never_applied() {
+        let mut r = rig(20, 5);
+        let t0 = r.tick(0);
+        assert_eq!(
+            t0.sample.incarnation, 1,
+            "every state carries the incarnation"
+        );
+        // The previous plant process's controller answers "its" seq 0 with a push.
+        let cmd = WheelTorqueCommand {
+            seq: 5,
+            answers_seq: 0,
+            t_publish_ns: r.now + 1_000,
+            u: [5.0, 0.0],
+            kind: CommandKind::ForceMoment as u32,
+            incarnation: 0xdead_beef,
+            ..Default::default()
+        };
+        r.core.on_command(&cmd, r.now + 2_000, 11 * P).unwrap();
+        assert!(!r.core.has_fresh());
+        let t1 = r.tick(1);
+        assert_eq!(t1.sample.v, 0.0, "the foreign answer never moved the robot");
+        let c = r.core.counters();
+        assert_eq!(
+            (c.invalid_commands, c.other_incarnation_commands, c.commands),
+            (1, 1, 0)
+        );
+        assert_eq!(c.first_command_tick, None);
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            PlantEvent::InvalidCommand {
+                reason: CommandReject::OtherIncarnation {
+                    incarnation: 0xdead_beef,
+                    ours: 1
+                },
+                ..
+            }
+        )));
+        // This incarnation's answer is applied, and the first command's tick is reported.
+        r.command(1, 5.0, 100_000);
+        assert!(r.tick(2).sample.v > 0.0);
+        assert_eq!(r.core.counters().first_command_tick, Some(2));
     }
 
     #[test]
@@ -1091,6 +1161,7 @@ mod tests {
         let cmd = WheelTorqueCommand {
             answers_seq: 1,
             kind: CommandKind::WheelSpeeds as u32,
+            incarnation: 1,
             ..Default::default()
         };
         r.core.on_command(&cmd, r.now, u64::MAX).unwrap();
@@ -1120,6 +1191,7 @@ mod tests {
             answers_seq: 2,
             t_publish_ns: deadline + 1,
             kind: CommandKind::Zero as u32,
+            incarnation: 1,
             ..Default::default()
         };
         r.core.on_command(&cmd, deadline + 10, deadline).unwrap();
@@ -1284,6 +1356,7 @@ mod tests {
                 zero: setup.controller.safe_input(),
                 divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
                 realtime: false,
+                incarnation: 1,
             };
             let backend = SimulatorBackend::from_setup(&setup);
             let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
@@ -1325,6 +1398,7 @@ mod tests {
                     t_publish_ns: k,
                     u: [a, b],
                     kind: CommandKind::ForceMoment as u32,
+                    incarnation: 1,
                     ..Default::default()
                 };
                 core.on_command(&cmd, k, u64::MAX).unwrap();

@@ -3,88 +3,14 @@
 //! path when no state comes by the plant's tick + max_state_age, and never runs the law twice
 //! for one state.
 
-use std::collections::VecDeque;
+mod common;
+
 use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 
-use rtdrive_ipc::{Setpoint, StateSample, WheelTorqueCommand};
-use rtdrive_loop::controller::{ControlCycle, Flow, LoopCounters, Outlets};
-use rtdrive_loop::timing::LoopTiming;
-use rtdrive_loop::transport::{ControllerTransport, Newest, Wake};
+use common::*;
+use rtdrive_ipc::{StateSample, WheelTorqueCommand};
+use rtdrive_loop::controller::Flow;
 use rtdrive_rt::monotonic_now_ns;
-
-/// States queued in memory; commands collected. (The transports themselves are tested over
-/// iceoryx2 and sockets in their own crates.)
-#[derive(Default)]
-struct Queue {
-    states: VecDeque<StateSample>,
-    commands: Vec<WheelTorqueCommand>,
-    waits: Vec<u64>,
-}
-
-#[derive(Debug, Clone, Copy, thiserror::Error)]
-#[error("never fails")]
-struct Never;
-
-impl ControllerTransport for Queue {
-    type Error = Never;
-    fn take_newest_state(&mut self) -> Result<Option<Newest<StateSample>>, Never> {
-        let n = self.states.len();
-        let newest = self.states.pop_back();
-        self.states.clear();
-        Ok(newest.map(|value| Newest {
-            value,
-            skipped: n as u32 - 1,
-        }))
-    }
-    fn next_state(&mut self) -> Result<Option<StateSample>, Never> {
-        Ok(self.states.pop_front())
-    }
-    fn next_setpoint(&mut self) -> Result<Option<Setpoint>, Never> {
-        Ok(None)
-    }
-    fn publish_command(&mut self, c: &WheelTorqueCommand) -> Result<(), Never> {
-        self.commands.push(*c);
-        Ok(())
-    }
-    fn wait_for_state_until(&mut self, deadline_ns: u64) -> Result<Wake, Never> {
-        self.waits.push(deadline_ns);
-        Ok(if self.states.is_empty() {
-            Wake::TimedOut
-        } else {
-            Wake::Ready
-        })
-    }
-}
-
-const P: u64 = 1_000_000;
-
-fn cycle() -> (ControlCycle, Arc<LoopCounters>) {
-    let text = include_str!("../../../config/tracking-bounded-torque.toml");
-    let setup = toml::from_str::<rtdrive_control::Scenario>(text)
-        .unwrap()
-        .build()
-        .unwrap();
-    let (outlets, rx) = Outlets::with_capacity(64).unwrap();
-    // Keep the receivers alive by leaking them: the rings never block a full producer anyway.
-    std::mem::forget(rx);
-    let counters = Arc::new(LoopCounters::default());
-    let timing = LoopTiming::at_rate(1000.0, None, None, None);
-    let c = ControlCycle::for_setup(&setup, timing, Arc::clone(&counters), outlets);
-    (c, counters)
-}
-
-fn state(seq: u64, t_pub_ns: u64) -> StateSample {
-    StateSample {
-        seq,
-        t_pub_ns,
-        sim_time_s: seq as f64 * 1e-3,
-        x: 0.5,
-        y: -0.2,
-        flags: StateSample::VALID_POSE | StateSample::VALID_VELOCITY,
-        ..Default::default()
-    }
-}
 
 #[test]
 fn the_newest_of_queued_states_is_acted_on_once_and_the_rest_counted() {
@@ -184,15 +110,7 @@ fn a_leaving_controller_publishes_the_safe_output_flagged_leaving_last() {
 
 #[test]
 fn the_leaving_command_is_in_the_recording_log_and_no_cycle_is_counted() {
-    let (outlets, mut rx) = Outlets::with_capacity(64).unwrap();
-    let text = include_str!("../../../config/tracking-bounded-torque.toml");
-    let setup = toml::from_str::<rtdrive_control::Scenario>(text)
-        .unwrap()
-        .build()
-        .unwrap();
-    let counters = Arc::new(LoopCounters::default());
-    let timing = LoopTiming::at_rate(1000.0, None, None, None);
-    let mut c = ControlCycle::for_setup(&setup, timing, Arc::clone(&counters), outlets);
+    let (mut c, counters, mut rx) = cycle_of("tracking-bounded-torque");
     let mut q = Queue::default();
     c.leave(&mut q);
     let log = rx.log.pop().expect("the leaving command is logged");

@@ -435,6 +435,7 @@ pub fn merge(
         .library(crate::writer::LIBRARY)
         .compression(match options.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
         })
         .compression_level(options.compression_level)

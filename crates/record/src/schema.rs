@@ -94,6 +94,8 @@ proto_messages! {
         /// Index of the controller cycle that took it (release index, or sample index in
         /// lockstep); `t_recv_ns` is that cycle's state-age clock reading.
         13 cycle: u64 [uint64];
+        /// `StateSample::incarnation`: the plant process that published it.
+        14 incarnation: u32 [uint32];
     }
 
     /// A command as the controller sent it, with the timing of the cycle that made it.
@@ -127,6 +129,8 @@ proto_messages! {
         13 cycle: u64 [uint64];
         /// The cycle's state-age clock reading, `CLOCK_MONOTONIC` ns (what replay feeds back).
         14 clock_ns: u64 [uint64];
+        /// `WheelTorqueCommand::incarnation`: the plant incarnation it answers.
+        15 incarnation: u32 [uint32];
     }
 
     /// A setpoint as the controller received it. Topic `/rtdrive/controller/setpoint`.
@@ -257,6 +261,8 @@ proto_messages! {
         14 flags: u32 [uint32];
         /// Clock (0 realtime, 1 lockstep).
         15 clock: u32 [uint32];
+        /// The plant process's incarnation.
+        16 incarnation: u32 [uint32];
     }
 
     /// The adaptive law's parameter estimates; absent fields are not estimated by the law.
@@ -466,6 +472,7 @@ impl StateReceived {
             wheel_speed_l: sample.wheel_speed_l,
             flags: sample.flags,
             cycle: 0,
+            incarnation: sample.incarnation,
         }
     }
 
@@ -483,6 +490,7 @@ impl StateReceived {
             wheel_speed_r: self.wheel_speed_r,
             wheel_speed_l: self.wheel_speed_l,
             flags: self.flags,
+            incarnation: self.incarnation,
         }
     }
 
@@ -540,6 +548,7 @@ impl CommandSent {
             state_age_ns: timing.state_age_ns,
             cycle: 0,
             clock_ns: 0,
+            incarnation: command.incarnation,
         }
     }
 
@@ -554,6 +563,7 @@ impl CommandSent {
             kind: self.kind,
             mode: self.mode,
             flags: self.flags,
+            incarnation: self.incarnation,
         }
     }
 
@@ -744,6 +754,7 @@ impl From<&PlantStatus> for PlantStatusRecord {
             pid: s.pid,
             flags: s.flags,
             clock: s.clock,
+            incarnation: s.incarnation,
         }
     }
 }
@@ -766,6 +777,7 @@ impl From<&PlantStatusRecord> for PlantStatus {
             pid: r.pid,
             flags: r.flags,
             clock: r.clock,
+            incarnation: r.incarnation,
         }
     }
 }
@@ -807,6 +819,8 @@ pub enum EventKind {
     RunStarted,
     /// The run ended.
     RunEnded,
+    /// The plant restarted (a new incarnation); [`Event::reason`] names both.
+    PlantRestarted,
     /// Any other kind (kept as written).
     Other(String),
 }
@@ -824,6 +838,7 @@ impl EventKind {
             Self::DeadlineMiss => "deadline_miss",
             Self::RunStarted => "run_started",
             Self::RunEnded => "run_ended",
+            Self::PlantRestarted => "plant_restarted",
             Self::Other(s) => s,
         }
     }
@@ -840,6 +855,7 @@ impl EventKind {
             "deadline_miss" => Self::DeadlineMiss,
             "run_started" => Self::RunStarted,
             "run_ended" => Self::RunEnded,
+            "plant_restarted" => Self::PlantRestarted,
             other => Self::Other(other.to_string()),
         }
     }

@@ -65,6 +65,8 @@ pub const LIBRARY: &str = concat!("rtdrive-record ", env!("CARGO_PKG_VERSION"));
 pub enum Compression {
     /// zstd (what Foxglove and the MCAP tools default to).
     Zstd,
+    /// LZ4 frames: faster, larger (see the module docs).
+    Lz4,
     /// No compression.
     None,
 }
@@ -446,6 +448,7 @@ impl Recorder {
         let written = Arc::new(AtomicU64::new(0));
         let compression = match self.options.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
         };
         let mcap_err = |source| CreateError::Mcap {

@@ -87,6 +87,45 @@ fn special_floats_survive_a_file_bit_for_bit() {
 }
 
 #[test]
+fn every_compression_reads_back_bit_exact_and_says_which_it_is() {
+    let dir = temp_dir("compressions");
+    let records = one_of_each(2_000);
+    for (compression, name) in [
+        (Compression::Zstd, "zstd"),
+        (Compression::Lz4, "lz4"),
+        (Compression::None, ""),
+    ] {
+        let path = dir.join(format!("run-{compression:?}.mcap"));
+        let options = RecorderOptions {
+            compression,
+            chunk_size: 1024,
+            ..Default::default()
+        };
+        let mut rec = Recorder::create(&path, options, RunInfo::new("test")).unwrap();
+        for r in &records {
+            rec.write(r).unwrap();
+        }
+        rec.finish().unwrap();
+        let back = read_file(&path).unwrap();
+        assert!(back.truncated.is_none(), "{compression:?}");
+        assert_eq!(back.messages.len(), records.len(), "{compression:?}");
+        for (r, m) in records.iter().zip(&back.messages) {
+            assert_same(r, &m.record);
+        }
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert!(
+            summary.chunk_indexes.len() > 1,
+            "{compression:?}: one chunk only"
+        );
+        for c in &summary.chunk_indexes {
+            assert_eq!(c.compression, name, "{compression:?}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn counts_per_channel_agree_between_writer_reader_and_summary() {
     let dir = temp_dir("counts");
     let path = dir.join("run.mcap");

@@ -60,8 +60,8 @@ struct Result {
 
 fn measure(rate_hz: u64, options: RecorderOptions, dir: &std::path::Path) -> Result {
     let path = dir.join(format!(
-        "rate{rate_hz}-{}-{}.mcap",
-        options.compression_level, options.chunk_size
+        "rate{rate_hz}-{:?}-{}-{}.mcap",
+        options.compression, options.compression_level, options.chunk_size
     ));
     std::thread::scope(|s| {
         s.spawn(|| {
@@ -102,6 +102,7 @@ fn writer_throughput_and_bytes_per_minute() {
         for (label, compression, level, chunk_kib) in [
             ("zstd-1", Compression::Zstd, 1, 256),
             ("zstd-3", Compression::Zstd, 3, 256),
+            ("lz4", Compression::Lz4, 0, 256),
             ("none", Compression::None, 0, 256),
             ("zstd-1/64K", Compression::Zstd, 1, 64),
             ("zstd-1/1M", Compression::Zstd, 1, 1024),

@@ -78,4 +78,4 @@ pub mod ticker;
 pub use cycle::{CycleHistograms, CycleRecord, DeadlineMonitor, HistogramSummary};
 pub use handoff::{Consumer, Handoff, Producer};
 pub use setup::{apply, RtReport, RtSettings, RtStep, StepOutcome};
-pub use ticker::{monotonic_now_ns, Release, Ticker};
+pub use ticker::{monotonic_now_ns, thread_cpu_s, Release, Ticker};

@@ -54,6 +54,18 @@ pub fn monotonic_now_ns() -> u64 {
         .saturating_add(ts.tv_nsec as u64)
 }
 
+/// CPU time the calling thread has used (user + system, `CLOCK_THREAD_CPUTIME_ID`), seconds;
+/// `None` if the clock cannot be read.
+pub fn thread_cpu_s() -> Option<f64> {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
 /// Errors from constructing a [`Ticker`].
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum TickerError {

@@ -168,6 +168,7 @@ impl MiniController {
                         kind,
                         mode: 0,
                         flags: 0,
+                        incarnation: s.incarnation,
                     })
                     .unwrap();
                 self.cmd_tx.notify().unwrap();

@@ -36,6 +36,7 @@ pub fn special_state(seq: u64, t: u64) -> StateSample {
         wheel_speed_r: f64::MAX,
         wheel_speed_l: -1.0e-300,
         flags: StateSample::VALID_POSE | StateSample::SIMULATED,
+        incarnation: 1,
     }
 }
 
@@ -51,6 +52,7 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
         kind: 2,
         mode: 3,
         flags: WheelTorqueCommand::SATURATED,
+        incarnation: 1,
     };
     let setpoint = Setpoint {
         seq: 9,
@@ -165,6 +167,7 @@ pub fn cycle(k: u64, t: u64) -> [Record; 3] {
         wheel_speed_r: 21.0 + 0.1 * phase.sin(),
         wheel_speed_l: 19.0 - 0.1 * phase.sin(),
         flags: 0b1111,
+        incarnation: 1,
     };
     let cmd = WheelTorqueCommand {
         seq: k,
@@ -175,6 +178,7 @@ pub fn cycle(k: u64, t: u64) -> [Record; 3] {
         kind: 2,
         mode: 2,
         flags: 0,
+        incarnation: 1,
     };
     [
         Record::State(StateReceived::new(&sample, t + 251_000)),
