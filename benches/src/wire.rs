@@ -180,7 +180,7 @@ mod tests {
     }
 
     #[test]
-    fn state_round_trips_and_pads_with_zero() {
+    fn state_round_trips_with_the_incarnation_in_its_last_word() {
         let s = StateSample {
             seq: 7,
             t_pub_ns: 123_456_789,
@@ -193,12 +193,12 @@ mod tests {
             wheel_speed_r: 4.0,
             wheel_speed_l: 3.0,
             flags: StateSample::VALID_POSE | StateSample::END_OF_RUN,
-            incarnation: 1,
+            incarnation: 0x0102_0304,
         };
         let mut buf = [0xffu8; MAX_SIZE];
         s.encode(&mut buf);
         assert_eq!(StateSample::decode(&buf[..88]).unwrap(), s);
-        assert_eq!(&buf[84..88], &[0, 0, 0, 0]);
+        assert_eq!(&buf[84..88], &0x0102_0304u32.to_ne_bytes());
         assert_eq!(&buf[..8], &7u64.to_ne_bytes());
         assert_eq!(
             StateSample::decode(&buf[..87]),

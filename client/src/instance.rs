@@ -483,7 +483,33 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
     if !sp.is_finite() {
         return Err(BadConfig("goal: every number must be finite".into()).into());
     }
+    let w = rtdrive_control::scenario::DEFAULT_WORKSPACE;
+    let [x, y] = if sp.kind == SetpointKind::Goal as u32 {
+        [sp.goal[0], sp.goal[1]]
+    } else {
+        [sp.reference[0], sp.reference[1]]
+    };
+    let (v, omega) = (sp.reference[3], sp.reference[4]);
+    if !w.contains_position(x, y) || v.abs() > w.speed_max || omega.abs() > w.yaw_rate_max {
+        return Err(BadConfig(format!(
+            "goal: outside any robot's range: |x|, |y| <= {}, |v| <= {}, |omega| <= {} (the \
+             scenario's [workspace] may be narrower; the controller checks that one)",
+            w.position_max, w.speed_max, w.yaw_rate_max
+        ))
+        .into());
+    }
+    let rejected_before = m.controller.map(|c| c.setpoints_rejected);
     let delivered = deliver(&mut m, &sp)?;
+    if let (Some(before), Some(c)) = (rejected_before, m.controller) {
+        if c.setpoints_rejected > before {
+            return Err(BadConfig(format!(
+                "goal: the controller of instance {} rejected {what}: outside the scenario's \
+                 [workspace], or not for its law",
+                found.ipc.instance
+            ))
+            .into());
+        }
+    }
     println!(
         "sent {what} to instance {} ({})",
         found.ipc.instance,

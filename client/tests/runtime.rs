@@ -989,3 +989,47 @@ fn help_of_the_runtime_commands() {
         assert!(help.contains(flag), "{flag}");
     }
 }
+
+#[test]
+fn a_run_csv_stays_under_its_cap_and_the_rows_left_out_are_counted() {
+    let _one = daemons();
+    let dir = temp_dir("csv-cap");
+    let inst = instance();
+    let root = root_arg();
+    let cfg = config("tracking-bounded-torque.toml");
+    const CAP: u64 = 50_000;
+    let cap = format!("record.csv_max_bytes={CAP}");
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap(),
+        "--clock",
+        "lockstep",
+        "--set",
+        "duration_s=5",
+        "--out",
+        dir.to_str().unwrap(),
+        "--service-set",
+        &cap,
+    ];
+    args.extend(run_args(&inst, &root));
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let csv = dir.join("run.csv");
+    let size = std::fs::metadata(&csv).unwrap().len();
+    assert!(size <= CAP, "run.csv is {size} bytes, cap {CAP}");
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() as u64 - 1;
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("controller.json")).unwrap())
+            .unwrap();
+    let over = report["csv_rows_over_cap"].as_u64().unwrap();
+    assert!(
+        over > 0 && rows > 0,
+        "{rows} rows written, {over} over the cap"
+    );
+    assert_eq!(rows + over, report["counters"]["steps"].as_u64().unwrap());
+    let log = std::fs::read_to_string(dir.join("controller.log")).unwrap();
+    assert!(
+        log.contains("run.csv reached record.csv_max_bytes"),
+        "{log}"
+    );
+}

@@ -15,6 +15,14 @@
 //!
 //! The law itself is `rtdrive_control::Controller`, shared with the offline simulator.
 
+/// One log line of the controller ([`rtdrive_edge::log`]): `log!("warning: …", …)`.
+macro_rules! log {
+    ($($arg:tt)*) => {
+        rtdrive_edge::log::line("rtdrive-controller", format_args!($($arg)*))
+    };
+}
+pub(crate) use log;
+
 pub mod mcap;
 pub mod recorder;
 pub mod report;

@@ -23,14 +23,14 @@ fn main() -> ExitCode {
     let config = match cli.args.load() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("rtdrive-controller: error: {e}");
+            rtdrive_edge::log::line("rtdrive-controller", format_args!("error: {e}"));
             return Exit::BadConfig.into();
         }
     };
     let exit = match run(config) {
         Ok(()) => Exit::Success,
         Err(e) => {
-            eprintln!("rtdrive-controller: error: {e}");
+            rtdrive_edge::log::line("rtdrive-controller", format_args!("error: {e}"));
             match e {
                 RunError::Realtime(_) => Exit::RealtimeNotMet,
                 RunError::Mismatch => Exit::BadConfig,

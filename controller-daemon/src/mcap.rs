@@ -77,7 +77,7 @@ impl McapSink {
     /// Logs the old recordings the retention deleted (at start and at each rotation).
     fn log_pruned(&mut self) {
         if let Some(rec) = self.rec.as_mut() {
-            rtdrive_edge::record::log_pruned(rec, |m| eprintln!("rtdrive-controller: {m}"));
+            rtdrive_edge::record::log_pruned(rec, |m| crate::log!("{m}"));
         }
     }
 
@@ -88,7 +88,7 @@ impl McapSink {
         match rec.write(&record) {
             Ok(()) => self.log_pruned(),
             Err(e) => {
-                eprintln!("rtdrive-controller: error: recording stopped: {e}");
+                crate::log!("error: recording stopped: {e}");
                 self.error = Some(e.to_string());
                 self.rec = None;
             }

@@ -71,7 +71,7 @@ impl Recorder {
         counters: Arc<LoopCounters>,
         setup: &Setup,
         identity: Identity,
-        csv: Option<&Path>,
+        csv: Option<(&Path, u64)>,
         mcap: Option<McapSink>,
     ) -> anyhow::Result<Self> {
         let OutletReceivers {
@@ -91,10 +91,15 @@ impl Recorder {
             None => (None, Some(log)),
         };
         let csv = match csv {
-            Some(p) => Some(
-                CsvRecorder::create_with_buffer(p, setup, CSV_BUFFER_BYTES)
-                    .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", p.display()))?,
-            ),
+            Some((p, max_bytes)) => {
+                let csv = CsvRecorder::create_with_buffer(p, setup, CSV_BUFFER_BYTES)
+                    .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", p.display()))?;
+                Some(if max_bytes > 0 {
+                    csv.with_max_bytes(max_bytes)
+                } else {
+                    csv
+                })
+            }
             None => None,
         };
         Ok(Recorder {
@@ -126,14 +131,16 @@ impl Recorder {
             self.peaks.update(&row);
             if let Some(sw) = row.step.switch {
                 self.switches.push((row.t, switch_label(&sw)));
-                eprintln!(
-                    "rtdrive-controller: t = {:.3} s: switch {}",
-                    row.t,
-                    switch_label(&sw)
-                );
+                crate::log!("t = {:.3} s: switch {}", row.t, switch_label(&sw));
             }
             if let Some(csv) = &mut self.csv {
                 csv.record(&row);
+                if csv.rows_over_cap() == 1 {
+                    crate::log!(
+                        "warning: run.csv reached record.csv_max_bytes at t = {:.3} s: further rows are counted, not written",
+                        row.t
+                    );
+                }
             }
             self.rows_taken += 1;
             self.last_row = Some(row);
@@ -215,7 +222,7 @@ impl Recorder {
             rec.forward(Forwarded::Status(status));
         }
         if let Err(e) = tx.publish(&status) {
-            eprintln!("rtdrive-controller: warning: status not published: {e}");
+            crate::log!("warning: status not published: {e}");
         }
     }
 
@@ -231,6 +238,7 @@ impl Recorder {
     ) -> anyhow::Result<()> {
         self.drain();
         if let Some(csv) = self.csv.take() {
+            report.csv_rows_over_cap = csv.rows_over_cap();
             if let Err(e) = csv.finish() {
                 self.csv_error = Some(e.to_string());
             }
@@ -258,8 +266,8 @@ impl Recorder {
             (report.dropped_events, "events"),
         ] {
             if n > 0 {
-                eprintln!(
-                    "rtdrive-controller: warning: {n} {what} dropped (ring full: raise controller.handoff_capacity)"
+                crate::log!(
+                    "warning: {n} {what} dropped (ring full: raise controller.handoff_capacity)"
                 );
             }
         }
@@ -268,7 +276,7 @@ impl Recorder {
             let r = rec.finish();
             let dropped = r.dropped_cycle_logs;
             if dropped > 0 {
-                eprintln!("rtdrive-controller: warning: {dropped} cycle logs dropped from the recording (ring full)");
+                crate::log!("warning: {dropped} cycle logs dropped from the recording (ring full)");
             }
             report.recording = Some(r);
         }
@@ -312,40 +320,39 @@ pub fn histogram_name(m: Measure) -> &'static str {
 pub use rtdrive_edge::files::write_atomically;
 
 fn log_event(e: &Event) {
-    let p = "rtdrive-controller:";
     match *e {
-        Event::PlantStarted { cycle, seq, incarnation } => eprintln!("{p} cycle {cycle}: first state (seq {seq}) from the plant (incarnation {incarnation:08x})"),
-        Event::PlantRestarted { cycle, seq, previous, incarnation, estimates_kept } => eprintln!(
-            "{p} warning: cycle {cycle}: the plant restarted (incarnation {previous:08x} -> {incarnation:08x}, first state seq {seq}): \
+        Event::PlantStarted { cycle, seq, incarnation } => crate::log!("cycle {cycle}: first state (seq {seq}) from the plant (incarnation {incarnation:08x})"),
+        Event::PlantRestarted { cycle, seq, previous, incarnation, estimates_kept } => crate::log!(
+            "warning: cycle {cycle}: the plant restarted (incarnation {previous:08x} -> {incarnation:08x}, first state seq {seq}): \
              sequence, mode and reference clock start again, estimates {}",
             if estimates_kept { "kept" } else { "reset to the scenario's" }
         ),
-        Event::StaleBegan { cycle, last_seq, age_ns } => eprintln!(
-            "{p} warning: cycle {cycle}: state stale (last seq {last_seq}, {:.3} ms old): commanding zero, adaptation frozen",
+        Event::StaleBegan { cycle, last_seq, age_ns } => crate::log!(
+            "warning: cycle {cycle}: state stale (last seq {last_seq}, {:.3} ms old): commanding zero, adaptation frozen",
             age_ns as f64 * 1e-6
         ),
-        Event::StaleEnded { cycle, seq } => eprintln!("{p} cycle {cycle}: fresh state again (seq {seq}): control resumed"),
+        Event::StaleEnded { cycle, seq } => crate::log!("cycle {cycle}: fresh state again (seq {seq}): control resumed"),
         Event::Invalid { cycle, seq, reason } => {
             let why = match reason {
                 InvalidReason::NonFinite => "non-finite value",
                 InvalidReason::MissingValidity => "pose or velocity flagged invalid",
                 InvalidReason::OutOfRange => "value out of range",
             };
-            eprintln!("{p} warning: cycle {cycle}: state seq {seq} rejected ({why}): commanding zero")
+            crate::log!("warning: cycle {cycle}: state seq {seq} rejected ({why}): commanding zero")
         }
-        Event::Setpoint { cycle, kind, .. } => eprintln!("{p} cycle {cycle}: setpoint (kind {kind}) applied"),
+        Event::Setpoint { cycle, kind, .. } => crate::log!("cycle {cycle}: setpoint (kind {kind}) applied"),
         Event::SetpointRejected { cycle, kind, .. } => {
-            eprintln!("{p} warning: cycle {cycle}: setpoint (kind {kind}) rejected: not finite or not for this law")
+            crate::log!("warning: cycle {cycle}: setpoint (kind {kind}) rejected: not finite, outside the workspace, or not for this law")
         }
-        Event::PublishFailed { cycle } => eprintln!("{p} error: cycle {cycle}: command not published"),
-        Event::EndOfRun { seq } => eprintln!("{p} end of run (plant seq {seq})"),
+        Event::PublishFailed { cycle } => crate::log!("error: cycle {cycle}: command not published"),
+        Event::EndOfRun { seq } => crate::log!("end of run (plant seq {seq})"),
         Event::Mismatch { seq, what } => match what {
-            Mismatch::Rate { plant_period_s } => eprintln!(
-                "{p} error: the plant runs at {:.6} Hz (sample seq {seq}), not this scenario's rate: the controller and plant configs disagree",
+            Mismatch::Rate { plant_period_s } => crate::log!(
+                "error: the plant runs at {:.6} Hz (sample seq {seq}), not this scenario's rate: the controller and plant configs disagree",
                 1.0 / plant_period_s
             ),
-            Mismatch::InitialState { x, y, theta } => eprintln!(
-                "{p} error: the plant started at ({x}, {y}, {theta}), not at this scenario's initial state: the controller and plant configs disagree (different scenario?)"
+            Mismatch::InitialState { x, y, theta } => crate::log!(
+                "error: the plant started at ({x}, {y}, {theta}), not at this scenario's initial state: the controller and plant configs disagree (different scenario?)"
             ),
         },
     }

@@ -55,6 +55,9 @@ pub struct ControllerReport {
     pub histograms: BTreeMap<String, HistogramSummary>,
     pub outcome: Outcome,
     pub csv_error: Option<String>,
+    /// Rows of `run.csv` not written because it reached `record.csv_max_bytes`.
+    #[serde(default)]
+    pub csv_rows_over_cap: u64,
     /// Why the loop ended: `end_of_run`, `signal`, or an error.
     pub ended_by: String,
     /// Allocations of the RT thread during the loop (pool-served vs system allocator).

@@ -110,10 +110,10 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
             law: law_id(setup.law),
             clock: u32::from(clock == Clock::Lockstep),
         },
-        csv.as_deref(),
+        csv.as_deref().map(|p| (p, service.record.csv_max_bytes)),
         match config.record_path("controller") {
             Some(path) => {
-                eprintln!("rtdrive-controller: recording into {}", path.display());
+                crate::log!("recording into {}", path.display());
                 Some(McapSink::create(&path, &config)?)
             }
             None => None,
@@ -169,13 +169,13 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         }
     };
     for line in &ready.rt_lines {
-        eprintln!("rtdrive-controller: rt: {line}");
+        crate::log!("rt: {line}");
     }
     if !ready.all_applied {
-        eprintln!("rtdrive-controller: warning: some real-time settings were not applied (see above); running on");
+        crate::log!("warning: some real-time settings were not applied (see above); running on");
     }
-    eprintln!(
-        "rtdrive-controller: instance `{}`, scenario {} ({} {}), {} Hz, clock {}, release {}",
+    crate::log!(
+        "instance `{}`, scenario {} ({} {}), {} Hz, clock {}, release {}",
         ipc.instance,
         setup.name,
         setup.law.as_str(),
@@ -189,7 +189,7 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     );
     recorder.publish_status(&status_tx);
     let mut systemd = SystemdNotifier::new();
-    systemd.ready(&format!(
+    systemd.ready_when_running(&format!(
         "controlling {} at {} Hz",
         setup.name, setup.rate_hz
     ));
@@ -205,8 +205,8 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         if let Some(Ok(Some(ps))) = plant_status.as_mut().map(|s| s.take_latest()) {
             if ps.scenario_digest != 0 && (ps.scenario_digest, ps.period_ns) != ours && !mismatch {
                 mismatch = true;
-                eprintln!(
-                    "rtdrive-controller: error: the plant (pid {}) runs scenario digest {:016x} at period {} ns, \
+                crate::log!(
+                    "error: the plant (pid {}) runs scenario digest {:016x} at period {} ns, \
                      this controller {:016x} at {} ns: the controller and plant configs disagree; stopping",
                     ps.pid, ps.scenario_digest, ps.period_ns, ours.0, ours.1
                 );
@@ -250,6 +250,7 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         histograms: Default::default(),
         outcome: Outcome::default(),
         csv_error: None,
+        csv_rows_over_cap: 0,
         ended_by: match &ended {
             Ok((Ended::EndOfRun, _)) => "end_of_run".into(),
             Ok((Ended::Signal, _)) => "signal".into(),
@@ -284,6 +285,7 @@ fn rt_main(
     let node =
         open_node(ipc, &node_name(Role::Controller, &instance)).map_err(IpcSetupError::into_run)?;
     let mut io = IpcControllerTransport::open(&node, ipc).map_err(IpcSetupError::into_run)?;
+    io.stall = rtdrive_edge::test_hook::StallHook::from_env().map_err(anyhow::Error::from)?;
     let timing = service.timing(setup.rate_hz);
     let mut cycle = ControlCycle::for_setup(setup, timing, counters, outlets)
         .keep_estimates_on_restart(service.controller.keep_estimates_on_plant_restart);

@@ -35,6 +35,8 @@ pub struct IpcControllerTransport {
     pub command_tx: CommandPublisher,
     /// Receives setpoints from clients.
     pub setpoint_rx: SetpointSubscriber,
+    /// The test hook that stalls this thread alone ([`rtdrive_edge::test_hook`]), if armed.
+    pub stall: Option<rtdrive_edge::test_hook::StallHook>,
 }
 
 impl IpcControllerTransport {
@@ -45,6 +47,7 @@ impl IpcControllerTransport {
             state_wake: Listener::create(node, ipc, ServiceKind::State)?,
             command_tx: CommandPublisher::create(node, ipc)?,
             setpoint_rx: SetpointSubscriber::create(node, ipc)?,
+            stall: None,
         })
     }
 }
@@ -53,6 +56,9 @@ impl ControllerTransport for IpcControllerTransport {
     type Error = IpcError;
 
     fn take_newest_state(&mut self) -> Result<Option<Newest<StateSample>>, IpcError> {
+        if let Some(hook) = &self.stall {
+            hook.check();
+        }
         let value = self.state_rx.take_latest()?;
         Ok(value.map(|value| Newest {
             value,

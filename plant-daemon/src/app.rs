@@ -301,7 +301,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
 
     let status_period = Duration::from_secs_f64(1.0 / plant.status_hz);
     let mut systemd = rtdrive_edge::systemd::SystemdNotifier::new();
-    systemd.ready(&format!(
+    systemd.ready_when_running(&format!(
         "plant {} at {} Hz",
         cfg.scenario.setup.name, cfg.scenario.setup.rate_hz
     ));

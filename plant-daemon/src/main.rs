@@ -28,7 +28,7 @@ fn main() -> ExitCode {
     let exit = match app::run(&cli.daemon) {
         Ok(exit) => exit,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            rtdrive_edge::log::line("", format_args!("error: {e:#}"));
             if e.downcast_ref::<ConfigError>().is_some() {
                 Exit::BadConfig
             } else {

@@ -51,7 +51,7 @@ pub const MEASURES: [(&str, Measure); 2] = [
 
 /// Writes one log line to stderr.
 pub fn log(args: std::fmt::Arguments<'_>) {
-    eprintln!("rtdrive-plant: {args}");
+    rtdrive_edge::log::line("rtdrive-plant", args);
 }
 
 /// See the [module docs](self).

@@ -374,6 +374,37 @@ fn bad_configuration_exits_2_naming_the_file_and_key() {
 }
 
 #[test]
+fn an_output_directory_that_cannot_be_written_exits_2_before_the_run() {
+    let scenario = common::scenario();
+    // A regular file where a directory should be (as root, permission bits cannot refuse).
+    let file = std::env::temp_dir().join(format!("rtdrive-not-a-dir-{}", std::process::id()));
+    std::fs::write(&file, b"x").unwrap();
+    for (flag, target) in [
+        ("--out", file.join("out")),
+        ("--record", file.join("run.mcap")),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_rtdrive-plant"))
+            .arg("--scenario")
+            .arg(&scenario)
+            .arg(flag)
+            .arg(&target)
+            .output()
+            .unwrap();
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {err}");
+        assert!(
+            err.contains(flag) && err.contains("is not a directory"),
+            "{flag}: {err}"
+        );
+        assert!(
+            !err.contains("loop started"),
+            "refused before the loop: {err}"
+        );
+    }
+    let _ = std::fs::remove_file(&file);
+}
+
+#[test]
 fn failed_rt_step_with_require_realtime_exits_3() {
     let env = Env::new("rtreq");
     // No machine has CPU 1000: the affinity step fails.

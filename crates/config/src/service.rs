@@ -353,6 +353,9 @@ pub struct RecordSettings {
     pub pose_hz: f64,
     /// Chunk compression of the recordings.
     pub compression: RecordCompression,
+    /// Cap of the controller's per-period `run.csv` in `--out`, bytes (0: none): rows beyond
+    /// it are counted, not written, so a service cannot fill its disk with it.
+    pub csv_max_bytes: u64,
 }
 
 /// `[record] compression`.
@@ -376,6 +379,7 @@ impl Default for RecordSettings {
             max_total_bytes: 0,
             pose_hz: 50.0,
             compression: RecordCompression::Zstd,
+            csv_max_bytes: 256 << 20,
         }
     }
 }

@@ -469,3 +469,114 @@ fn a_release_offset_that_cannot_meet_the_plants_tick_is_rejected() {
     .unwrap();
     assert!(on_state.validate_timing(1000.0).is_ok());
 }
+
+#[test]
+fn a_scenario_without_the_limits_its_law_commands_is_refused_naming_the_key() {
+    // Tracking commands force and moment: both limits are required.
+    let path = demo_with("no-tau-v.toml", "tau_v_max = 100.0\n", "");
+    let err = load(&path).unwrap_err();
+    assert_key_error(err, &path, "limits.tau_v_max", "commands force and moment");
+    // A wheel-speed law needs a wheel-speed limit, a wheel-torque law a wheel-torque limit.
+    for (file, line, key) in [
+        (
+            "parking-velocity-limits.toml",
+            "wheel_speed_max",
+            "limits.wheel_speed_max",
+        ),
+        (
+            "dynamic-actuator-adaptive-si.toml",
+            "tau_wheel_max",
+            "limits.tau_wheel_max",
+        ),
+    ] {
+        let text = std::fs::read_to_string(config_dir().join(file)).unwrap();
+        let kept: String = text
+            .lines()
+            .filter(|l| !l.starts_with(line))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(kept, text, "{file} has {line}");
+        let path = write_temp(&format!("no-limit-{file}"), &kept);
+        let err = load(&path).unwrap_err();
+        assert_key_error(err, &path, key, "or `limits.unlimited = true`");
+    }
+}
+
+#[test]
+fn unlimited_runs_without_limits_and_warns_at_every_load() {
+    let path = demo_with(
+        "unlimited.toml",
+        "tau_v_max = 100.0\ntau_omega_max = 50.0\n",
+        "unlimited = true\n",
+    );
+    let loaded = load(&path).unwrap();
+    assert_eq!(loaded.setup.limits.tau_v_max, None);
+    assert!(
+        loaded
+            .setup
+            .warnings
+            .iter()
+            .any(|w| w.contains("limits.unlimited = true")
+                && w.contains("never run this on hardware")),
+        "{:?}",
+        loaded.setup.warnings
+    );
+}
+
+#[test]
+fn initial_states_and_references_beyond_any_robot_are_refused() {
+    let demo = config_dir().join("tracking-bounded-torque.toml");
+    let regulation = config_dir().join("dynamic-adaptive.toml");
+    for (path, set, key) in [
+        (&demo, "initial.x=1e308", "initial.x"),
+        (&demo, "initial.y=-2e6", "initial.y"),
+        (&demo, "initial.v=1e5", "initial.v"),
+        (&demo, "reference.v=1e300", "reference.v"),
+        (&demo, "reference.x=1e7", "reference.x"),
+        (&demo, "reference.omega=1e4", "reference.omega"),
+        (&regulation, "initial.rho=1e308", "initial.rho"),
+    ] {
+        let err = load_with_overrides(path, &[set]).unwrap_err();
+        assert_key_error(err, path, key, "(the default range (set [workspace]");
+    }
+}
+
+#[test]
+fn a_workspace_bounds_the_initial_state_and_the_reference() {
+    let path = config_dir().join("tracking-bounded-torque.toml");
+    let ws = [
+        "workspace.position_max=20.0",
+        "workspace.speed_max=3.0",
+        "workspace.yaw_rate_max=2.0",
+    ];
+    let loaded = load_with_overrides(&path, &ws).unwrap();
+    let w = loaded.setup.workspace.unwrap();
+    assert_eq!(
+        (w.position_max, w.speed_max, w.yaw_rate_max),
+        (20.0, 3.0, 2.0)
+    );
+    fn with<'a>(ws: &[&'a str], extra: &'a str) -> Vec<&'a str> {
+        [ws, &[extra]].concat()
+    }
+    let err = load_with_overrides(&path, &with(&ws, "initial.x=25")).unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "initial.x",
+        "must be in [-20, 20] ([workspace]), got 25",
+    );
+    let err = load_with_overrides(&path, &with(&ws, "reference.v=3.5")).unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "reference.v",
+        "must be in [-3, 3] ([workspace]), got 3.5",
+    );
+    let err = load_with_overrides(&path, &with(&ws, "workspace.speed_max=0")).unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "workspace.speed_max",
+        "must be in (0, inf), got 0",
+    );
+}

@@ -170,8 +170,59 @@ pub struct LimitsSection {
     pub tau_omega_max: Option<f64>,
     /// Limit on each |wheel torque| for wheel-torque laws.
     pub tau_wheel_max: Option<f64>,
+    /// Limit on each |wheel speed| for the wheel-speed law, rad/s.
+    pub wheel_speed_max: Option<f64>,
     /// ρ0 of the velocity scaling k_v = v_max/ρ0 (kinematic).
     pub rho0: Option<f64>,
+    /// Run without the limits the law's input kind requires (a warning at every start):
+    /// for reproducing a paper run whose torques no drive has, never on hardware.
+    #[serde(default)]
+    pub unlimited: bool,
+}
+
+/// `[workspace]`: the physical range of the robot's states, in the scenario's units (m or mm,
+/// as its `[robot]`): initial state, reference and goals must lie in it, and the controller
+/// rejects a measured state outside it (invalid: the safe output).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkspaceSection {
+    /// Bound on |x| and |y|.
+    pub position_max: f64,
+    /// Bound on |v|.
+    pub speed_max: f64,
+    /// Bound on |ω|, rad/s.
+    pub yaw_rate_max: f64,
+}
+
+/// The range initial states, references and goals must lie in when a scenario has no
+/// `[workspace]`: larger than any robot's in either unit the scenarios use (1e6 mm is 1 km,
+/// 1e6 m a thousand), so that only a mistyped value (`1e308`) is refused.
+pub const DEFAULT_WORKSPACE: Workspace = Workspace {
+    position_max: 1.0e6,
+    speed_max: 1.0e4,
+    yaw_rate_max: 1.0e3,
+};
+
+/// A validated `[workspace]` (or [`DEFAULT_WORKSPACE`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Workspace {
+    pub position_max: f64,
+    pub speed_max: f64,
+    pub yaw_rate_max: f64,
+}
+
+impl Workspace {
+    /// Whether a position lies inside.
+    pub fn contains_position(&self, x: f64, y: f64) -> bool {
+        x.abs() <= self.position_max && y.abs() <= self.position_max
+    }
+
+    /// Whether a state (position and speeds) lies inside.
+    pub fn contains(&self, s: &PlantState) -> bool {
+        self.contains_position(s.x, s.y)
+            && s.v.abs() <= self.speed_max
+            && s.omega.abs() <= self.yaw_rate_max
+    }
 }
 
 /// `[loop]`: how the sampled loop runs besides its rate (SPEC §7.1).
@@ -202,6 +253,8 @@ pub struct Scenario {
     pub gains: GainsSection,
     #[serde(default)]
     pub limits: LimitsSection,
+    /// The `[workspace]` table (optional: [`DEFAULT_WORKSPACE`] bounds the inputs without it).
+    pub workspace: Option<WorkspaceSection>,
     /// The `[loop]` table.
     #[serde(default, rename = "loop")]
     pub timing: LoopSection,
@@ -258,6 +311,18 @@ fn in_range(v: f64, key: &str, lo: f64, hi: f64) -> Result<f64, ScenarioError> {
     }
 }
 
+/// `|v| <= max`, or an error naming `key`, the range and where it comes from.
+fn within(v: f64, key: &str, max: f64, from: &str) -> Result<f64, ScenarioError> {
+    if v.abs() <= max {
+        Ok(v)
+    } else {
+        Err(err(
+            key,
+            format!("must be in [-{max}, {max}] ({from}), got {v}"),
+        ))
+    }
+}
+
 fn positive_pair(v: [f64; 2], key: &str) -> Result<Vector2<f64>, ScenarioError> {
     for (i, c) in v.iter().enumerate() {
         if !(c.is_finite() && *c > 0.0) {
@@ -276,6 +341,7 @@ pub struct TorqueLimits {
     pub tau_v_max: Option<f64>,
     pub tau_omega_max: Option<f64>,
     pub tau_wheel_max: Option<f64>,
+    pub wheel_speed_max: Option<f64>,
 }
 
 impl TorqueLimits {
@@ -306,7 +372,11 @@ impl TorqueLimits {
                 let (l, b) = clamp(left, self.tau_wheel_max);
                 (PlantInput::WheelTorques { right: r, left: l }, a || b)
             }
-            PlantInput::WheelSpeeds { .. } => (input, false),
+            PlantInput::WheelSpeeds { right, left } => {
+                let (r, a) = clamp(right, self.wheel_speed_max);
+                let (l, b) = clamp(left, self.wheel_speed_max);
+                (PlantInput::WheelSpeeds { right: r, left: l }, a || b)
+            }
         }
     }
 }
@@ -328,6 +398,9 @@ pub struct Setup {
     pub limits: TorqueLimits,
     /// The section as configured, for reports and plots.
     pub configured_limits: LimitsSection,
+    /// The physical range: `[workspace]` as configured, `None` without one (then inputs are
+    /// bounded by [`DEFAULT_WORKSPACE`] and states only by the divergence test).
+    pub workspace: Option<Workspace>,
     /// `loop.delay_us` as configured (0 when absent).
     pub delay_us: f64,
     /// The loop delay (SPEC §7.1): `loop.delay_us` split into whole periods and an offset.
@@ -423,6 +496,58 @@ impl Scenario {
                 .tau_wheel_max
                 .map(|v| positive(v, "limits.tau_wheel_max"))
                 .transpose()?,
+            wheel_speed_max: l
+                .wheel_speed_max
+                .map(|v| positive(v, "limits.wheel_speed_max"))
+                .transpose()?,
+        };
+        let required: &[(&str, Option<f64>)] = match law {
+            LawKind::Kinematic => &[("limits.wheel_speed_max", limits.wheel_speed_max)],
+            LawKind::Dynamic | LawKind::DynamicActuator => {
+                &[("limits.tau_wheel_max", limits.tau_wheel_max)]
+            }
+            LawKind::Tracking => &[
+                ("limits.tau_v_max", limits.tau_v_max),
+                ("limits.tau_omega_max", limits.tau_omega_max),
+            ],
+        };
+        let mut unlimited_warning = None;
+        if l.unlimited {
+            unlimited_warning = Some(format!(
+                "limits.unlimited = true: commands of law `{}` leave without the drive limits it \
+                 needs ({}); never run this on hardware",
+                law.as_str(),
+                required.iter().map(|r| r.0).collect::<Vec<_>>().join(", ")
+            ));
+        } else if let Some((key, _)) = required.iter().find(|r| r.1.is_none()) {
+            return Err(err(
+                key,
+                format!(
+                    "missing: law `{}` commands {}, and every command is clamped to the drive's \
+                     limit before it leaves; set it (in (0, inf)) or `limits.unlimited = true` \
+                     to run without (a warning at every start)",
+                    law.as_str(),
+                    match law {
+                        LawKind::Kinematic => "wheel speeds",
+                        LawKind::Dynamic | LawKind::DynamicActuator => "wheel torques",
+                        LawKind::Tracking => "force and moment",
+                    }
+                ),
+            ));
+        }
+        let workspace = match &self.workspace {
+            Some(w) => Some(Workspace {
+                position_max: positive(w.position_max, "workspace.position_max")?,
+                speed_max: positive(w.speed_max, "workspace.speed_max")?,
+                yaw_rate_max: positive(w.yaw_rate_max, "workspace.yaw_rate_max")?,
+            }),
+            None => None,
+        };
+        let bounds = workspace.unwrap_or(DEFAULT_WORKSPACE);
+        let where_from = if workspace.is_some() {
+            "[workspace]"
+        } else {
+            "the default range (set [workspace] for the robot's own)"
         };
         let g = &self.gains;
         let i = &self.initial;
@@ -599,12 +724,34 @@ impl Scenario {
                         "missing: law `tracking` requires a [reference] table",
                     )
                 })?;
+                let (pmax, smax, wmax) =
+                    (bounds.position_max, bounds.speed_max, bounds.yaw_rate_max);
                 let reference = Reference {
-                    x0: finite(rs.x, "reference.x")?,
-                    y0: finite(rs.y, "reference.y")?,
+                    x0: within(
+                        finite(rs.x, "reference.x")?,
+                        "reference.x",
+                        pmax,
+                        where_from,
+                    )?,
+                    y0: within(
+                        finite(rs.y, "reference.y")?,
+                        "reference.y",
+                        pmax,
+                        where_from,
+                    )?,
                     theta0: finite(rs.theta, "reference.theta")?,
-                    v: finite(rs.v, "reference.v")?,
-                    omega: finite(rs.omega, "reference.omega")?,
+                    v: within(
+                        finite(rs.v, "reference.v")?,
+                        "reference.v",
+                        smax,
+                        where_from,
+                    )?,
+                    omega: within(
+                        finite(rs.omega, "reference.omega")?,
+                        "reference.omega",
+                        wmax,
+                        where_from,
+                    )?,
                 };
                 let p = |v: Option<f64>, key: &str| -> Result<f64, ScenarioError> {
                     positive(require(v, key, law)?, key)
@@ -656,6 +803,22 @@ impl Scenario {
                 )
             }
         };
+        let polar = law != LawKind::Tracking;
+        let (kx, ky) = if polar {
+            ("initial.rho", "initial.rho")
+        } else {
+            ("initial.x", "initial.y")
+        };
+        within(initial_state.x, kx, bounds.position_max, where_from)?;
+        within(initial_state.y, ky, bounds.position_max, where_from)?;
+        within(initial_state.v, "initial.v", bounds.speed_max, where_from)?;
+        within(
+            initial_state.omega,
+            "initial.omega",
+            bounds.yaw_rate_max,
+            where_from,
+        )?;
+        warnings.extend(unlimited_warning);
         if plant_model == PlantModel::Kinematic
             && (limits.tau_v_max.is_some() || limits.tau_omega_max.is_some())
         {
@@ -676,9 +839,47 @@ impl Scenario {
             initial_state,
             limits,
             configured_limits: self.limits,
+            workspace,
             delay_us,
             delay,
             warnings,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wheel_speeds_are_clamped_to_their_limit_and_reported_saturated() {
+        let limits = TorqueLimits {
+            wheel_speed_max: Some(2.0),
+            ..Default::default()
+        };
+        let (out, saturated) = limits.enforce(PlantInput::WheelSpeeds {
+            right: 3.5,
+            left: -1.0,
+        });
+        assert_eq!(
+            out,
+            PlantInput::WheelSpeeds {
+                right: 2.0,
+                left: -1.0
+            }
+        );
+        assert!(saturated);
+        let (out, saturated) = limits.enforce(PlantInput::WheelSpeeds {
+            right: f64::NAN,
+            left: 1.0,
+        });
+        assert_eq!(
+            out,
+            PlantInput::WheelSpeeds {
+                right: 0.0,
+                left: 0.0
+            }
+        );
+        assert!(saturated, "a non-finite command becomes zero");
     }
 }

@@ -694,6 +694,7 @@ fn tracking_6_4_bounded_torques_one_switch_and_v1d_decreasing_in_track_mode() {
         if delta == 90.0 || delta == 180.0 {
             s.variant = Variant::Backstepping;
             s.limits.tau_v_max = None;
+            s.limits.unlimited = true;
             let r = sim::run(&s.build().unwrap(), |_| {});
             assert!(r.peaks.tau_v > 100.0, "δ = {delta}: {}", r.peaks.tau_v);
         }

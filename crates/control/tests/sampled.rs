@@ -177,6 +177,7 @@ fn tracking_row(variant: Variant, row: TrackRow) {
         // Fig. 11 shows the unbounded torques: no limit enforcement.
         s.limits.tau_v_max = None;
         s.limits.tau_omega_max = None;
+        s.limits.unlimited = true;
     }
     let d = row.delta_deg.to_radians();
     s.initial.x = Some(10.0 * d.cos());

@@ -139,6 +139,18 @@ impl DaemonArgs {
             service_overrides: self.service_overrides.clone(),
         };
         let record = self.record.clone().or_else(|| service.record.path.clone());
+        // Found now, before anything runs, not at the end of a run whose report is then lost.
+        if let Some(dir) = &self.out {
+            check_writable(dir, "--out", "out")?;
+        }
+        if let Some(path) = &record {
+            let dir = if path.extension().is_some_and(|e| e == "mcap") {
+                path.parent().unwrap_or(std::path::Path::new("."))
+            } else {
+                path.as_path()
+            };
+            check_writable(dir, "--record", "record.path")?;
+        }
         Ok(DaemonConfig {
             scenario,
             service,
@@ -147,6 +159,47 @@ impl DaemonArgs {
             files,
         })
     }
+}
+
+/// Whether this process can create files in `dir` (or, if it does not exist yet, create it
+/// in its nearest existing ancestor), checked with `access(2)`: nothing is written.
+fn check_writable(dir: &std::path::Path, flag: &str, key: &str) -> Result<(), ConfigError> {
+    let fail = |problem: String| ConfigError::Key {
+        file: flag.into(),
+        key: key.into(),
+        problem,
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        std::path::Path::new(".")
+    } else {
+        dir
+    };
+    let mut existing = dir;
+    while !existing.exists() {
+        existing = match existing.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => std::path::Path::new("."),
+        };
+    }
+    if !existing.is_dir() {
+        return Err(fail(format!(
+            "cannot write into {}: {} is not a directory",
+            dir.display(),
+            existing.display()
+        )));
+    }
+    let c = std::ffi::CString::new(existing.as_os_str().as_encoded_bytes())
+        .map_err(|_| fail(format!("{}: the path holds a NUL byte", dir.display())))?;
+    // SAFETY: `c` is a valid NUL-terminated path.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+        let e = std::io::Error::last_os_error();
+        return Err(fail(format!(
+            "cannot write into {}: {} ({e}); give this user write access or choose another directory",
+            dir.display(),
+            existing.display()
+        )));
+    }
+    Ok(())
 }
 
 fn file_name(p: &std::path::Path) -> String {

@@ -27,6 +27,8 @@ pub mod args;
 pub mod bins;
 pub mod exit;
 pub mod files;
+pub mod log;
 pub mod record;
 pub mod shutdown;
 pub mod systemd;
+pub mod test_hook;

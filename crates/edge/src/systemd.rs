@@ -11,6 +11,8 @@ pub struct SystemdNotifier {
     watchdog_every: Option<std::time::Duration>,
     last_pet: std::time::Instant,
     last_progress: u64,
+    /// The status text to send with `READY=1` once the loop has run a cycle.
+    ready_status: Option<String>,
 }
 
 impl Default for SystemdNotifier {
@@ -26,7 +28,14 @@ impl SystemdNotifier {
             watchdog_every: sd_notify::watchdog_enabled().map(|d| d / 2),
             last_pet: std::time::Instant::now(),
             last_progress: 0,
+            ready_status: None,
         }
+    }
+
+    /// Sends `READY=1` (with `status`) at the first [`progress`](Self::progress) that shows
+    /// the loop ran: set-up alone is not ready.
+    pub fn ready_when_running(&mut self, status: &str) {
+        self.ready_status = Some(status.to_string());
     }
 
     /// Start-up is complete.
@@ -39,6 +48,11 @@ impl SystemdNotifier {
 
     /// Pets the watchdog if the loop advanced (`progress`: a counter of cycles) and it is due.
     pub fn progress(&mut self, progress: u64) {
+        if progress > 0 {
+            if let Some(status) = self.ready_status.take() {
+                self.ready(&status);
+            }
+        }
         let Some(every) = self.watchdog_every else {
             return;
         };

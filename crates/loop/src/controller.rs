@@ -23,7 +23,7 @@ use crate::command::{command_kind_of, control_mode_of};
 use crate::timing::{first_release, tick_of, LoopTiming};
 use crate::transport::{ControllerTransport, Wake};
 use rtdrive_control::angles::Pose;
-use rtdrive_control::scenario::TorqueLimits;
+use rtdrive_control::scenario::{TorqueLimits, Workspace, DEFAULT_WORKSPACE};
 use rtdrive_control::sim::Row;
 use rtdrive_control::tracking::Reference;
 use rtdrive_control::{Controller, Measurement, PlantInput, PlantState};
@@ -309,6 +309,9 @@ pub struct ControlCycle {
     timing: LoopTiming,
     /// Bound on |x|, |y|, |v|, |ω| beyond which a state is out of range.
     range_bound: f64,
+    /// The scenario's `[workspace]`: a state outside is out of range too; goals and references
+    /// must lie in it (in [`DEFAULT_WORKSPACE`] without one).
+    workspace: Option<Workspace>,
     /// The scenario's initial state, to recognise a simulated plant running another scenario.
     initial: PlantState,
     period_s: f64,
@@ -351,14 +354,16 @@ impl ControlCycle {
         counters: std::sync::Arc<LoopCounters>,
         out: Outlets,
     ) -> Self {
-        Self::new(
+        let mut cycle = Self::new(
             setup.controller.clone(),
             setup.limits,
             &setup.initial_state,
             timing,
             counters,
             out,
-        )
+        );
+        cycle.workspace = setup.workspace;
+        cycle
     }
 
     pub fn new(
@@ -384,6 +389,7 @@ impl ControlCycle {
             regulation,
             timing,
             range_bound,
+            workspace: None,
             initial: *initial,
             period_s: timing.period_ns as f64 * 1e-9,
             monitor: DeadlineMonitor::new(timing.deadline_ns),
@@ -724,7 +730,9 @@ impl ControlCycle {
             v: s.v,
             omega: s.omega,
         };
-        if rtdrive_control::sim::diverged(&state, self.range_bound) {
+        if rtdrive_control::sim::diverged(&state, self.range_bound)
+            || self.workspace.is_some_and(|w| !w.contains(&state))
+        {
             return Err(InvalidReason::OutOfRange);
         }
         Ok(())
@@ -941,8 +949,11 @@ impl ControlCycle {
         if !sp.is_finite() {
             return false;
         }
+        let bounds = self.workspace.unwrap_or(DEFAULT_WORKSPACE);
         match sp.setpoint_kind() {
-            Ok(SetpointKind::Goal) if self.regulation => {
+            Ok(SetpointKind::Goal)
+                if self.regulation && bounds.contains_position(sp.goal[0], sp.goal[1]) =>
+            {
                 let goal = Pose {
                     x: sp.goal[0],
                     y: sp.goal[1],
@@ -957,7 +968,16 @@ impl ControlCycle {
                 }
                 true
             }
-            Ok(SetpointKind::Reference) if !self.regulation => {
+            Ok(SetpointKind::Reference)
+                if !self.regulation
+                    && bounds.contains(&PlantState {
+                        x: sp.reference[0],
+                        y: sp.reference[1],
+                        theta: 0.0,
+                        v: sp.reference[3],
+                        omega: sp.reference[4],
+                    }) =>
+            {
                 let [x0, y0, theta0, v, omega] = sp.reference;
                 self.controller.set_reference(Reference {
                     x0,

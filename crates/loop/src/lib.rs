@@ -48,11 +48,13 @@
 //!     zero,
 //!     divergence_scale: rtdrive_control::sim::divergence_scale(&start),
 //!     realtime: false,
+//!     incarnation: 1,
 //! };
 //! let mut core = PlantCore::new(cfg, backend, records, events, Arc::new(SharedStatus::default()));
 //! core.start().unwrap();
 //! let tick = core.tick(&Release::default()).unwrap();
 //! assert_eq!(tick.sample.seq, 0);
+//! assert_eq!(tick.sample.incarnation, 1);
 //! ```
 
 pub mod backend;

@@ -1324,6 +1324,7 @@ mod tests {
                 tau_omega_max: Some(50.0),
                 ..Default::default()
             },
+            workspace: None,
             timing: LoopSection {
                 delay_us: Some(delay_us),
             },

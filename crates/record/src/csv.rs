@@ -22,6 +22,12 @@ pub struct CsvRecorder {
     tracking: bool,
     line: String,
     rows: u64,
+    /// Bytes written so far (header included).
+    bytes: u64,
+    /// Stop writing rows before the file would exceed this many bytes.
+    max_bytes: Option<u64>,
+    /// Rows not written because the file reached `max_bytes`.
+    rows_over_cap: u64,
     error: Option<io::Error>,
 }
 
@@ -60,6 +66,7 @@ impl CsvRecorder {
 
         let mut out = BufWriter::with_capacity(buffer_bytes, File::create(path)?);
         out.write_all(header.as_bytes())?;
+        let bytes = header.len() as u64;
         Ok(CsvRecorder {
             out,
             inputs,
@@ -67,13 +74,34 @@ impl CsvRecorder {
             tracking,
             line: String::with_capacity(512),
             rows: 0,
+            bytes,
+            max_bytes: None,
+            rows_over_cap: 0,
             error: None,
         })
     }
 
-    /// Appends one row (no-op after a write error).
+    /// Caps the file at `max_bytes`: rows that would take it beyond are counted
+    /// ([`CsvRecorder::rows_over_cap`]), not written. A service runs for days; its per-period
+    /// CSV must not fill the disk (the MCAP recording has its own cap and rotation).
+    pub fn with_max_bytes(mut self, max_bytes: u64) -> Self {
+        self.max_bytes = Some(max_bytes);
+        self
+    }
+
+    /// Rows left out because the file reached its cap.
+    pub fn rows_over_cap(&self) -> u64 {
+        self.rows_over_cap
+    }
+
+    /// Appends one row (no-op after a write error; counted, not written, once the file is at
+    /// its cap).
     pub fn record(&mut self, row: &Row) {
         if self.error.is_some() {
+            return;
+        }
+        if self.rows_over_cap > 0 {
+            self.rows_over_cap += 1;
             return;
         }
         let line = &mut self.line;
@@ -99,8 +127,18 @@ impl CsvRecorder {
         }
         line.push(if row.saturated { '1' } else { '0' });
         line.push('\n');
+        if self
+            .max_bytes
+            .is_some_and(|cap| self.bytes + line.len() as u64 > cap)
+        {
+            self.rows_over_cap = 1;
+            return;
+        }
         match self.out.write_all(line.as_bytes()) {
-            Ok(()) => self.rows += 1,
+            Ok(()) => {
+                self.rows += 1;
+                self.bytes += line.len() as u64;
+            }
             Err(e) => self.error = Some(e),
         }
     }

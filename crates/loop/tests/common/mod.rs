@@ -16,6 +16,7 @@ use rtdrive_loop::transport::{ControllerTransport, Newest, Wake};
 #[derive(Default)]
 pub struct Queue {
     pub states: VecDeque<StateSample>,
+    pub setpoints: VecDeque<Setpoint>,
     pub commands: Vec<WheelTorqueCommand>,
     pub waits: Vec<u64>,
 }
@@ -39,7 +40,7 @@ impl ControllerTransport for Queue {
         Ok(self.states.pop_front())
     }
     fn next_setpoint(&mut self) -> Result<Option<Setpoint>, Never> {
-        Ok(None)
+        Ok(self.setpoints.pop_front())
     }
     fn publish_command(&mut self, c: &WheelTorqueCommand) -> Result<(), Never> {
         self.commands.push(*c);
@@ -73,11 +74,17 @@ pub fn setup_of(scenario: &str) -> rtdrive_control::Setup {
 
 /// The cycle of a shipped scenario at 1 kHz, with its rings' receivers.
 pub fn cycle_of(scenario: &str) -> (ControlCycle, Arc<LoopCounters>, OutletReceivers) {
-    let setup = setup_of(scenario);
+    cycle_for(&setup_of(scenario))
+}
+
+/// The cycle of `setup` at 1 kHz, with its rings' receivers.
+pub fn cycle_for(
+    setup: &rtdrive_control::Setup,
+) -> (ControlCycle, Arc<LoopCounters>, OutletReceivers) {
     let (outlets, rx) = Outlets::with_capacity(1024).unwrap();
     let counters = Arc::new(LoopCounters::default());
     let timing = LoopTiming::at_rate(1000.0, None, None, None);
-    let c = ControlCycle::for_setup(&setup, timing, Arc::clone(&counters), outlets);
+    let c = ControlCycle::for_setup(setup, timing, Arc::clone(&counters), outlets);
     (c, counters, rx)
 }
 

@@ -1,0 +1,111 @@
+//! What the controller daemon's tests share: the daemon started as its unit starts it, and a
+//! fake plant that publishes states and reads the commands.
+
+#![allow(dead_code)]
+
+use rtdrive_ipc::{
+    open_node, CommandSubscriber, IpcConfig, IpcNode, StatePublisher, StateSample,
+    WheelTorqueCommand,
+};
+use std::process::{Child, Command, Stdio};
+
+/// A controller of its own instance and iceoryx2 root, and a fake plant beside it.
+pub struct Rig {
+    pub child: Child,
+    pub root: String,
+    /// The daemon's stderr (a file: a pipe nobody reads would block it once full).
+    pub log: std::path::PathBuf,
+    _node: IpcNode,
+    states: StatePublisher,
+    commands: CommandSubscriber,
+    init: rtdrive_control::PlantState,
+    seq: u64,
+}
+
+pub const SCENARIO: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../config/dynamic-adaptive.toml"
+);
+
+impl Rig {
+    /// Starts `rtdrive-controller` (realtime clock) with `env` added to its environment.
+    pub fn start(tag: &str, env: &[(&str, &str)]) -> Rig {
+        let pid = std::process::id();
+        let instance = format!("{tag}{pid}");
+        let root = format!("/tmp/rtdrive-{tag}{pid}/");
+        let mut ipc = IpcConfig::for_instance(instance.clone());
+        ipc.root_path = root.clone();
+        let log = std::env::temp_dir().join(format!("rtdrive-{tag}{pid}.log"));
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_rtdrive-controller"));
+        cmd.args(["--scenario", SCENARIO, "--instance", &instance])
+            .args(["--clock", "realtime"])
+            .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+            .stderr(Stdio::from(std::fs::File::create(&log).unwrap()));
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let child = cmd.spawn().unwrap();
+        let node = open_node(&ipc, "rtdrive-test-fake-plant").unwrap();
+        let states = StatePublisher::create(&node, &ipc).unwrap();
+        let commands = CommandSubscriber::create(&node, &ipc).unwrap();
+        let init = rtdrive_config::load(SCENARIO).unwrap().setup.initial_state;
+        Rig {
+            child,
+            root,
+            log,
+            _node: node,
+            states,
+            commands,
+            init,
+            seq: 0,
+        }
+    }
+
+    /// Publishes the next state (a simulated plant standing at the initial pose).
+    pub fn publish_state(&mut self) {
+        let s = StateSample {
+            seq: self.seq,
+            t_pub_ns: rtdrive_rt::monotonic_now_ns(),
+            sim_time_s: self.seq as f64 * 1e-3,
+            x: self.init.x,
+            y: self.init.y,
+            theta: self.init.theta,
+            v: self.init.v,
+            omega: self.init.omega,
+            flags: StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::SIMULATED,
+            ..Default::default()
+        };
+        self.states.publish(&s).unwrap();
+        self.states.notify().unwrap();
+        self.seq += 1;
+    }
+
+    /// The commands received since the last call.
+    pub fn commands(&mut self) -> Vec<WheelTorqueCommand> {
+        let mut v = Vec::new();
+        while let Some(c) = self.commands.try_receive().unwrap() {
+            v.push(c);
+        }
+        v
+    }
+
+    /// What the daemon wrote to stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Sends `signal` to the daemon.
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on the child's pid.
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, signal) }, 0);
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.root);
+        let _ = std::fs::remove_file(&self.log);
+    }
+}
