@@ -95,16 +95,6 @@ impl McapSink {
         }
     }
 
-    /// One cycle's log.
-    pub fn cycle(&mut self, log: &CycleLog) {
-        if let Some(s) = &log.state {
-            self.state(log, s);
-        }
-        if let Some(c) = &log.command {
-            self.command(log, c);
-        }
-    }
-
     fn state(&mut self, log: &CycleLog, s: &StateSample) {
         let mut state = StateReceived::new(s, log.clock_ns);
         state.cycle = log.cycle;
@@ -164,9 +154,25 @@ impl McapSink {
             self.last_mode = Some(c.mode);
         }
     }
+}
+
+impl RecordingSink for McapSink {
+    type Log = CycleLog;
+    type Event = Event;
+    type Status = ControllerStatus;
+
+    /// One cycle's log.
+    fn log(&mut self, log: &CycleLog) {
+        if let Some(s) = &log.state {
+            self.state(log, s);
+        }
+        if let Some(c) = &log.command {
+            self.command(log, c);
+        }
+    }
 
     /// An event of the loop, at `now_ns` (when the non-RT thread saw it).
-    pub fn event(&mut self, e: &Event, now_ns: u64) {
+    fn event(&mut self, e: &Event, now_ns: u64) {
         let t = self.last_sim_time_s;
         let ev = |kind: EventKind| rtdrive_record::Event::new(kind, now_ns, t);
         let record = match *e {
@@ -223,13 +229,13 @@ impl McapSink {
     }
 
     /// A status the daemon published.
-    pub fn status(&mut self, s: &ControllerStatus) {
+    fn status(&mut self, s: &ControllerStatus) {
         self.write(Record::ControllerStatus(s.into()));
     }
 
     /// Closes the chunk in progress if it is older than the flush interval (call it
     /// periodically: an idle recorder otherwise keeps it in memory).
-    pub fn flush_due(&mut self, now_ns: u64) {
+    fn flush_due(&mut self, now_ns: u64) {
         if let Some(rec) = self.rec.as_mut() {
             if let Err(e) = rec.flush_due(now_ns) {
                 self.error = Some(e.to_string());
@@ -239,7 +245,7 @@ impl McapSink {
     }
 
     /// Finishes the file (summary, index): complete after a signal too.
-    pub fn finish(mut self, dropped_cycle_logs: u64) -> RecordingReport {
+    fn finish(mut self, dropped_cycle_logs: u64) -> RecordingReport {
         let mut report = RecordingReport {
             dropped_cycle_logs,
             ..Default::default()
@@ -252,39 +258,6 @@ impl McapSink {
         }
         report.error = self.error;
         report
-    }
-}
-
-/// What the controller's main thread forwards to the recording thread.
-#[derive(Debug, Clone, Copy)]
-pub enum Forwarded {
-    /// An event of the loop and when the main thread took it, ns.
-    Event(Event, u64),
-    /// A status the daemon published.
-    Status(ControllerStatus),
-}
-
-impl RecordingSink for McapSink {
-    type Log = CycleLog;
-    type Message = Forwarded;
-
-    fn log(&mut self, log: &CycleLog) {
-        self.cycle(log);
-    }
-
-    fn message(&mut self, message: Forwarded) {
-        match message {
-            Forwarded::Event(e, now_ns) => self.event(&e, now_ns),
-            Forwarded::Status(s) => self.status(&s),
-        }
-    }
-
-    fn flush_due(&mut self, now_ns: u64) {
-        McapSink::flush_due(self, now_ns);
-    }
-
-    fn finish(self, dropped_logs: u64) -> RecordingReport {
-        McapSink::finish(self, dropped_logs)
     }
 }
 

@@ -7,12 +7,12 @@
 //! MCAP recording runs on a thread of its own ([`RecordingThread`]): it takes the cycle logs
 //! from their ring directly, and this thread forwards it the events and statuses.
 
-use crate::mcap::{Forwarded, McapSink};
+use crate::mcap::McapSink;
 use crate::report::{ControllerReport, Outcome};
 use rtdrive_control::scenario::Setup;
 use rtdrive_control::sim::{switch_label, Peaks, Row};
 use rtdrive_control::Mode;
-use rtdrive_edge::record::RecordingThread;
+use rtdrive_edge::record::{Forwarded, RecordingThread};
 use rtdrive_ipc::{ControlMode, ControllerStatus, ControllerStatusPublisher};
 use rtdrive_loop::controller::CycleLog;
 use rtdrive_loop::controller::{

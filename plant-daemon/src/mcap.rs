@@ -52,9 +52,15 @@ impl McapSink {
             }
         }
     }
+}
+
+impl RecordingSink for McapSink {
+    type Log = TickLog;
+    type Event = PlantEvent;
+    type Status = PlantStatus;
 
     /// One period.
-    pub fn tick(&mut self, t: &TickLog) {
+    fn log(&mut self, t: &TickLog) {
         self.last_sim_time_s = t.sim_time_s;
         self.write(Record::PlantTick(PlantTick {
             tick: t.tick,
@@ -74,7 +80,7 @@ impl McapSink {
     }
 
     /// An event of the loop, seen at `now_ns`.
-    pub fn event(&mut self, e: &PlantEvent, now_ns: u64) {
+    fn event(&mut self, e: &PlantEvent, now_ns: u64) {
         let t = self.last_sim_time_s;
         let ev = |kind: EventKind| Event::new(kind, now_ns, t);
         let record = match *e {
@@ -123,12 +129,12 @@ impl McapSink {
     }
 
     /// A status the daemon published.
-    pub fn status(&mut self, s: &PlantStatus) {
+    fn status(&mut self, s: &PlantStatus) {
         self.write(Record::PlantStatus(s.into()));
     }
 
     /// Closes the chunk in progress if it is older than the flush interval.
-    pub fn flush_due(&mut self, now_ns: u64) {
+    fn flush_due(&mut self, now_ns: u64) {
         if let Some(rec) = self.rec.as_mut() {
             if let Err(e) = rec.flush_due(now_ns) {
                 self.error = Some(e.to_string());
@@ -138,7 +144,7 @@ impl McapSink {
     }
 
     /// Finishes the file (summary, index).
-    pub fn finish(&mut self, dropped_cycle_logs: u64) -> RecordingReport {
+    fn finish(mut self, dropped_cycle_logs: u64) -> RecordingReport {
         let mut report = RecordingReport {
             dropped_cycle_logs,
             ..Default::default()
@@ -151,38 +157,5 @@ impl McapSink {
         }
         report.error = self.error.take();
         report
-    }
-}
-
-/// What the plant's main thread forwards to the recording thread.
-#[derive(Debug, Clone, Copy)]
-pub enum Forwarded {
-    /// An event of the loop and when the main thread took it, ns.
-    Event(PlantEvent, u64),
-    /// A status the daemon published.
-    Status(PlantStatus),
-}
-
-impl RecordingSink for McapSink {
-    type Log = TickLog;
-    type Message = Forwarded;
-
-    fn log(&mut self, log: &TickLog) {
-        self.tick(log);
-    }
-
-    fn message(&mut self, message: Forwarded) {
-        match message {
-            Forwarded::Event(e, now_ns) => self.event(&e, now_ns),
-            Forwarded::Status(s) => self.status(&s),
-        }
-    }
-
-    fn flush_due(&mut self, now_ns: u64) {
-        McapSink::flush_due(self, now_ns);
-    }
-
-    fn finish(mut self, dropped_logs: u64) -> RecordingReport {
-        McapSink::finish(&mut self, dropped_logs)
     }
 }

@@ -26,9 +26,9 @@ use rtdrive_ipc::{PlantStatus, PlantStatusPublisher};
 use rtdrive_rt::cycle::{HistogramError, Measure, MeasureHistogram};
 use rtdrive_rt::{monotonic_now_ns, Consumer, CycleHistograms, CycleRecord, HistogramSummary};
 
-use crate::mcap::{Forwarded, McapSink};
+use crate::mcap::McapSink;
 use rtdrive_edge::record::RecordingReport;
-use rtdrive_edge::record::RecordingThread;
+use rtdrive_edge::record::{Forwarded, RecordingThread};
 use rtdrive_loop::plant::{PlantEvent, SharedStatus, TickLog};
 
 /// `PlantStatus::flags` bits.

@@ -116,20 +116,33 @@ pub fn log_pruned(
 }
 
 /// What a daemon's recording writes: the loop's per-cycle logs (from their wait-free ring) and
-/// the messages the daemon's main thread forwards (events, statuses).
+/// the events and statuses the daemon's main thread forwards.
 pub trait RecordingSink: Send + 'static {
     /// The loop's per-cycle (per-tick) log.
     type Log: Copy + Send + 'static;
-    /// What the main thread forwards.
-    type Message: Send + 'static;
+    /// An event of the loop.
+    type Event: Send + 'static;
+    /// A status the daemon published.
+    type Status: Send + 'static;
     /// Writes one log.
     fn log(&mut self, log: &Self::Log);
-    /// Writes one forwarded message.
-    fn message(&mut self, message: Self::Message);
+    /// Writes an event the main thread took at `now_ns`.
+    fn event(&mut self, event: &Self::Event, now_ns: u64);
+    /// Writes a published status.
+    fn status(&mut self, status: &Self::Status);
     /// Writes the open chunk out if it is older than the flush interval.
     fn flush_due(&mut self, now_ns: u64);
     /// Finishes the file; `dropped_logs`: logs the loop could not hand off.
     fn finish(self, dropped_logs: u64) -> RecordingReport;
+}
+
+/// What a daemon's main thread forwards to its recording thread.
+#[derive(Debug, Clone, Copy)]
+pub enum Forwarded<E, S> {
+    /// An event of the loop and when the main thread took it, ns.
+    Event(E, u64),
+    /// A status the daemon published.
+    Status(S),
 }
 
 /// How often the recording thread drains the log ring when nothing is forwarded.
@@ -147,7 +160,7 @@ const RECORDING_POLL: std::time::Duration = std::time::Duration::from_millis(10)
 /// messages. A message about a cycle (an event the loop pushed after that cycle's log) is
 /// therefore always written after that cycle's log.
 pub struct RecordingThread<S: RecordingSink> {
-    forward: Option<std::sync::mpsc::Sender<S::Message>>,
+    forward: Option<std::sync::mpsc::Sender<Forwarded<S::Event, S::Status>>>,
     thread: std::thread::JoinHandle<RecordingReport>,
 }
 
@@ -158,7 +171,7 @@ impl<S: RecordingSink> RecordingThread<S> {
         mut sink: S,
         mut logs: rtdrive_rt::handoff::Consumer<S::Log>,
     ) -> std::io::Result<Self> {
-        let (forward, forwarded) = std::sync::mpsc::channel::<S::Message>();
+        let (forward, forwarded) = std::sync::mpsc::channel::<Forwarded<S::Event, S::Status>>();
         let thread = std::thread::Builder::new()
             .name(name.to_string())
             .spawn(move || {
@@ -182,7 +195,10 @@ impl<S: RecordingSink> RecordingThread<S> {
                     }
                     logs.drain(|l| sink.log(&l));
                     for m in pending.drain(..) {
-                        sink.message(m);
+                        match m {
+                            Forwarded::Event(e, now_ns) => sink.event(&e, now_ns),
+                            Forwarded::Status(s) => sink.status(&s),
+                        }
                     }
                     sink.flush_due(rtdrive_rt::monotonic_now_ns());
                     if !open {
@@ -200,7 +216,7 @@ impl<S: RecordingSink> RecordingThread<S> {
     }
 
     /// Hands `message` to the recorder (never blocks).
-    pub fn forward(&self, message: S::Message) {
+    pub fn forward(&self, message: Forwarded<S::Event, S::Status>) {
         if let Some(f) = &self.forward {
             // A thread that ended early reports why at finish.
             let _ = f.send(message);
