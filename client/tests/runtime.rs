@@ -620,8 +620,13 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
     wait_status(&inst, "the controller", |_| true);
     // Every plant but the last dies by SIGKILL (a crash) and the next one starts at once, as
     // systemd's `Restart=` starts it; the last is stopped by SIGTERM, which ends the run.
-    const PLANTS: usize = 5;
-    for i in 0..PLANTS {
+    // RTDRIVE_FAULT_RESTARTS=100 makes it the long campaign (README, reliability).
+    let kills: usize = std::env::var("RTDRIVE_FAULT_RESTARTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4);
+    let plants = kills + 1;
+    for i in 0..plants {
         let out = dir.join(format!("plant-{i}"));
         std::fs::create_dir_all(&out).unwrap();
         let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &out);
@@ -629,7 +634,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
         wait_status(&inst, "the plant to run", |s| {
             s["plant_pids"][0] == pid && s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
         });
-        if i + 1 < PLANTS {
+        if i + 1 < plants {
             signal(&plant.0, libc::SIGKILL);
             let _ = wait_exit(&mut plant.0);
         } else {
@@ -639,7 +644,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
     }
     assert!(wait_exit(&mut controller.0).success(), "the run ended");
     let last: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join(format!("plant-{}/plant.json", PLANTS - 1))).unwrap(),
+        &std::fs::read_to_string(dir.join(format!("plant-{}/plant.json", plants - 1))).unwrap(),
     )
     .unwrap();
     let c = &last["counters"];
@@ -661,7 +666,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
             _ => None,
         })
         .collect();
-    assert_eq!(restarts.len(), PLANTS - 1, "{restarts:?}");
+    assert_eq!(restarts.len(), plants - 1, "{restarts:?}");
     let mut first_law_command = std::collections::BTreeMap::new();
     let safe = WheelTorqueCommand::STALE_INPUT | WheelTorqueCommand::INVALID_INPUT;
     for m in rec.of(Topic::Command) {
@@ -673,7 +678,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
             }
         }
     }
-    assert_eq!(first_law_command.len(), PLANTS, "{first_law_command:?}");
+    assert_eq!(first_law_command.len(), plants, "{first_law_command:?}");
     assert!(
         first_law_command.values().all(|&seq| seq <= 4),
         "first state answered by a law command, per plant: {first_law_command:?}; restarts seen at seq {restarts:?}"
@@ -683,7 +688,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
             .unwrap();
     assert_eq!(
         report["counters"]["plant_restarts"].as_u64(),
-        Some(PLANTS as u64 - 1),
+        Some(plants as u64 - 1),
         "{}",
         report["counters"]
     );

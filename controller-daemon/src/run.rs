@@ -14,8 +14,7 @@ use rtdrive_edge::args::DaemonConfig;
 use rtdrive_edge::shutdown::shutdown_flag;
 use rtdrive_edge::systemd::SystemdNotifier;
 use rtdrive_ipc::{
-    node_name, open_node, role_alive, ControllerStatusPublisher, PlantStatus, Role,
-    StatusSubscriber,
+    live_pid, node_name, open_node, ControllerStatusPublisher, PlantStatus, Role, StatusSubscriber,
 };
 use rtdrive_loop::controller::{self, ControlCycle, Ended, LoopCounters, Outlets};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,8 +25,8 @@ use std::time::Duration;
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error("instance `{0}` already has a running controller")]
-    AlreadyRunning(String),
+    #[error("instance `{0}` already has a running controller (pid {1}): stop it first, or start this one with another --instance")]
+    AlreadyRunning(String, i32),
     #[error("real-time requirement not met (require_realtime = true): {0}")]
     Realtime(String),
     #[error("the plant runs another scenario or rate than this controller (see the log above)")]
@@ -86,8 +85,8 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let ipc = service.ipc.clone();
     let timing = service.timing(setup.rate_hz);
     let clock = service.plant.clock;
-    if role_alive(&ipc, Role::Controller).map_err(IpcSetupError::into_run)? {
-        return Err(RunError::AlreadyRunning(ipc.instance.clone()));
+    if let Some(pid) = live_pid(&ipc, Role::Controller).map_err(IpcSetupError::into_run)? {
+        return Err(RunError::AlreadyRunning(ipc.instance.clone(), pid));
     }
     let shutdown = shutdown_flag().map_err(anyhow::Error::from)?;
     let counters = Arc::new(LoopCounters::default());

@@ -102,6 +102,16 @@ enum Go {
 /// reported by `main` as exit 1, a [`ConfigError`] as exit 2).
 pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
     let cfg = args.load()?;
+    // One plant per instance: a second one would fail on iceoryx2's publisher limit, after
+    // writing into the first one's --out. Say so before anything is opened or written.
+    let ipc = &cfg.service.ipc;
+    if let Ok(Some(pid)) = rtdrive_ipc::live_pid(ipc, Role::Plant) {
+        anyhow::bail!(
+            "instance `{}` already has a running plant (pid {pid}): stop it first, or start this \
+             one with another --instance",
+            ipc.instance
+        );
+    }
     match cfg.service.plant.backend {
         BackendKind::Simulator => {
             let setup = cfg.scenario.setup.clone();

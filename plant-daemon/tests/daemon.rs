@@ -374,6 +374,40 @@ fn bad_configuration_exits_2_naming_the_file_and_key() {
 }
 
 #[test]
+fn a_second_plant_on_a_running_instance_names_the_first_and_writes_nothing() {
+    let env = Env::new("second");
+    let node = env.node();
+    let mut ctl = MiniController::open(&node, &env.ipc);
+    let mut first = env.plant(&["--set", "duration_s=30"]).spawn().unwrap();
+    let start = Instant::now();
+    while ctl.states.len() < 20 {
+        assert!(ctl.serve(Duration::from_millis(20), |_| None).is_none());
+        assert!(start.elapsed() < LIMIT, "no states from the first plant");
+    }
+    let other_out = env.out.with_extension("second");
+    let out = env.plant_to(&other_out, &[]).output().unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("already has a running plant (pid {})", first.id())),
+        "{err}"
+    );
+    assert!(
+        !other_out.join("plant.json").exists() && !env.out.join("plant.json").exists(),
+        "the loser wrote nothing, into neither directory"
+    );
+    assert!(
+        first.try_wait().unwrap().is_none(),
+        "the first plant runs on"
+    );
+    // SAFETY: plain kill(2) of our own child.
+    assert_eq!(unsafe { libc::kill(first.id() as i32, libc::SIGTERM) }, 0);
+    serve_until_end(&mut ctl, &mut first, |_| None);
+    let _ = wait_with_limit(first, LIMIT);
+    let _ = std::fs::remove_dir_all(&other_out);
+}
+
+#[test]
 fn an_output_directory_that_cannot_be_written_exits_2_before_the_run() {
     let scenario = common::scenario();
     // A regular file where a directory should be (as root, permission bits cannot refuse).
@@ -441,27 +475,4 @@ fn failed_rt_step_with_require_realtime_exits_3() {
     let err = stderr(&out);
     assert_eq!(code(out.status, &out.stderr), 0, "{err}");
     assert!(err.contains("without the full real-time setup"), "{err}");
-}
-
-#[test]
-fn a_second_plant_on_the_same_instance_fails_with_exit_1() {
-    let env = Env::new("twice");
-    let node = env.node();
-    let mut ctl = MiniController::open(&node, &env.ipc);
-    let mut first = env.plant(&["--set", "duration_s=30"]).spawn().unwrap();
-    let start = Instant::now();
-    while ctl.states.is_empty() {
-        ctl.serve(Duration::from_millis(20), |_| None);
-        assert!(start.elapsed() < LIMIT);
-    }
-    let out = env
-        .plant_to(&env.out.join("second"), &["--set", "duration_s=1"])
-        .output()
-        .unwrap();
-    let err = stderr(&out);
-    assert_eq!(code(out.status, &out.stderr), 1, "{err}");
-    assert!(err.contains("publisher"), "{err}");
-    // SAFETY: plain kill(2) of our own child.
-    unsafe { libc::kill(first.id() as i32, libc::SIGTERM) };
-    let _ = first.wait();
 }

@@ -36,6 +36,7 @@
 //!         ..Default::default()
 //!     },
 //!     limits: LimitsSection { tau_v_max: Some(100.0), tau_omega_max: Some(50.0), ..Default::default() },
+//!     workspace: None, // [workspace]: only the default range bounds the inputs
 //!     timing: LoopSection::default(), // [loop]: no delay
 //! };
 //! let setup = scenario.build().expect("a valid scenario");

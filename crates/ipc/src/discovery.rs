@@ -97,10 +97,16 @@ pub fn list_processes(config: &IpcConfig) -> Result<Vec<ProcessInfo>, DiscoveryE
 
 /// Whether a live process of `role` exists for `config`'s instance.
 pub fn role_alive(config: &IpcConfig, role: Role) -> Result<bool, DiscoveryError> {
+    Ok(live_pid(config, role)?.is_some())
+}
+
+/// The pid of a live process of `role` for `config`'s instance, if there is one.
+pub fn live_pid(config: &IpcConfig, role: Role) -> Result<Option<i32>, DiscoveryError> {
     let instance = config.instance_name()?;
     Ok(list_processes(config)?
         .iter()
-        .any(|p| p.role == role && p.instance == instance && p.liveness == Liveness::Alive))
+        .find(|p| p.role == role && p.instance == instance && p.liveness == Liveness::Alive)
+        .map(|p| p.pid))
 }
 
 /// Whether `config`'s instance is running, i.e. its controller

@@ -85,8 +85,8 @@ pub mod qos;
 
 pub use config::{open_node, ConfigError, IpcConfig, NodeError};
 pub use discovery::{
-    instance_alive, list_processes, role_alive, running_instances, DiscoveryError, Liveness,
-    ProcessInfo,
+    instance_alive, list_processes, live_pid, role_alive, running_instances, DiscoveryError,
+    Liveness, ProcessInfo,
 };
 pub use error::{NotifyError, OpenError, PublishError, ReceiveError, WaitError};
 pub use event::{Listener, Notifier, Wake};
