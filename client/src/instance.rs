@@ -156,6 +156,8 @@ fn ipc_config(a: &Attach) -> Result<IpcConfig> {
 }
 
 fn find(ipc: IpcConfig) -> Result<Found> {
+    // Another user's files: say whose, and how to act as them, not iceoryx2's listing error.
+    rtdrive_ipc::check_ownership(&ipc)?;
     let mut controller = BTreeSet::new();
     let mut plant = BTreeSet::new();
     for p in rtdrive_ipc::list_processes(&ipc)

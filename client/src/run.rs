@@ -260,6 +260,7 @@ fn plan(source: &Source, dir: &Path, clock: Option<ClockArg>, o: &RunOptions) ->
 
 /// Fails if a controller or a plant of the instance is alive.
 pub fn ensure_not_running(ipc: &IpcConfig) -> Result<()> {
+    rtdrive_ipc::check_ownership(ipc)?;
     let running: Vec<String> = rtdrive_ipc::list_processes(ipc)
         .map_err(|e| anyhow!("cannot look for running daemons: {e}"))?
         .into_iter()

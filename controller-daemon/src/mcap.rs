@@ -238,6 +238,7 @@ impl RecordingSink for McapSink {
     fn flush_due(&mut self, now_ns: u64) {
         if let Some(rec) = self.rec.as_mut() {
             if let Err(e) = rec.flush_due(now_ns) {
+                crate::log!("error: recording stopped: {e}");
                 self.error = Some(e.to_string());
                 self.rec = None;
             }

@@ -135,6 +135,14 @@ impl Recorder {
             }
             if let Some(csv) = &mut self.csv {
                 csv.record(&row);
+                if let (None, Some(e)) = (&self.csv_error, csv.error()) {
+                    // Said when it happens: a full disk found only at exit is found too late.
+                    crate::log!(
+                        "error: run.csv stopped at t = {:.3} s: {e} (the loop goes on; the reports are still written at the end)",
+                        row.t
+                    );
+                    self.csv_error = Some(e.to_string());
+                }
                 if csv.rows_over_cap() == 1 {
                     crate::log!(
                         "warning: run.csv reached record.csv_max_bytes at t = {:.3} s: further rows are counted, not written",
@@ -240,7 +248,7 @@ impl Recorder {
         if let Some(csv) = self.csv.take() {
             report.csv_rows_over_cap = csv.rows_over_cap();
             if let Err(e) = csv.finish() {
-                self.csv_error = Some(e.to_string());
+                self.csv_error.get_or_insert(e.to_string());
             }
         }
         report.counters = self.counters.snapshot();
@@ -283,6 +291,11 @@ impl Recorder {
         report.main_thread_cpu_s = rtdrive_rt::thread_cpu_s();
         if let Some(dir) = out {
             std::fs::create_dir_all(dir)?;
+            // The small report first: with little room left it is what must get out.
+            let json = serde_json::to_vec_pretty(&report)?;
+            write_atomically(&dir.join("controller.json"), |f| {
+                std::io::Write::write_all(f, &json)
+            })?;
             for m in Measure::ALL
                 .iter()
                 .filter(|m| !matches!(m, Measure::EndToEnd))
@@ -297,10 +310,6 @@ impl Recorder {
                 // The raw histogram (HdrHistogram V2), for exact merging across runs.
                 write_atomically(&base.with_extension("hdr"), |f| h.write_hdr(f))?;
             }
-            let json = serde_json::to_vec_pretty(&report)?;
-            write_atomically(&dir.join("controller.json"), |f| {
-                std::io::Write::write_all(f, &json)
-            })?;
         }
         if let Some(e) = &self.csv_error {
             anyhow::bail!("the run's CSV is incomplete: {e}");

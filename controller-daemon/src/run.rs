@@ -11,10 +11,12 @@ use crate::report::{ControllerReport, LoopTimingJson, Outcome};
 use crate::transport::IpcControllerTransport;
 use rtdrive_config::service::{Clock, ReleaseMode};
 use rtdrive_edge::args::DaemonConfig;
+use rtdrive_edge::claim::claim_instance;
 use rtdrive_edge::shutdown::shutdown_flag;
 use rtdrive_edge::systemd::SystemdNotifier;
 use rtdrive_ipc::{
-    live_pid, node_name, open_node, ControllerStatusPublisher, PlantStatus, Role, StatusSubscriber,
+    node_name, open_node, ClaimError, ControllerStatusPublisher, PlantStatus, Role,
+    StatusSubscriber,
 };
 use rtdrive_loop::controller::{self, ControlCycle, Ended, LoopCounters, Outlets};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,8 +27,9 @@ use std::time::Duration;
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error("instance `{0}` already has a running controller (pid {1}): stop it first, or start this one with another --instance")]
-    AlreadyRunning(String, i32),
+    /// Another controller holds the instance, or iceoryx2's files are another user's.
+    #[error(transparent)]
+    Claim(#[from] ClaimError),
     #[error("real-time requirement not met (require_realtime = true): {0}")]
     Realtime(String),
     #[error("the plant runs another scenario or rate than this controller (see the log above)")]
@@ -40,8 +43,6 @@ pub enum RunError {
 /// An iceoryx2 step of the daemon's set-up that failed.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcSetupError {
-    #[error("cannot look for a running controller: {0}")]
-    Discovery(#[from] rtdrive_ipc::DiscoveryError),
     #[error("{0}")]
     Config(#[from] rtdrive_ipc::ConfigError),
     #[error("cannot open the node: {0}")]
@@ -85,9 +86,8 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let ipc = service.ipc.clone();
     let timing = service.timing(setup.rate_hz);
     let clock = service.plant.clock;
-    if let Some(pid) = live_pid(&ipc, Role::Controller).map_err(IpcSetupError::into_run)? {
-        return Err(RunError::AlreadyRunning(ipc.instance.clone(), pid));
-    }
+    // Exactly one controller per instance, decided before anything is opened or written.
+    let _claim = claim_instance("rtdrive-controller", &ipc, Role::Controller)?;
     let shutdown = shutdown_flag().map_err(anyhow::Error::from)?;
     let counters = Arc::new(LoopCounters::default());
     let cap = service.controller.handoff_capacity;

@@ -76,6 +76,9 @@ pub enum StartError {
     /// The loop thread's allocation pool could not be reserved.
     #[error("loop thread allocation pool: {0}")]
     Pool(#[from] rtdrive_rt::rt_alloc::ReserveError),
+    /// The test hook's signal handler could not be installed.
+    #[error("test hook: {0}")]
+    TestHook(#[from] std::io::Error),
 }
 
 /// Everything the loop thread hands back.
@@ -103,15 +106,9 @@ enum Go {
 pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
     let cfg = args.load()?;
     // One plant per instance: a second one would fail on iceoryx2's publisher limit, after
-    // writing into the first one's --out. Say so before anything is opened or written.
-    let ipc = &cfg.service.ipc;
-    if let Ok(Some(pid)) = rtdrive_ipc::live_pid(ipc, Role::Plant) {
-        anyhow::bail!(
-            "instance `{}` already has a running plant (pid {pid}): stop it first, or start this \
-             one with another --instance",
-            ipc.instance
-        );
-    }
+    // writing into the first one's --out. Claimed before anything is opened or written.
+    let _claim =
+        rtdrive_edge::claim::claim_instance("rtdrive-plant", &cfg.service.ipc, Role::Plant)?;
     match cfg.service.plant.backend {
         BackendKind::Simulator => {
             let setup = cfg.scenario.setup.clone();
@@ -532,7 +529,8 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     }
     let started = (|| -> Result<_, StartError> {
         let node = open_node(&t.ipc, &plant_node_name(&t.ipc))?;
-        let ports = LoopPorts::open(&node, &t.ipc)?;
+        let mut ports = LoopPorts::open(&node, &t.ipc)?;
+        ports.stall = rtdrive_edge::test_hook::StallHook::from_env()?;
         let backend = (t.make)(&node, &t.ipc)?;
         let mut core = PlantCore::new(t.core_cfg, backend, t.records, t.events, t.shared);
         if let Some(ticks) = t.ticks {

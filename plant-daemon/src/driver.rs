@@ -39,6 +39,8 @@ pub struct LoopPorts {
     pub cmd_rx: CommandSubscriber,
     /// Wakes on the command event.
     pub cmd_wake: Listener,
+    /// The test hook that stalls this thread alone ([`rtdrive_edge::test_hook`]), if armed.
+    pub stall: Option<rtdrive_edge::test_hook::StallHook>,
 }
 
 impl LoopPorts {
@@ -48,6 +50,7 @@ impl LoopPorts {
             state_tx: StatePublisher::create(node, ipc)?,
             cmd_rx: CommandSubscriber::create(node, ipc)?,
             cmd_wake: Listener::create(node, ipc, ServiceKind::Command)?,
+            stall: None,
         })
     }
 }
@@ -56,6 +59,9 @@ impl PlantTransport for LoopPorts {
     type Error = IpcError;
 
     fn publish_state(&mut self, state: &StateSample) -> Result<(), IpcError> {
+        if let Some(hook) = &self.stall {
+            hook.check();
+        }
         Ok(self.state_tx.publish(state)?)
     }
 

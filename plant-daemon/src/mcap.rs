@@ -137,6 +137,7 @@ impl RecordingSink for McapSink {
     fn flush_due(&mut self, now_ns: u64) {
         if let Some(rec) = self.rec.as_mut() {
             if let Err(e) = rec.flush_due(now_ns) {
+                crate::monitor::log(format_args!("error: recording stopped: {e}"));
                 self.error = Some(e.to_string());
                 self.rec = None;
             }

@@ -208,7 +208,7 @@ pub struct OutputError {
     pub source: io::Error,
 }
 
-/// Writes the histogram files and then `plant.json` into `dir` (created if missing). Returns
+/// Writes `plant.json` and then the histogram files into `dir` (created if missing). Returns
 /// the files written.
 pub fn write_outputs(
     dir: &Path,
@@ -221,6 +221,15 @@ pub fn write_outputs(
     };
     std::fs::create_dir_all(dir).map_err(err(dir))?;
     let mut written = Vec::new();
+    // The small report first: with little room left it is what must get out.
+    let path = dir.join("plant.json");
+    let mut json = serde_json::to_vec_pretty(report).map_err(|e| OutputError {
+        path: path.clone(),
+        source: io::Error::other(e),
+    })?;
+    json.push(b'\n');
+    write_atomic(&path, &json).map_err(err(&path))?;
+    written.push(path);
     for (name, measure) in MEASURES {
         let h = monitor.measure(measure);
         let path = dir.join(format!("plant-{name}.hgrm"));
@@ -246,14 +255,6 @@ pub fn write_outputs(
         write_atomic(&path, &buf).map_err(err(&path))?;
         written.push(path);
     }
-    let path = dir.join("plant.json");
-    let mut json = serde_json::to_vec_pretty(report).map_err(|e| OutputError {
-        path: path.clone(),
-        source: io::Error::other(e),
-    })?;
-    json.push(b'\n');
-    write_atomic(&path, &json).map_err(err(&path))?;
-    written.push(path);
     Ok(written)
 }
 

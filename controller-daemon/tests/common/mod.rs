@@ -30,6 +30,11 @@ pub const SCENARIO: &str = concat!(
 impl Rig {
     /// Starts `rtdrive-controller` (realtime clock) with `env` added to its environment.
     pub fn start(tag: &str, env: &[(&str, &str)]) -> Rig {
+        Rig::start_with(tag, env, &[])
+    }
+
+    /// [`Rig::start`] with more arguments (`--out DIR`, `--record FILE`).
+    pub fn start_with(tag: &str, env: &[(&str, &str)], args: &[&str]) -> Rig {
         let pid = std::process::id();
         let instance = format!("{tag}{pid}");
         let root = format!("/tmp/rtdrive-{tag}{pid}/");
@@ -40,6 +45,7 @@ impl Rig {
         cmd.args(["--scenario", SCENARIO, "--instance", &instance])
             .args(["--clock", "realtime"])
             .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+            .args(args)
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()));
         for (k, v) in env {
             cmd.env(k, v);

@@ -5,6 +5,7 @@
 //! | module | what |
 //! | --- | --- |
 //! | [`args`] | the daemons' command line and the files it names |
+//! | [`claim`] | one daemon per instance and role, and the clean-up after dead ones |
 //! | [`shutdown`] | the flag SIGTERM/SIGINT/SIGHUP raise |
 //! | [`systemd`] | readiness, status and the progress-gated watchdog of `Type=notify` units |
 //! | [`exit`] | the one exit-code table of all binaries |
@@ -25,6 +26,7 @@
 
 pub mod args;
 pub mod bins;
+pub mod claim;
 pub mod exit;
 pub mod files;
 pub mod log;

@@ -10,7 +10,7 @@
 //! Listing reads a few small files per node; it is meant for the client and for
 //! start-up checks, not for a real-time loop.
 
-use iceoryx2::node::{NodeListFailure, NodeView};
+use iceoryx2::node::{NodeCleanupFailure, NodeListFailure, NodeView};
 use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeState};
 
 use crate::config::{ConfigError, IpcConfig};
@@ -125,4 +125,50 @@ pub fn running_instances(config: &IpcConfig) -> Result<Vec<InstanceName>, Discov
     v.sort_by(|a, b| a.as_str().cmp(b.as_str()));
     v.dedup();
     Ok(v)
+}
+
+/// What [`remove_dead_nodes`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DeadNodeCleanup {
+    /// Names of the dead nodes whose resources were removed.
+    pub removed: Vec<String>,
+    /// Dead nodes whose resources could not be removed, with iceoryx2's reason.
+    pub failed: Vec<(String, NodeCleanupFailure)>,
+    /// Nodes whose state could not be determined (half-created, or unreadable).
+    pub undetermined: usize,
+}
+
+/// Removes the resources of every dead node under `config`'s root path and prefix: the
+/// files and shared memory of processes that died without cleaning up (SIGKILL, a crash).
+///
+/// iceoryx2 does the same silently whenever a node is created; a daemon calls this at start,
+/// once it holds its [`crate::Claim`] and before it opens its nodes, so that it can log what a
+/// crashed predecessor left. Takes on the order of a millisecond: never on the real-time path.
+pub fn remove_dead_nodes(config: &IpcConfig) -> Result<DeadNodeCleanup, DiscoveryError> {
+    let iox = config.iceoryx_config()?;
+    let mut report = DeadNodeCleanup::default();
+    let listed = Node::<ipc::Service>::list(&iox, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map_or_else(|| format!("{:?}", view.id()), |d| d.name().to_string());
+                match view.try_remove_stale_resources() {
+                    Ok(()) => report.removed.push(name),
+                    Err(e) => report.failed.push((name, e)),
+                }
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.undetermined += 1,
+            NodeState::Alive(_) => {}
+        }
+        CallbackProgression::Continue
+    });
+    match listed {
+        Ok(()) => Ok(report),
+        Err(source) => Err(DiscoveryError::List {
+            root_path: config.root_path.clone(),
+            source,
+        }),
+    }
 }

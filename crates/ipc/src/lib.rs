@@ -24,7 +24,8 @@
 //! * [`IpcConfig`] / [`open_node`]: root path, prefix and queue depths, with the
 //!   iceoryx2 configuration built in code (no config file is looked up);
 //! * [`pubsub`] and [`event`]: typed publishers/subscribers and wake-ups;
-//! * [`discovery`]: "is instance X running?" for the client.
+//! * [`discovery`]: "is instance X running?" for the client, and the clean-up of dead nodes;
+//! * [`claim`]: one daemon per instance and role, and the ownership of iceoryx2's files.
 //!
 //! ## Example
 //!
@@ -74,6 +75,7 @@
 
 #![deny(missing_docs)]
 
+pub mod claim;
 pub mod config;
 pub mod discovery;
 pub mod error;
@@ -83,10 +85,11 @@ pub mod payload;
 pub mod pubsub;
 pub mod qos;
 
+pub use claim::{check_ownership, global_segments, Claim, ClaimError, OwnershipError};
 pub use config::{open_node, ConfigError, IpcConfig, NodeError};
 pub use discovery::{
-    instance_alive, list_processes, live_pid, role_alive, running_instances, DiscoveryError,
-    Liveness, ProcessInfo,
+    instance_alive, list_processes, live_pid, remove_dead_nodes, role_alive, running_instances,
+    DeadNodeCleanup, DiscoveryError, Liveness, ProcessInfo,
 };
 pub use error::{NotifyError, OpenError, PublishError, ReceiveError, WaitError};
 pub use event::{Listener, Notifier, Wake};

@@ -143,6 +143,11 @@ impl CsvRecorder {
         }
     }
 
+    /// The first write error, after which no row is written (the disk is full, say).
+    pub fn error(&self) -> Option<&io::Error> {
+        self.error.as_ref()
+    }
+
     /// Flushes the file; returns the rows written or the first write error.
     pub fn finish(mut self) -> io::Result<u64> {
         if let Some(e) = self.error.take() {

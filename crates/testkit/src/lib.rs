@@ -10,6 +10,8 @@
 //! * [`assert_loop_counters`] — the invariants of a realtime run's counters, which no timing and
 //!   no transport may break (the bench's loops over every transport and the daemons' runs are
 //!   held to the same);
+//! * [`systemd::FakeSystemd`] — a test that plays systemd's notification protocol for either
+//!   daemon, and the checks both are held to;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
 //!   daemons report their loops' allocations too).
 //!
@@ -22,6 +24,8 @@
 //! ```
 
 use std::path::{Path, PathBuf};
+
+pub mod systemd;
 
 use rtdrive_ipc::IpcConfig;
 

@@ -1,0 +1,79 @@
+//! A disk that fills during a run: the controller says so when it happens, not at exit, and
+//! still writes its report, with no temporary file left. `run.csv` is pointed at `/dev/full`,
+//! where every write fails with ENOSPC, as on a full disk. (A recording on a full disk fails at
+//! once: its header and attachments are written at start, and the daemon exits 1 naming it.)
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+#[test]
+fn a_full_disk_is_logged_while_the_loop_runs_and_the_report_is_still_written() {
+    let out = std::env::temp_dir().join(format!("rtdrive-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    std::os::unix::fs::symlink("/dev/full", out.join("run.csv")).unwrap();
+    let mut rig = common::Rig::start_with("full", &[], &["--out", out.to_str().unwrap()]);
+    // States at ~1 kHz until the failure is in the log, while the daemon still runs.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        assert!(
+            rig.child.try_wait().unwrap().is_none(),
+            "the controller ended early:\n{}",
+            rig.stderr()
+        );
+        let log = rig.stderr();
+        if log.contains("error: run.csv stopped at t = ") {
+            assert!(log.contains("No space left on device"), "{log}");
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no full-disk error logged during the run:\n{log}"
+        );
+        rig.publish_state();
+        rig.commands();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    rig.signal(libc::SIGTERM);
+    let status = loop {
+        if let Some(s) = rig.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the controller did not stop");
+        rig.publish_state();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    // An incomplete output is a runtime failure (exit 1), reported, never hidden.
+    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap())
+            .unwrap();
+    assert!(
+        report["csv_error"]
+            .as_str()
+            .is_some_and(|e| e.contains("No space left")),
+        "{}",
+        report["csv_error"]
+    );
+    assert_eq!(report["ended_by"], "signal");
+    assert!(
+        has_hgrm(&out),
+        "the histograms were written after the report"
+    );
+    let temps: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(temps.is_empty(), "temporary files left: {temps:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn has_hgrm(dir: &std::path::Path) -> bool {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(Result::ok)
+        .any(|e| e.file_name().to_string_lossy().ends_with(".hgrm"))
+}
