@@ -27,7 +27,7 @@ use std::io::{self, Write};
 /// The controller's histograms, in the protocol's order (others the file has follow).
 const CONTROLLER_ORDER: &[&str] = &["wake_lateness", "compute", "state_age", "cycle_end"];
 /// The plant's histograms, in the protocol's order.
-const PLANT_ORDER: &[&str] = &["wake_lateness", "e2e", "end_to_end"];
+const PLANT_ORDER: &[&str] = &["wake_lateness", "e2e", "end_to_end", "bus_rtt"];
 
 /// Histograms by name, serialised as a JSON object in their given order.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -165,6 +165,23 @@ fn run_on_emulator(
     }
 }
 
+/// The wire time of one period's transaction at `baud` (10 bits a byte, Return Delay Time 0 as
+/// the bridge sets it): the Sync Write of both Goal Currents, the Fast Sync Read request, and
+/// its combined status of both servos' present block.
+fn transaction_wire_ns(baud: u32) -> u64 {
+    use rtdrive_dynamixel::protocol;
+    let mut buf = [0u8; 128];
+    let ids = [1u8, 2];
+    let goals =
+        protocol::sync_write(&mut buf, table::GOAL_CURRENT.addr, &ids, &[[0u8; 2]; 2]).unwrap();
+    let f = table::PRESENT_BLOCK;
+    let read = protocol::fast_sync_read(&mut buf, f.addr, f.len, &ids).unwrap();
+    let data = [0u8; 10];
+    let status =
+        protocol::fast_sync_status(&mut buf, &[(1, 0, &data[..]), (2, 0, &data[..])]).unwrap();
+    rtdrive_dynamixel::serial::wire_time_ns(goals + read + status, baud)
+}
+
 fn sim_error() -> f64 {
     let out = rtdrive(&[
         "sim",
@@ -180,8 +197,8 @@ fn sim_error() -> f64 {
 fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() {
     let _one = daemons();
     let (_, loaded) = scenario();
-    let file = temp_dir("bridge1m-rec").join("run.mcap");
-    let o = run_on_emulator("bridge1m", 1_000_000, loaded.setup.robot, &[], Some(&file));
+    let file = temp_dir("bridge4m-rec").join("run.mcap");
+    let o = run_on_emulator("bridge4m", 4_000_000, loaded.setup.robot, &[], Some(&file));
     let plant = &o.run["deadlines"]["plant"]["counters"];
     println!(
         "odometry vs truth at the end: {:.3e} m; plant counters {plant}",
@@ -198,6 +215,28 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
         "odometry {} m off",
         o.odometry_error
     );
+    // Every period's bus transaction is in the plant's `bus_rtt` histogram, and none is shorter
+    // than its bytes take on the wire.
+    let rtt = &o.run["deadlines"]["plant"]["histograms"]["bus_rtt"];
+    let count = rtt["count"].as_u64().expect("a bus_rtt histogram");
+    // One transaction per tick (not per period: after a stall the skipped periods are counted,
+    // not measured), each complete unless its reply timed out.
+    let ticks = plant["ticks"].as_u64().unwrap();
+    assert!(
+        count <= ticks + 1 && count * 10 >= ticks * 9,
+        "{count} round trips in {ticks} ticks"
+    );
+    let wire = transaction_wire_ns(4_000_000);
+    let (min, p50) = (rtt["min"].as_u64().unwrap(), rtt["p50"].as_u64().unwrap());
+    println!("bus_rtt at 4 Mbps: {rtt}; wire time of the transaction {wire} ns");
+    assert!(
+        min >= wire,
+        "a round trip of {min} ns beats the wire's {wire} ns"
+    );
+    assert!(
+        p50 < 1_000_000,
+        "bus_rtt p50 {p50} ns is not inside the period"
+    );
     // The recorded bridge run replays bit for bit: the controller's decisions depend only on the
     // states it received, whatever the bus did.
     let v = replay(&file, &[]);
@@ -212,7 +251,7 @@ fn tracking_on_the_emulator_at_1_and_4_mbps_matches_the_simulator() {
     let _one = daemons();
     let (_, loaded) = scenario();
     let sim = sim_error();
-    for baud in [1_000_000u32, 4_000_000] {
+    for baud in [4_000_000u32, 4_500_000] {
         let o = run_on_emulator(&format!("track{baud}"), baud, loaded.setup.robot, &[], None);
         let c = &o.run["deadlines"]["controller"]["counters"];
         println!(

@@ -26,7 +26,38 @@ pub fn dynamixel_config(cfg: &DaemonConfig) -> Result<(DynamixelConfig, Law, boo
                 key: "plant.dynamixel".into(),
                 problem: "backend = \"dynamixel\" needs a [plant.dynamixel] table".into(),
             })?;
-    Ok(convert(&d, cfg))
+    let (c, law, pose) = convert(&d, cfg);
+    check_bus_budget(&c, law, cfg.scenario.setup.rate_hz)?;
+    Ok((c, law, pose))
+}
+
+/// The share of each period the bus may be busy: the rest is for the controller's answer, the
+/// USB adapter's latency and the host's wake-ups.
+const BUS_BUDGET: f64 = 0.5;
+
+/// Refuses a baud rate too slow for one transaction per period at `rate_hz`: such a bus would
+/// overrun every period (the loop skipping ticks), which no later setting recovers.
+fn check_bus_budget(c: &DynamixelConfig, law: Law, rate_hz: f64) -> Result<(), ConfigError> {
+    let bytes = c.period_bytes(law);
+    let busy_s = rtdrive_dynamixel::serial::wire_time_ns(bytes, c.baud) as f64 * 1e-9;
+    let period_s = 1.0 / rate_hz;
+    if busy_s <= BUS_BUDGET * period_s {
+        return Ok(());
+    }
+    let min_baud = (bytes as f64 * 10.0 / (BUS_BUDGET * period_s)).ceil();
+    Err(ConfigError::Key {
+        file: "<service>".into(),
+        key: "plant.dynamixel.baud".into(),
+        problem: format!(
+            "{} baud is too slow for {rate_hz} Hz: the bus carries {bytes} bytes per period, \
+             {:.0} µs of the {:.0} µs period (at most {:.0} % allowed); use at least {min_baud} \
+             baud (set the servos' Baud Rate register to match) or a lower rate_hz",
+            c.baud,
+            busy_s * 1e6,
+            period_s * 1e6,
+            BUS_BUDGET * 100.0
+        ),
+    })
 }
 
 fn convert(d: &DynamixelSettings, cfg: &DaemonConfig) -> (DynamixelConfig, Law, bool) {
@@ -71,4 +102,27 @@ fn convert(d: &DynamixelSettings, cfg: &DaemonConfig) -> (DynamixelConfig, Law, 
 /// gives a start pose published before the plant started).
 pub fn pose_subscriber(node: &IpcNode, ipc: &IpcConfig) -> Result<PoseSubscriber, StartError> {
     Ok(Subscriber::builder(node, ipc).history(true).create()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_baud_too_slow_for_one_transaction_per_period_is_refused_naming_the_minimum() {
+        let mut c = DynamixelConfig::new("/dev/null", 0.033, 0.287);
+        // Current mode, Fast Sync Read: 2 × 20 + 16 + 36 bytes, 920 µs at 1 Mbps.
+        assert_eq!(c.period_bytes(Law::Torque), 92);
+        c.baud = 1_000_000;
+        let err = check_bus_budget(&c, Law::Torque, 1000.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("plant.dynamixel.baud"), "{err}");
+        assert!(err.contains("920 µs of the 1000 µs period"), "{err}");
+        assert!(err.contains("use at least 1840000 baud"), "{err}");
+        // The same bus at 500 Hz, and 4 Mbps at 1 kHz, fit.
+        check_bus_budget(&c, Law::Torque, 500.0).unwrap();
+        c.baud = 4_000_000;
+        check_bus_budget(&c, Law::Torque, 1000.0).unwrap();
+    }
 }

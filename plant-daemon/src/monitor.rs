@@ -16,9 +16,10 @@
 //! thread whose latency does not matter. The RT thread only pushes `Copy` values and never waits
 //! for this side: a full ring drops the newest item and counts it.
 //!
-//! Histograms: `wake_lateness` (real-time clock only: in lockstep nothing sleeps to a deadline)
-//! and `e2e` (state published → command received; includes late commands' latencies, which the
-//! loop reports through [`PlantEvent::LateCommand`]).
+//! Histograms: `wake_lateness` (real-time clock only: in lockstep nothing sleeps to a deadline),
+//! `e2e` (state published → command received; includes late commands' latencies, which the
+//! loop reports through [`PlantEvent::LateCommand`]), and for a hardware bridge `bus_rtt` (each
+//! period's bus transaction, request sent → last reply byte).
 
 use std::sync::Arc;
 
@@ -43,11 +44,14 @@ pub mod status_flags {
     pub const SIMULATED: u32 = 1 << 3;
 }
 
-/// The histograms a plant reports, by report name.
+/// The histograms every plant reports, by report name.
 pub const MEASURES: [(&str, Measure); 2] = [
     ("wake_lateness", Measure::WakeLateness),
     ("e2e", Measure::EndToEnd),
 ];
+
+/// The histogram a hardware bridge reports too: each period's bus round trip.
+pub const BUS_MEASURE: (&str, Measure) = ("bus_rtt", Measure::BusRoundTrip);
 
 /// Writes one log line to stderr.
 pub fn log(args: std::fmt::Arguments<'_>) {
@@ -285,9 +289,19 @@ impl Monitor {
         self.hist.measure(m)
     }
 
+    /// The measures this plant reports: [`MEASURES`], and [`BUS_MEASURE`] when its backend
+    /// made bus transactions (a simulator has none).
+    pub fn reported_measures(&self) -> Vec<(&'static str, Measure)> {
+        let mut v = MEASURES.to_vec();
+        if self.hist.summary(BUS_MEASURE.1).count > 0 {
+            v.push(BUS_MEASURE);
+        }
+        v
+    }
+
     /// `{name: summary}` of the reported measures.
     pub fn summaries(&self) -> Vec<(&'static str, HistogramSummary)> {
-        MEASURES
+        self.reported_measures()
             .iter()
             .map(|(name, m)| (*name, self.hist.summary(*m)))
             .collect()

@@ -7,16 +7,17 @@
 //!   `instance`, `clock`, `rate_hz`, `period_ns`, `rt` (the `RtReport`), `cpu`, `histograms`
 //!   (`{measure: HistogramSummary}` in ns), `counters`, `final` and `diverged_at`, plus `end`
 //!   (why the run ended), `error`, `backend`, `scenario` and `warnings`.
-//! * [`write_outputs`] writes `plant-<measure>.hgrm` (HdrHistogram percentile distribution, µs)
-//!   and `plant-<measure>.hist` (cyclictest-style 1 µs buckets) with `rtdrive_rt`'s writers, then
-//!   `plant.json` last: once the report exists, every file it describes does too.
+//! * [`write_outputs`] writes `plant.json` first — the small report is what must get out when
+//!   the disk is nearly full — then `plant-<measure>.hgrm` (HdrHistogram percentile
+//!   distribution, µs), `plant-<measure>.hist` (cyclictest-style 1 µs buckets) and `.hdr` with
+//!   `rtdrive_rt`'s writers. Readers take the files once the daemon has exited.
 //! * [`CpuReport`]: where the loop ran and what it cost (`getrusage`), for interpreting latencies.
 //!
 //! # Why write-then-rename
 //!
-//! The client polls `DIR` while the daemons run and reads the files as soon as they appear.
-//! Each file is written to a temporary name in the same directory and renamed into place;
-//! `rename(2)` within a file system is atomic, so the client sees either no file or a whole one.
+//! Scripts and dashboards may read `DIR` while a run is ending. Each file is written to a
+//! temporary name in the same directory and renamed into place; `rename(2)` within a file system
+//! is atomic, so a reader sees either no file or a whole one.
 
 use std::collections::BTreeMap;
 use std::io;
@@ -26,7 +27,7 @@ use rtdrive_rt::cycle::HgrmOptions;
 use rtdrive_rt::{HistogramSummary, RtReport};
 use serde::Serialize;
 
-use crate::monitor::{Monitor, MEASURES};
+use crate::monitor::Monitor;
 use rtdrive_loop::plant::Counters;
 
 /// Resource usage from `getrusage`.
@@ -230,7 +231,7 @@ pub fn write_outputs(
     json.push(b'\n');
     write_atomic(&path, &json).map_err(err(&path))?;
     written.push(path);
-    for (name, measure) in MEASURES {
+    for (name, measure) in monitor.reported_measures() {
         let h = monitor.measure(measure);
         let path = dir.join(format!("plant-{name}.hgrm"));
         let mut buf = Vec::new();

@@ -363,7 +363,7 @@ fn the_dynamixel_service_file_loads_and_bad_values_name_their_key() {
     let s = rtdrive_config::load_service(Some(&path), &[] as &[&str]).unwrap();
     assert_eq!(s.plant.backend, BackendKind::Dynamixel);
     let d = s.plant.dynamixel.as_ref().unwrap();
-    assert_eq!((d.baud, d.right_id, d.left_id), (1_000_000, 1, 2));
+    assert_eq!((d.baud, d.right_id, d.left_id), (4_000_000, 1, 2));
     for (set, key) in [
         ("plant.dynamixel.baud=12345", "plant.dynamixel.baud"),
         ("plant.dynamixel.left_id=1", "plant.dynamixel.left_id"),

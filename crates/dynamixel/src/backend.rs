@@ -159,6 +159,36 @@ pub struct DynamixelConfig {
 }
 
 impl DynamixelConfig {
+    /// Bytes on the bus in one period under `law` (zero goals and data, so no byte stuffing):
+    /// the Sync Write of a command applied on arrival, the tick's Sync Write of the goals, and
+    /// the read of both servos' present block with its reply (one combined status for a Fast
+    /// Sync Read, one status per servo for a Sync Read). At 10 bits a byte,
+    /// [`crate::serial::wire_time_ns`] of it is the time the bus is busy each period.
+    pub fn period_bytes(&self, law: Law) -> usize {
+        let mut buf = [0u8; 128];
+        let ids = [self.right_id, self.left_id];
+        let goals = match law {
+            Law::Torque => {
+                protocol::sync_write(&mut buf, table::GOAL_CURRENT.addr, &ids, &[[0u8; 2]; 2])
+            }
+            Law::Speed => {
+                protocol::sync_write(&mut buf, table::GOAL_VELOCITY.addr, &ids, &[[0u8; 4]; 2])
+            }
+        }
+        .unwrap_or(0);
+        let f = table::PRESENT_BLOCK;
+        let data = [0u8; table::PRESENT_BLOCK.len as usize];
+        let read = if self.fast_sync_read {
+            protocol::fast_sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + protocol::fast_sync_status(&mut buf, &[(ids[0], 0, &data), (ids[1], 0, &data)])
+                    .unwrap_or(0)
+        } else {
+            protocol::sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + 2 * protocol::status(&mut buf, ids[0], 0, &data).unwrap_or(0)
+        };
+        2 * goals + read
+    }
+
     /// A config with every default, for `port` and the nominal geometry.
     pub fn new(port: &str, wheel_radius: f64, axle_length: f64) -> Self {
         DynamixelConfig {
@@ -321,6 +351,8 @@ pub struct DynamixelBackend {
     omega: f64,
     validity: Validity,
     measured_ns: u64,
+    /// The round trip of this period's transaction, if one completed.
+    round_trip_this_period: Option<u64>,
     consecutive_missed: u32,
     stats: BusStats,
     report: StartReport,
@@ -374,6 +406,7 @@ impl DynamixelBackend {
             omega: 0.0,
             validity: Validity::default(),
             measured_ns: 0,
+            round_trip_this_period: None,
             consecutive_missed: 0,
             stats: BusStats::default(),
             report: StartReport::default(),
@@ -577,6 +610,21 @@ impl DynamixelBackend {
         }
     }
 
+    /// Counts one period of the plant's clock (lockstep: waits for its end on the wall clock,
+    /// the servos' time passing by itself).
+    fn count_period(&mut self, period: Period) -> Result<(), BackendError> {
+        if !self.started {
+            return Err(BackendError::NotStarted);
+        }
+        self.periods += 1;
+        if !self.realtime {
+            sleep_until_ns(self.start_ns + self.periods * period.ns);
+        }
+        self.t_s = self.periods as f64 * period.s;
+        self.round_trip_this_period = None;
+        Ok(())
+    }
+
     /// One bus transaction: goals out, present values in. Updates the sample.
     fn cycle(&mut self) -> Result<(), BackendError> {
         let mut n = self.encode_goals();
@@ -649,6 +697,7 @@ impl DynamixelBackend {
         }
         self.consecutive_missed = 0;
         let rt = now - t_send;
+        self.round_trip_this_period = Some(rt);
         self.stats.last_round_trip_ns = rt;
         self.stats.max_round_trip_ns = self.stats.max_round_trip_ns.max(rt);
         self.stats.sum_round_trip_ns += rt;
@@ -845,22 +894,15 @@ impl PlantBackend for DynamixelBackend {
     }
 
     fn advance(&mut self, period: Period) -> Result<(), BackendError> {
-        if !self.started {
-            return Err(BackendError::NotStarted);
-        }
-        self.periods += 1;
-        if !self.realtime {
-            sleep_until_ns(self.start_ns + self.periods * period.ns);
-        }
-        self.t_s = self.periods as f64 * period.s;
-        // After a stall the loop advances every skipped period in one tick. One bus
-        // transaction per skipped period would take longer than the periods it catches up on
-        // and never let the loop recover; the measurement of a transaction less than half a
-        // period old stands for them instead (its `measured_ns` says how old it is).
-        if self.realtime && monotonic_ns().saturating_sub(self.last_txn_ns) < period.ns / 2 {
-            return Ok(());
-        }
+        self.count_period(period)?;
         self.cycle()
+    }
+
+    /// A period of a stall: counted, not measured. One bus transaction per skipped period
+    /// would take longer than the periods it catches up on and never let the loop recover; the
+    /// last period of the catch-up measures the robot once (its `measured_ns` says when).
+    fn advance_late(&mut self, period: Period) -> Result<(), BackendError> {
+        self.count_period(period)
     }
 
     fn sample(&mut self) -> Result<Sample, BackendError> {
@@ -880,6 +922,7 @@ impl PlantBackend for DynamixelBackend {
             wheel_speeds: self.wheels,
             validity: self.validity,
             pose_external: self.pose_external && self.validity.pose,
+            bus_round_trip_ns: self.round_trip_this_period,
         })
     }
 

@@ -290,3 +290,33 @@ fn missing_servo_fails_start() {
         })
     );
 }
+
+#[test]
+fn a_catch_up_after_a_stall_is_one_bus_transaction_and_each_period_one_round_trip() {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
+    let period = Period::from_rate(500.0);
+    b.start(&StartContext {
+        period,
+        realtime: true,
+    })
+    .unwrap();
+    b.apply(&forward()).unwrap();
+    let before = b.bus_stats().transactions;
+    b.advance(period).unwrap();
+    let rtt = b.sample().unwrap().bus_round_trip_ns;
+    assert!(rtt.is_some_and(|ns| ns > 0), "{rtt:?}");
+    assert_eq!(b.bus_stats().transactions, before + 1);
+    // A stall of five periods: four counted late, the last one measured, on the bus once.
+    for _ in 0..4 {
+        b.advance_late(period).unwrap();
+        assert_eq!(b.sample().unwrap().bus_round_trip_ns, None);
+    }
+    b.advance(period).unwrap();
+    let s = b.sample().unwrap();
+    assert!(s.bus_round_trip_ns.is_some());
+    assert!((s.t_s - 6.0 * period.s).abs() < 1e-12, "t = {}", s.t_s);
+    assert_eq!(b.bus_stats().transactions, before + 2);
+    b.shutdown();
+}

@@ -381,6 +381,26 @@ mod tests {
     }
 
     #[test]
+    fn an_overwritten_global_segment_fails_node_creation_naming_the_file_and_the_fix() {
+        let mut c = config("overwritten");
+        c.prefix = format!("o{:x}_", std::process::id());
+        drop(crate::open_node(&c, "rtdrive-bench-overwritten").unwrap());
+        let segment = global_segments(&c).pop().expect("the segment");
+        // What any local user may do to the 0666 file.
+        std::fs::write(&segment, b"garbage garbage garbage").unwrap();
+        let err = crate::open_node(&c, "rtdrive-bench-overwritten").unwrap_err();
+        let _ = std::fs::remove_file(&segment);
+        let _ = std::fs::remove_dir_all(&c.root_path);
+        assert!(
+            matches!(err, crate::NodeError::GlobalSegment { .. }),
+            "{err:?}"
+        );
+        let text = err.to_string();
+        assert!(text.contains(segment.to_str().unwrap()), "{text}");
+        assert!(text.contains("remove it and start again"), "{text}");
+    }
+
+    #[test]
     fn a_world_writable_root_path_is_refused_naming_it() {
         use std::os::unix::fs::PermissionsExt;
         let c = config("writable");

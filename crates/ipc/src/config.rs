@@ -5,7 +5,11 @@
 //! whose behaviour depends on the directory it was started from is a debugging trap,
 //! so rtdrive never uses that lookup: [`IpcConfig::iceoryx_config`] builds an
 //! [`iceoryx2::config::Config`] from scratch (`Config::default()` reads no file) and
-//! [`open_node`] hands it to every node explicitly.
+//! [`open_node`] hands it to every node explicitly. One path inside iceoryx2 0.10 still looks:
+//! cleaning up a dead node that left no details file falls back to `Config::global_config()`,
+//! which probes `config/iceoryx2.toml` in the working directory, the user's and `/etc/iceoryx2/`
+//! (seen with strace); under the shipped units all three are writable only by root or the
+//! service user.
 //!
 //! Two settings isolate rtdrive from other iceoryx2 users and test runs from each other:
 //!
@@ -123,6 +127,19 @@ pub enum NodeError {
     InvalidNodeName {
         /// The rejected name.
         name: String,
+    },
+    /// iceoryx2 could not generate a node id: its node-counter segment is unusable.
+    #[error(
+        "cannot create iceoryx2 node {name:?}: its node-counter segment {} is unusable (overwritten \
+         by another user? it is world-writable, see docs/install.md): stop rtdrive's units, remove \
+         it and start again",
+        segments.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    )]
+    GlobalSegment {
+        /// The node name.
+        name: String,
+        /// The segments of the prefix found in `/dev/shm`.
+        segments: Vec<std::path::PathBuf>,
     },
     /// iceoryx2 could not create the node.
     #[error("cannot create iceoryx2 node {name:?} under {root_path:?}: {source}")]
@@ -321,10 +338,16 @@ pub fn open_node(config: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, N
         .config(&iox_config)
         .signal_handling_mode(mode)
         .create::<ipc::Service>()
-        .map_err(|source| NodeError::Create {
-            name: name.to_owned(),
-            root_path: config.root_path.clone(),
-            source,
+        .map_err(|source| match source {
+            NodeCreationFailure::UnableToGenerateUniqueNodeId => NodeError::GlobalSegment {
+                name: name.to_owned(),
+                segments: crate::claim::global_segments(config),
+            },
+            source => NodeError::Create {
+                name: name.to_owned(),
+                root_path: config.root_path.clone(),
+                source,
+            },
         })
 }
 

@@ -180,6 +180,10 @@ pub struct Sample {
     /// The pose is an external measurement (`rtdrive/<instance>/pose`), not odometry; sets
     /// `StateSample::POSE_EXTERNAL`. Always false for a simulator.
     pub pose_external: bool,
+    /// Round trip of the bus transaction that measured this sample, when one was made in this
+    /// period (a hardware bridge; `None` for a simulator, and for a bridge that reused its last
+    /// measurement after a stall). The plant's `bus_rtt` histogram.
+    pub bus_round_trip_ns: Option<u64>,
 }
 
 /// A backend fault. `Copy` and allocation-free, so the RT thread can hand it on as it is.
@@ -249,6 +253,17 @@ pub trait PlantBackend {
 
     /// One period of the plant's clock has ended.
     fn advance(&mut self, period: Period) -> Result<(), BackendError>;
+
+    /// One period that ended while the loop was stalled has ended: the loop catches up over
+    /// several periods in one tick and calls this for every one but the last, which gets
+    /// [`advance`](Self::advance). Hardware time has passed by itself, so a bridge must not
+    /// measure these periods one after another on the bus (each transaction would take real
+    /// time the loop no longer has); it only counts them, and the last period's transaction
+    /// measures the robot once. Default: [`advance`](Self::advance) — a simulator integrates
+    /// every period, so a stalled run stays identical to an unstalled one.
+    fn advance_late(&mut self, period: Period) -> Result<(), BackendError> {
+        self.advance(period)
+    }
 
     /// The latest measurement.
     fn sample(&mut self) -> Result<Sample, BackendError>;
@@ -411,6 +426,7 @@ impl PlantBackend for SimulatorBackend {
             wheel_speeds: [wr, wl],
             validity: Validity::ALL,
             pose_external: false,
+            bus_round_trip_ns: None,
         })
     }
 

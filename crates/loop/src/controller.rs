@@ -679,7 +679,7 @@ impl ControlCycle {
         if self.log.state.is_some() || self.log.command.is_some() {
             let log = &mut self.log;
             log.wake_lateness_ns = rec.wake_lateness_ns as i64;
-            log.compute_ns = rec.compute_ns;
+            log.compute_ns = u64::from(rec.compute_ns);
             log.state_age_ns = rec.state_age_ns;
             log.estimates = self.controller.estimates().to_array();
             let _ = self.out.log.push(*log);

@@ -428,6 +428,7 @@ impl<B: PlantBackend> PlantCore<B> {
                 wheel_speeds: [0.0; 2],
                 validity: Default::default(),
                 pose_external: false,
+                bus_round_trip_ns: None,
             },
             s: 0.0,
             fresh: None,
@@ -702,8 +703,9 @@ impl<B: PlantBackend> PlantCore<B> {
         Choice::Zero
     }
 
-    /// Advances over one period under the chosen input; returns true if the state diverged.
-    fn advance_one(&mut self, tick: u64) -> Result<bool, BackendError> {
+    /// Advances over one period under the chosen input (`late`: a period of a stall that later
+    /// periods of this tick follow); returns true if the state diverged.
+    fn advance_one(&mut self, tick: u64, late: bool) -> Result<bool, BackendError> {
         let choice = self.choose(tick);
         let input = match choice {
             Choice::Fresh(u) | Choice::Hold(u) => u,
@@ -712,7 +714,11 @@ impl<B: PlantBackend> PlantCore<B> {
         if self.info.timing == CommandTiming::AtTick {
             self.backend.apply(&input)?;
         }
-        self.backend.advance(self.cfg.period)?;
+        if late {
+            self.backend.advance_late(self.cfg.period)?;
+        } else {
+            self.backend.advance(self.cfg.period)?;
+        }
         self.sample = self.backend.sample()?;
         self.counters.periods += 1;
         self.s = self.counters.periods as f64 * self.cfg.period.s;
@@ -770,12 +776,12 @@ impl<B: PlantBackend> PlantCore<B> {
                     ticks: periods - 1,
                 });
             }
-            for _ in 0..periods {
+            for k in 0..periods {
                 if self.counters.periods >= self.cfg.steps {
                     break;
                 }
                 let tick = self.counters.periods + 1;
-                if self.advance_one(tick)? {
+                if self.advance_one(tick, k + 1 < periods)? {
                     self.diverged_at = Some(self.s);
                     self.events.push(PlantEvent::Diverged { tick, t_s: self.s });
                     end = Some(EndReason::Diverged);
@@ -838,6 +844,7 @@ impl<B: PlantBackend> PlantCore<B> {
         rec.index = sample.seq;
         rec.set_compute(self.tick_start_ns, t_pub_ns);
         rec.set_cycle_end(t_pub_ns);
+        rec.set_bus_rtt_ns(self.sample.bus_round_trip_ns);
         self.pending = Some(rec);
         if let Some(reason) = self.end {
             self.finish_records(sample.seq, reason);
@@ -994,6 +1001,75 @@ mod tests {
             self.events.drain(|e| v.push(e));
             v
         }
+    }
+
+    /// The simulator, counting which advance the core called.
+    struct Counting {
+        sim: SimulatorBackend,
+        late: u32,
+        measured: u32,
+    }
+
+    impl PlantBackend for Counting {
+        fn name(&self) -> &'static str {
+            "counting"
+        }
+        fn info(&self) -> crate::backend::BackendInfo {
+            self.sim.info()
+        }
+        fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
+            self.sim.start(ctx)
+        }
+        fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
+            self.sim.apply(input)
+        }
+        fn advance(&mut self, period: Period) -> Result<(), BackendError> {
+            self.measured += 1;
+            self.sim.advance(period)
+        }
+        fn advance_late(&mut self, period: Period) -> Result<(), BackendError> {
+            self.late += 1;
+            self.sim.advance(period)
+        }
+        fn sample(&mut self) -> Result<Sample, BackendError> {
+            self.sim.sample()
+        }
+        fn safe_stop(&mut self) {
+            self.sim.safe_stop()
+        }
+    }
+
+    #[test]
+    fn a_tick_after_a_stall_advances_the_skipped_periods_late_and_measures_the_last() {
+        let r = rig(20, 5);
+        let (rp, _rc) = Handoff::new(64).unwrap().split();
+        let (ep, _ec) = Handoff::new(64).unwrap().split();
+        let backend = Counting {
+            sim: r.core.backend.clone(),
+            late: 0,
+            measured: 0,
+        };
+        let mut core = PlantCore::new(
+            r.core.cfg,
+            backend,
+            rp,
+            ep,
+            Arc::new(SharedStatus::default()),
+        );
+        core.start().unwrap();
+        let release = |index: u64| Release {
+            index,
+            planned_ns: 10 * P + index * P,
+            actual_ns: 10 * P + index * P + 20_000,
+            skipped: 0,
+        };
+        for index in [0, 1, 6] {
+            let t = core.tick(&release(index)).unwrap();
+            core.published(&t.sample, 10 * P + index * P + 30_000);
+        }
+        // Tick 1: one period; tick 6: five, four of them late.
+        assert_eq!((core.backend.measured, core.backend.late), (2, 4));
+        assert_eq!(core.counters().periods, 6);
     }
 
     #[test]

@@ -144,8 +144,9 @@ pub struct CycleRecord {
     pub planned_ns: u64,
     /// Wake lateness: actual wake-up − planned release.
     pub wake_lateness_ns: u64,
-    /// Time spent computing (e.g. the control law), end − start.
-    pub compute_ns: u64,
+    /// Time spent computing (e.g. the control law), end − start (saturating at `u32::MAX` ns,
+    /// 4.3 s: a longer cycle is a miss by its response time anyway).
+    pub compute_ns: u32,
     /// Age of the state/input used by this cycle, or [`Self::ABSENT`].
     pub state_age_ns: u64,
     /// Response time: cycle end − planned release.
@@ -153,6 +154,9 @@ pub struct CycleRecord {
     /// End-to-end latency (e.g. sensor sample → actuator command), or
     /// [`Self::ABSENT`].
     pub end_to_end_ns: u64,
+    /// Round trip of this cycle's bus transaction (a hardware plant: request sent → last reply
+    /// byte), or [`Self::ABSENT_U32`] (no bus, or no transaction this cycle).
+    pub bus_rtt_ns: u32,
     /// Periods skipped just before this cycle (saturating from
     /// [`Release::skipped`]).
     pub skipped: u32,
@@ -163,6 +167,8 @@ pub struct CycleRecord {
 impl CycleRecord {
     /// Sentinel for "no value" in optional fields.
     pub const ABSENT: u64 = u64::MAX;
+    /// Sentinel for "no value" in the 32-bit optional fields.
+    pub const ABSENT_U32: u32 = u32::MAX;
 
     /// A record with every measure zero/absent.
     pub const EMPTY: Self = Self {
@@ -173,6 +179,7 @@ impl CycleRecord {
         state_age_ns: Self::ABSENT,
         response_ns: 0,
         end_to_end_ns: Self::ABSENT,
+        bus_rtt_ns: Self::ABSENT_U32,
         skipped: 0,
         flags: CycleFlags::NONE,
     };
@@ -193,7 +200,22 @@ impl CycleRecord {
     /// Sets the compute time from two timestamps (saturating at 0).
     #[inline]
     pub fn set_compute(&mut self, start_ns: u64, end_ns: u64) {
-        self.compute_ns = end_ns.saturating_sub(start_ns);
+        self.compute_ns = u32::try_from(end_ns.saturating_sub(start_ns)).unwrap_or(u32::MAX - 1);
+    }
+
+    /// Sets the bus round trip; `None` means absent (saturating below the sentinel).
+    #[inline]
+    pub fn set_bus_rtt_ns(&mut self, rtt_ns: Option<u64>) {
+        self.bus_rtt_ns = match rtt_ns {
+            Some(ns) => u32::try_from(ns).unwrap_or(u32::MAX - 1).min(u32::MAX - 1),
+            None => Self::ABSENT_U32,
+        };
+    }
+
+    /// The bus round trip, if there was one.
+    #[inline]
+    pub fn bus_rtt_ns(&self) -> Option<u64> {
+        (self.bus_rtt_ns != Self::ABSENT_U32).then_some(u64::from(self.bus_rtt_ns))
     }
 
     /// Sets the response time from the cycle end timestamp (saturating).
@@ -359,16 +381,19 @@ pub enum Measure {
     Response,
     /// [`CycleRecord::end_to_end_ns`] (only when present).
     EndToEnd,
+    /// [`CycleRecord::bus_rtt_ns`] (only when present: a hardware plant's bus).
+    BusRoundTrip,
 }
 
 impl Measure {
     /// Every measure, in storage order.
-    pub const ALL: [Measure; 5] = [
+    pub const ALL: [Measure; 6] = [
         Measure::WakeLateness,
         Measure::Compute,
         Measure::StateAge,
         Measure::Response,
         Measure::EndToEnd,
+        Measure::BusRoundTrip,
     ];
 
     /// Stable snake_case name, handy for file names.
@@ -379,6 +404,7 @@ impl Measure {
             Measure::StateAge => "state_age",
             Measure::Response => "response",
             Measure::EndToEnd => "end_to_end",
+            Measure::BusRoundTrip => "bus_rtt",
         }
     }
 
@@ -636,7 +662,7 @@ pub struct CycleReport {
 /// Non-RT statistics over [`CycleRecord`]s. See the [module docs](self).
 #[derive(Debug, Clone)]
 pub struct CycleHistograms {
-    measures: [MeasureHistogram; 5],
+    measures: [MeasureHistogram; 6],
     counters: CycleCounters,
 }
 
@@ -664,6 +690,7 @@ impl CycleHistograms {
                 MeasureHistogram::new(bucket_count)?,
                 MeasureHistogram::new(bucket_count)?,
                 MeasureHistogram::new(bucket_count)?,
+                MeasureHistogram::new(bucket_count)?,
             ],
             counters: CycleCounters::default(),
         })
@@ -679,13 +706,16 @@ impl CycleHistograms {
         c.skipped_periods += u64::from(rec.skipped);
         let idx = rec.index;
         self.record_value(Measure::WakeLateness, rec.wake_lateness_ns, idx);
-        self.record_value(Measure::Compute, rec.compute_ns, idx);
+        self.record_value(Measure::Compute, u64::from(rec.compute_ns), idx);
         if let Some(age) = rec.state_age_ns() {
             self.record_value(Measure::StateAge, age, idx);
         }
         self.record_value(Measure::Response, rec.response_ns, idx);
         if let Some(e2e) = rec.end_to_end_ns() {
             self.record_value(Measure::EndToEnd, e2e, idx);
+        }
+        if let Some(rtt) = rec.bus_rtt_ns() {
+            self.record_value(Measure::BusRoundTrip, rtt, idx);
         }
     }
 
