@@ -140,6 +140,8 @@ pub struct ControllerReport {
     pub outcome: OutcomeJson,
     pub csv_error: Option<String>,
     pub ended_by: String,
+    /// The final estimates as written to `estimates.toml` (adaptive laws).
+    pub calibration: Option<rtdrive_config::calibration::CalibrationReport>,
 }
 
 /// The plant's counters.

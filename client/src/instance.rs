@@ -55,7 +55,8 @@ pub struct Attach {
 /// Show the status of a running instance.
 ///
 /// Prints the controller's latest `ControllerStatus` (simulated time, error, loop rate, misses,
-/// stale samples, wake-up latency, estimates) and the plant's `PlantStatus` when there is one.
+/// stale samples, wake-up latency, and the estimates with their units, each marked physical or
+/// not as an `[estimate]` value of the scenario) and the plant's `PlantStatus` when there is one.
 /// Fails (exit 1) if the instance has no running controller.
 #[derive(Debug, Args)]
 #[command(after_long_help = crate::EXIT_CODES_HELP)]
@@ -256,6 +257,38 @@ fn disagreement(m: &Monitor) -> Option<String> {
     None
 }
 
+/// The estimates of a status, one line each with name, unit and whether the loader would
+/// accept it as an `[estimate]` value; nothing for a law without estimates.
+fn estimates_block(estimates: &[f64; 4]) -> String {
+    let mut s = String::new();
+    if live::status_estimates(estimates).next().is_some() {
+        s += "  estimates (in the scenario's units, those of its [robot] table):\n";
+        for (key, value) in live::status_estimates(estimates) {
+            s += &format!("    {}\n", crate::report::estimate_line(key, value));
+        }
+    }
+    s
+}
+
+/// The estimates by `[estimate]` key: value, unit, and whether the loader would accept it
+/// (`physical`; if not, `problem` says why).
+fn estimate_json(estimates: &[f64; 4]) -> serde_json::Value {
+    live::status_estimates(estimates)
+        .map(|(key, value)| {
+            let problem = key
+                .check(value)
+                .err()
+                .map(|e| format!("{} {}", e.key, e.problem));
+            let entry = serde_json::json!({
+                "symbol": key.symbol(), "value": value.is_finite().then_some(value),
+                "unit": key.unit(), "physical": problem.is_none(), "problem": problem,
+            });
+            (key.name().to_string(), entry)
+        })
+        .collect::<serde_json::Map<_, _>>()
+        .into()
+}
+
 fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
     let c = m.controller.as_ref().map(|c| {
         serde_json::json!({
@@ -264,6 +297,7 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
             "sim_time_s": c.sim_time_s,
             "error_norm": if c.error_norm.is_finite() { Some(c.error_norm) } else { None },
             "estimates": c.estimates.iter().map(|e| (!e.is_nan()).then_some(*e)).collect::<Vec<_>>(),
+            "estimate": estimate_json(&c.estimates),
             "rate_hz": c.rate_hz, "wake_p50_ns": c.wake_p50_ns, "wake_p99_ns": c.wake_p99_ns,
             "wake_max_ns": c.wake_max_ns, "compute_p99_ns": c.compute_p99_ns,
             "mode": mode_name(c.mode),
@@ -316,10 +350,7 @@ fn status_text(
         us(c.wake_max_ns),
         us(c.compute_p99_ns)
     );
-    let e = live::estimates_text(&c.estimates);
-    if !e.is_empty() {
-        s += &format!("  estimates: {e}\n");
-    }
+    s += &estimates_block(&c.estimates);
     match p {
         Some(p) => {
             let rate = m
@@ -596,5 +627,36 @@ pub fn stop(a: &StopArgs) -> Result<crate::Outcome> {
             return Ok(crate::Outcome::Failed);
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_names_each_estimate_with_its_unit_and_marks_the_unphysical_ones() {
+        let e = [f64::NAN, f64::NAN, 43.118396, -3.0241650912228115];
+        assert_eq!(
+            estimates_block(&e),
+            "  estimates (in the scenario's units, those of its [robot] table):\n    \
+             m̂ mass           43.1184      mass          physical\n    \
+             Î inertia        -3.02417     mass·length²  not physical: estimate.inertia must be in \
+             (0, inf), got -3.0241650912228115\n"
+        );
+        assert_eq!(
+            estimates_block(&[f64::NAN; 4]),
+            "",
+            "a law without estimates"
+        );
+        let j = estimate_json(&e);
+        assert_eq!(j["mass"]["physical"], true);
+        assert_eq!(j["mass"]["unit"], "mass");
+        assert_eq!(j["inertia"]["physical"], false);
+        assert_eq!(
+            j["inertia"]["problem"],
+            "estimate.inertia must be in (0, inf), got -3.0241650912228115"
+        );
+        assert!(j.get("wheel_radius").is_none(), "not estimated by the law");
     }
 }

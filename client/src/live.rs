@@ -8,6 +8,7 @@
 //! CI), and never anything on stdout, which belongs to the report.
 
 use crate::report::num;
+use rtdrive_control::scenario::EstimateKey;
 use rtdrive_ipc::{
     node_name, open_node, ControllerStatus, IpcConfig, IpcNode, PlantStatus, Role, Setpoint,
     SetpointPublisher, StatusSubscriber,
@@ -119,13 +120,27 @@ impl Monitor {
     }
 }
 
-/// The estimates of a status, labelled, without the ones the law does not have.
-pub fn estimates_text(estimates: &[f64; 4]) -> String {
-    ["R̂", "L̂", "m̂", "Î"]
-        .iter()
-        .zip(estimates)
+/// The estimates of a status (`[wheel radius, axle length, mass, inertia]`, NaN where the law
+/// does not estimate the parameter) by their `[estimate]` key, without the absent ones.
+pub fn status_estimates(estimates: &[f64; 4]) -> impl Iterator<Item = (EstimateKey, f64)> + '_ {
+    EstimateKey::ALL
+        .into_iter()
+        .zip(estimates.iter().copied())
         .filter(|(_, v)| !v.is_nan())
-        .map(|(k, v)| format!("{k} {}", num(*v)))
+}
+
+/// The estimates of a status, labelled, without the ones the law does not have; one the
+/// loader would refuse as an `[estimate]` value is marked `(not physical)`.
+pub fn estimates_text(estimates: &[f64; 4]) -> String {
+    status_estimates(estimates)
+        .map(|(k, v)| {
+            let mark = if k.check(v).is_ok() {
+                ""
+            } else {
+                " (not physical)"
+            };
+            format!("{} {}{mark}", k.symbol(), num(v))
+        })
         .collect::<Vec<_>>()
         .join(" ")
 }
@@ -270,5 +285,14 @@ mod tests {
             status_text(None, None, None),
             "waiting for the controller | waiting for the plant"
         );
+    }
+
+    #[test]
+    fn estimates_the_loader_would_refuse_are_marked_not_physical() {
+        assert_eq!(
+            estimates_text(&[f64::NAN, f64::NAN, 43.1, -3.5]),
+            "m̂ 43.1 Î -3.5 (not physical)"
+        );
+        assert_eq!(estimates_text(&[f64::NAN; 4]), "");
     }
 }

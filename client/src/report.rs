@@ -2,7 +2,8 @@
 //! a single JSON object (for scripts) or as a short text summary (for a person calibrating a
 //! robot, who mostly wants the estimates R̂, L̂, m̂, Î and whether limits held).
 
-use rtdrive_control::scenario::Setup;
+use rtdrive_config::calibration::CalibrationReport;
+use rtdrive_control::scenario::{EstimateKey, Setup};
 use rtdrive_control::sim::{switch_label, RunSummary};
 use rtdrive_record::channels::{self, Channel};
 use serde::{Serialize, Serializer};
@@ -48,6 +49,9 @@ pub struct Report {
     pub switches: Vec<(f64, String)>,
     pub saturated_steps: u64,
     pub warnings: Vec<String>,
+    /// The final estimates as the scenario's `[estimate]` table, and its file (`None`: the law
+    /// estimates nothing).
+    pub calibration: Option<CalibrationReport>,
 }
 
 impl Report {
@@ -83,6 +87,7 @@ impl Report {
                 .collect(),
             saturated_steps: summary.saturated_steps,
             warnings: setup.warnings.clone(),
+            calibration: None,
         }
     }
 
@@ -133,9 +138,15 @@ impl Report {
         if self.estimates.0.is_empty() {
             writeln!(out, "estimates:   none (this law estimates no parameters)")?;
         } else {
-            writeln!(out, "estimates:")?;
+            writeln!(
+                out,
+                "estimates:   in the scenario's units, those of its [robot] table"
+            )?;
             for (name, value) in &self.estimates.0 {
-                writeln!(out, "  {:<16} {}", estimate_label(name), num(*value))?;
+                match EstimateKey::from_name(name) {
+                    Some(key) => writeln!(out, "  {}", estimate_line(key, *value))?,
+                    None => writeln!(out, "  {name:<16} {}", num(*value))?,
+                }
             }
         }
         for (t, label) in &self.switches {
@@ -146,16 +157,55 @@ impl Report {
         }
         Ok(())
     }
+
+    /// Where the calibration went: the file and the estimates left out of it, or `missing`
+    /// (`is not written (… writes it)`) when there is no file. Nothing for a law without
+    /// estimates.
+    pub fn write_calibration(&self, out: &mut impl Write, missing: &str) -> io::Result<()> {
+        let Some(c) = &self.calibration else {
+            return Ok(());
+        };
+        let source = &c.calibration.source;
+        match (&c.file, &c.error) {
+            (Some(file), _) => writeln!(
+                out,
+                "calibration: wrote {file}, the [estimate] table for {source}"
+            )?,
+            (None, Some(e)) => writeln!(out, "calibration: not written: {e}")?,
+            (None, None) => writeln!(
+                out,
+                "calibration: the [estimate] table for {source} {missing}"
+            )?,
+        }
+        for line in c.calibration.omitted_lines() {
+            writeln!(out, "  {line}")?;
+        }
+        Ok(())
+    }
 }
 
-fn estimate_label(name: &str) -> &str {
-    match name {
-        "wheel_radius" => "R̂ wheel_radius",
-        "axle_length" => "L̂ axle_length",
-        "mass" => "m̂ mass",
-        "inertia" => "Î inertia",
-        other => other,
-    }
+/// `R̂ wheel_radius   176.411      length        physical`: an estimate with its symbol, name, unit
+/// and whether the loader would accept it as an `[estimate]` value ([`EstimateKey::check`]).
+pub fn estimate_line(key: EstimateKey, value: f64) -> String {
+    let verdict = match key.check(value) {
+        Ok(_) => "physical".to_string(),
+        Err(e) => format!("not physical: {} {}", e.key, e.problem),
+    };
+    format!(
+        "{} {:<12} {:<13} {verdict}",
+        pad(&format!("{} {}", key.symbol(), key.name()), 16),
+        num(value),
+        key.unit()
+    )
+}
+
+/// `text` padded to `width` columns; combining marks (the hat of R̂) take none.
+fn pad(text: &str, width: usize) -> String {
+    let columns = text
+        .chars()
+        .filter(|c| !('\u{300}'..='\u{36f}').contains(c))
+        .count();
+    format!("{text}{}", " ".repeat(width.saturating_sub(columns)))
 }
 
 /// About six significant digits, without exponent for everyday magnitudes.
@@ -178,7 +228,21 @@ pub fn num(x: f64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::num;
+    use super::{estimate_line, num};
+    use rtdrive_control::scenario::EstimateKey;
+
+    #[test]
+    fn estimates_are_shown_with_name_unit_and_whether_they_are_physical() {
+        assert_eq!(
+            estimate_line(EstimateKey::WheelRadius, 176.41133306613313),
+            "R̂ wheel_radius   176.411      length        physical"
+        );
+        assert_eq!(
+            estimate_line(EstimateKey::Inertia, -3.0241650912228115),
+            "Î inertia        -3.02417     mass·length²  not physical: estimate.inertia must be in \
+             (0, inf), got -3.0241650912228115"
+        );
+    }
 
     #[test]
     fn numbers_are_short() {

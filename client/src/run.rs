@@ -73,7 +73,8 @@ pub struct RunOptions {
     pub instance: Option<String>,
 
     /// Write the daemons' reports, histograms (.hgrm and 1 µs .hist), the run's CSV, their logs,
-    /// summary.json and plots (run.png, one latency PNG per histogram) into DIR.
+    /// the final estimates as an `[estimate]` table (estimates.toml, adaptive laws), summary.json
+    /// and plots (run.png, one latency PNG per histogram) into DIR.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 
@@ -542,6 +543,13 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
     let summary = daemon_report::run_summary(setup, &c, plant_report.as_ref());
     let mut report = Report::new(setup, &summary);
     report.warnings.extend(notes.iter().cloned());
+    // The controller wrote the calibration into the run directory; a temporary one goes.
+    report.calibration = c.calibration.clone().map(|mut cal| {
+        if dir.temporary {
+            cal.file = None;
+        }
+        cal
+    });
     let deadlines = Deadlines::new(&c, plant_report.as_ref());
     if signalled {
         eprintln!("note: stopped by signal before the end of the scenario; the report covers the run so far");
@@ -600,6 +608,12 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
         writeln!(stdout).context("cannot write to stdout")?;
         deadlines
             .write_text(&mut stdout)
+            .context("cannot write to stdout")?;
+        report
+            .write_calibration(
+                &mut stdout,
+                "is not kept (--out DIR keeps it as DIR/estimates.toml)",
+            )
             .context("cannot write to stdout")?;
     }
     stdout.flush().context("cannot write to stdout")?;

@@ -1,15 +1,18 @@
 //! `rtdrive sim`: runs a scenario offline, as fast as the machine allows, with no IPC and no
 //! real-time loop, and reports what happened (text or JSON), optionally with a CSV of every
-//! control period and a PNG plot.
+//! control period, a PNG plot and the final estimates as the scenario's `[estimate]` table
+//! (`--estimates`, written as the controller daemon writes `estimates.toml`).
 //!
 //! This is the reference a real-time run is compared with: the same controller, plant and order
 //! of operations ([`rtdrive_control::sim::run`]), so a difference points at timing, not at math.
 
 use crate::plot::PlotRecorder;
 use crate::report::Report;
-use crate::Outcome;
+use crate::{BadConfig, Outcome};
 use anyhow::{Context, Result};
 use clap::Args;
+use rtdrive_config::calibration::{Calibration, CalibrationReport};
+use rtdrive_edge::files::write_calibration;
 use rtdrive_record::csv::CsvRecorder;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -17,9 +20,9 @@ use std::path::{Path, PathBuf};
 /// Simulate a scenario offline and report the outcome.
 ///
 /// Runs the scenario's controller against the simulated plant, period by period, as fast as it
-/// runs. Prints a summary (final pose and error, input peaks, parameter estimates, mode
-/// switches); warnings go to stderr. A run that diverges is reported, its outputs are still
-/// written, and the exit code is 1.
+/// runs. Prints a summary (final pose and error, input peaks, parameter estimates and whether
+/// each is physical, mode switches); warnings go to stderr. A run that diverges is reported,
+/// its outputs are still written, and the exit code is 1.
 #[derive(Debug, Args)]
 #[command(after_long_help = crate::EXIT_CODES_HELP)]
 pub struct SimArgs {
@@ -44,6 +47,12 @@ pub struct SimArgs {
     /// Draw the trajectory and the inputs over time into this PNG file.
     #[arg(long, value_name = "FILE.png", value_parser = png_path)]
     pub plot: Option<PathBuf>,
+
+    /// Write the final estimates into this file as an `[estimate]` table that can replace the
+    /// scenario's own (physical estimates only; the others are named, with the reason, in a
+    /// comment). For the adaptive laws only; `rtdrive run --out DIR` writes DIR/estimates.toml.
+    #[arg(long, value_name = "FILE.toml")]
+    pub estimates: Option<PathBuf>,
 }
 
 fn png_path(s: &str) -> Result<PathBuf, String> {
@@ -59,6 +68,16 @@ pub fn run(args: &SimArgs) -> Result<Outcome> {
     let setup = &loaded.setup;
     for w in &setup.warnings {
         eprintln!("warning: {w}");
+    }
+    if let Some(path) = &args.estimates {
+        if setup.controller.estimates().named().next().is_none() {
+            return Err(BadConfig(format!(
+                "--estimates: law {} estimates no parameters: there is no [estimate] table to write",
+                setup.law.as_str()
+            ))
+            .into());
+        }
+        ensure_writable(path)?;
     }
 
     let mut csv = args
@@ -97,12 +116,35 @@ pub fn run(args: &SimArgs) -> Result<Outcome> {
         }
     }
 
-    let report = Report::new(setup, &summary);
+    let mut report = Report::new(setup, &summary);
+    let calibration = Calibration::new(
+        &loaded.scenario,
+        &loaded.source,
+        &summary.estimates,
+        summary.steps,
+    );
+    if calibration.has_estimates() {
+        let file = match &args.estimates {
+            Some(path) => {
+                write_calibration(path, &calibration)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+                Some(path.display().to_string())
+            }
+            None => None,
+        };
+        report.calibration = Some(CalibrationReport {
+            file,
+            error: None,
+            calibration,
+        });
+    }
     let mut stdout = std::io::stdout().lock();
     if args.json {
         report.write_json(&mut stdout)
     } else {
-        report.write_text(&mut stdout)
+        report.write_text(&mut stdout).and_then(|()| {
+            report.write_calibration(&mut stdout, "is not written (--estimates FILE writes it)")
+        })
     }
     .and_then(|()| stdout.flush())
     .context("cannot write to stdout")?;

@@ -9,9 +9,13 @@
 
 use crate::mcap::McapSink;
 use crate::report::{ControllerReport, Outcome};
+use rtdrive_config::calibration::{self, Calibration, CalibrationReport, Origin};
+use rtdrive_config::LoadedScenario;
 use rtdrive_control::scenario::Setup;
 use rtdrive_control::sim::{switch_label, Peaks, Row};
+use rtdrive_control::Estimates;
 use rtdrive_control::Mode;
+use rtdrive_edge::files::write_calibration;
 use rtdrive_edge::record::{Forwarded, RecordingThread};
 use rtdrive_ipc::{ControlMode, ControllerStatus, ControllerStatusPublisher};
 use rtdrive_loop::controller::CycleLog;
@@ -61,6 +65,8 @@ pub struct Recorder {
     rate_hz: f64,
     identity: Identity,
     mcap: Option<RecordingThread<McapSink>>,
+    /// The law's estimates before its first step.
+    initial_estimates: Estimates,
 }
 
 impl Recorder {
@@ -121,6 +127,7 @@ impl Recorder {
             rate_hz: setup.rate_hz,
             identity,
             mcap,
+            initial_estimates: setup.controller.estimates(),
         })
     }
 
@@ -238,11 +245,13 @@ impl Recorder {
         self.counters.snapshot()
     }
 
-    /// Writes the report, the histograms and closes the CSV.
+    /// Writes the calibration (`estimates.toml`: the final estimates as the `[estimate]` table
+    /// of `scenario`, the scenario that ran), the report and the histograms, and closes the CSV.
     pub fn finish(
         mut self,
         mut report: ControllerReport,
         out: Option<&Path>,
+        scenario: &LoadedScenario,
     ) -> anyhow::Result<()> {
         self.drain();
         if let Some(csv) = self.csv.take() {
@@ -253,9 +262,8 @@ impl Recorder {
         }
         report.counters = self.counters.snapshot();
         report.records = *self.histograms.counters();
-        report.histograms = Measure::ALL
+        report.histograms = CONTROLLER_MEASURES
             .iter()
-            .filter(|m| !matches!(m, Measure::EndToEnd))
             .map(|m| (histogram_name(*m).to_string(), self.histograms.summary(*m)))
             .collect();
         report.outcome = Outcome {
@@ -288,18 +296,53 @@ impl Recorder {
             }
             report.recording = Some(r);
         }
-        report.main_thread_cpu_s = rtdrive_rt::thread_cpu_s();
+        // Before any step the estimates are the scenario's own.
+        let estimates = self
+            .last_row
+            .map_or(self.initial_estimates, |r| r.estimates);
+        let calibration = Calibration::new(
+            &scenario.scenario,
+            &scenario.source,
+            &estimates,
+            report.counters.steps,
+        );
+        log_estimates(&calibration);
+        let mut calibration_error = None;
         if let Some(dir) = out {
             std::fs::create_dir_all(dir)?;
-            // The small report first: with little room left it is what must get out.
+            // The calibration first: a few hundred bytes, and what the next run starts from.
+            let mut file = None;
+            if calibration.has_estimates() {
+                let path = dir.join(calibration::FILE_NAME);
+                match write_calibration(&path, &calibration) {
+                    Ok(()) => {
+                        crate::log!(
+                            "wrote {}: the final estimates as the [estimate] table of {}",
+                            path.display(),
+                            calibration.source
+                        );
+                        file = Some(path.display().to_string());
+                    }
+                    Err(e) => {
+                        crate::log!("error: cannot write {}: {e}", path.display());
+                        calibration_error = Some(format!("{}: {e}", path.display()));
+                    }
+                }
+            }
+            report.calibration = calibration.has_estimates().then(|| CalibrationReport {
+                file,
+                error: calibration_error.clone(),
+                calibration,
+            });
+        }
+        report.main_thread_cpu_s = rtdrive_rt::thread_cpu_s();
+        if let Some(dir) = out {
+            // The small report next: with little room left it is what must get out.
             let json = serde_json::to_vec_pretty(&report)?;
             write_atomically(&dir.join("controller.json"), |f| {
                 std::io::Write::write_all(f, &json)
             })?;
-            for m in Measure::ALL
-                .iter()
-                .filter(|m| !matches!(m, Measure::EndToEnd))
-            {
+            for m in CONTROLLER_MEASURES.iter() {
                 let h = self.histograms.measure(*m);
                 let base = dir.join(format!("controller-{}", histogram_name(*m)));
                 write_atomically(&base.with_extension("hgrm"), |f| {
@@ -314,9 +357,58 @@ impl Recorder {
         if let Some(e) = &self.csv_error {
             anyhow::bail!("the run's CSV is incomplete: {e}");
         }
+        if let Some(e) = calibration_error {
+            anyhow::bail!("the calibration was not written: {e}");
+        }
         Ok(())
     }
 }
+
+/// The final estimates, one log line, and a warning per estimate left out of `estimates.toml`.
+fn log_estimates(c: &Calibration) {
+    if !c.has_estimates() {
+        crate::log!(
+            "law {} estimates no parameters: no {}",
+            c.law.as_str(),
+            calibration::FILE_NAME
+        );
+        return;
+    }
+    let shown: Vec<String> = c
+        .table
+        .iter()
+        .filter(|e| e.origin == Origin::Estimate)
+        .map(|e| {
+            format!(
+                "{} {} = {}",
+                e.key.symbol(),
+                e.key.name(),
+                calibration::toml_float(e.value)
+            )
+        })
+        .chain(c.omitted.iter().map(|o| {
+            let v = o.value.map_or("non-finite".into(), calibration::toml_float);
+            format!("{} {} = {v} (not physical)", o.key.symbol(), o.key.name())
+        }))
+        .collect();
+    crate::log!(
+        "final estimates after {} law steps (the scenario's units): {}",
+        c.steps,
+        shown.join(", ")
+    );
+    for line in c.omitted_lines() {
+        crate::log!("warning: {}: {line}", calibration::FILE_NAME);
+    }
+}
+
+/// The measures a controller reports (end-to-end is the plant's: it receives the command; the
+/// bus round trip is a hardware plant's).
+pub const CONTROLLER_MEASURES: [Measure; 4] = [
+    Measure::WakeLateness,
+    Measure::Compute,
+    Measure::StateAge,
+    Measure::Response,
+];
 
 /// The measure's name in files and reports.
 pub fn histogram_name(m: Measure) -> &'static str {

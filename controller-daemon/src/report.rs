@@ -69,6 +69,10 @@ pub struct ControllerReport {
     /// The MCAP recording, when one was made.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<rtdrive_edge::record::RecordingReport>,
+    /// The calibration written to `estimates.toml` (`None`: the law estimates nothing, or no
+    /// `--out`): the table, the estimates left out with the reason, the file or why not.
+    #[serde(default)]
+    pub calibration: Option<rtdrive_config::calibration::CalibrationReport>,
 }
 
 /// [`LoopTiming`] as JSON.

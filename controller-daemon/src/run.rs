@@ -259,8 +259,9 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         rt_loop_allocations: ended.as_ref().map(|(_, a)| *a).unwrap_or_default(),
         recording: None,
         main_thread_cpu_s: None,
+        calibration: None,
     };
-    recorder.finish(report, config.out.as_deref())?;
+    recorder.finish(report, config.out.as_deref(), &config.scenario)?;
     if mismatch {
         return Err(RunError::Mismatch);
     }

@@ -17,6 +17,7 @@
 //! assert_eq!(err.to_string(), "demo: key `robot.mass`: must be in (0, inf), got -1");
 //! ```
 
+pub mod calibration;
 mod error;
 mod overrides;
 mod value_de;

@@ -10,6 +10,7 @@ use crate::angles::{Lift, Polar, Pose};
 use crate::dynamic::{DynamicRegulator, DynamicState};
 use crate::kinematic::KinematicRegulator;
 use crate::plant::PlantInput;
+use crate::scenario::EstimateKey;
 use crate::tracking::{Reference, ReferenceState, Switch, Tracker, TrackingMode, TrackingState};
 
 /// What the controller measures at a sample: time, pose and body velocities (physical ν).
@@ -41,16 +42,22 @@ pub struct Estimates {
 }
 
 impl Estimates {
-    /// (name, value) pairs of the estimates present, in a fixed order.
+    /// The estimate of `key`, if the law has one.
+    pub fn get(&self, key: EstimateKey) -> Option<f64> {
+        match key {
+            EstimateKey::WheelRadius => self.wheel_radius,
+            EstimateKey::AxleLength => self.axle_length,
+            EstimateKey::Mass => self.mass,
+            EstimateKey::Inertia => self.inertia,
+        }
+    }
+
+    /// (name, value) pairs of the estimates present, in a fixed order (the `[estimate]` keys).
     pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
-        [
-            ("wheel_radius", self.wheel_radius),
-            ("axle_length", self.axle_length),
-            ("mass", self.mass),
-            ("inertia", self.inertia),
-        ]
-        .into_iter()
-        .filter_map(|(n, v)| v.map(|v| (n, v)))
+        let e = *self;
+        EstimateKey::ALL
+            .into_iter()
+            .filter_map(move |k| e.get(k).map(|v| (k.name(), v)))
     }
 
     /// As a fixed array with NaN for the absent ones (wire formats).

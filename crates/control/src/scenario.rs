@@ -104,6 +104,97 @@ pub struct EstimateSection {
     pub inertia: Option<f64>,
 }
 
+impl EstimateSection {
+    /// The value of `key`, if the table has it.
+    pub fn get(&self, key: EstimateKey) -> Option<f64> {
+        match key {
+            EstimateKey::WheelRadius => self.wheel_radius,
+            EstimateKey::AxleLength => self.axle_length,
+            EstimateKey::Mass => self.mass,
+            EstimateKey::Inertia => self.inertia,
+        }
+    }
+}
+
+/// A key of `[estimate]`: one of the parameters the adaptive laws estimate (SPEC §10.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateKey {
+    /// R̂, the wheel radius.
+    WheelRadius,
+    /// L̂, the axle length (the distance between the wheels).
+    AxleLength,
+    /// m̂, the mass.
+    Mass,
+    /// Î, the yaw inertia.
+    Inertia,
+}
+
+impl EstimateKey {
+    /// Every key, in the order of the `[estimate]` table, of
+    /// [`Estimates`](crate::controller::Estimates) and of the status arrays.
+    pub const ALL: [EstimateKey; 4] = [
+        EstimateKey::WheelRadius,
+        EstimateKey::AxleLength,
+        EstimateKey::Mass,
+        EstimateKey::Inertia,
+    ];
+
+    /// The key's name in the `[estimate]` table: `wheel_radius`, `axle_length`, `mass`,
+    /// `inertia`.
+    pub fn name(self) -> &'static str {
+        match self {
+            EstimateKey::WheelRadius => "wheel_radius",
+            EstimateKey::AxleLength => "axle_length",
+            EstimateKey::Mass => "mass",
+            EstimateKey::Inertia => "inertia",
+        }
+    }
+
+    /// The dotted key errors name: `estimate.wheel_radius`, ….
+    pub fn key(self) -> &'static str {
+        match self {
+            EstimateKey::WheelRadius => "estimate.wheel_radius",
+            EstimateKey::AxleLength => "estimate.axle_length",
+            EstimateKey::Mass => "estimate.mass",
+            EstimateKey::Inertia => "estimate.inertia",
+        }
+    }
+
+    /// The SPEC's symbol: R̂, L̂, m̂, Î.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            EstimateKey::WheelRadius => "R̂",
+            EstimateKey::AxleLength => "L̂",
+            EstimateKey::Mass => "m̂",
+            EstimateKey::Inertia => "Î",
+        }
+    }
+
+    /// The unit, in the scenario's own units (those of its `[robot]` table: m or mm, kg or the
+    /// paper's units): `length`, `mass` or `mass·length²`.
+    pub fn unit(self) -> &'static str {
+        match self {
+            EstimateKey::WheelRadius | EstimateKey::AxleLength => "length",
+            EstimateKey::Mass => "mass",
+            EstimateKey::Inertia => "mass·length²",
+        }
+    }
+
+    /// The key named `name` in the `[estimate]` table.
+    pub fn from_name(name: &str) -> Option<EstimateKey> {
+        EstimateKey::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The rule [`Scenario::build`] applies to `estimate.<key>` (every law that uses the key
+    /// applies this one): the value as accepted, or the error the loader gives for it. A
+    /// physical parameter is finite and positive; the laws' estimates need not stay so (they
+    /// are never projected, SPEC §4.2).
+    pub fn check(self, value: f64) -> Result<f64, ScenarioError> {
+        positive(value, self.key())
+    }
+}
+
 /// `[initial]`: the start state; polar (lifted angles as given) for regulation, Cartesian for
 /// tracking. `v` is the forward speed ν in both.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -582,14 +673,9 @@ impl Scenario {
                 let lambda = positive(require(g.lambda, "gains.lambda", law)?, "gains.lambda")?;
                 let sigma = non_negative(require(g.sigma, "gains.sigma", law)?, "gains.sigma")?;
                 let e = &self.estimate;
-                let est_r = positive(
-                    require(e.wheel_radius, "estimate.wheel_radius", law)?,
-                    "estimate.wheel_radius",
-                )?;
-                let est_l = positive(
-                    require(e.axle_length, "estimate.axle_length", law)?,
-                    "estimate.axle_length",
-                )?;
+                let estimate = |k: EstimateKey| k.check(require(e.get(k), k.key(), law)?);
+                let est_r = estimate(EstimateKey::WheelRadius)?;
+                let est_l = estimate(EstimateKey::AxleLength)?;
                 let law_impl = if law == LawKind::Kinematic {
                     let gamma =
                         positive_pair(require(g.gamma, "gains.gamma", law)?, "gains.gamma")?;
@@ -658,11 +744,8 @@ impl Scenario {
                     } else {
                         Vector2::new(1.0, 1.0)
                     };
-                    let est_m = positive(require(e.mass, "estimate.mass", law)?, "estimate.mass")?;
-                    let est_i = positive(
-                        require(e.inertia, "estimate.inertia", law)?,
-                        "estimate.inertia",
-                    )?;
+                    let est_m = estimate(EstimateKey::Mass)?;
+                    let est_i = estimate(EstimateKey::Inertia)?;
                     let variant = match self.variant {
                         Variant::Adaptive => DynamicVariant::Adaptive,
                         Variant::Native => DynamicVariant::Native,

@@ -44,6 +44,16 @@ pub fn write_bytes_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomically(path, |f| f.write_all(bytes))
 }
 
+/// Writes a run's calibration — its final estimates as the scenario's `[estimate]` table
+/// ([`rtdrive_config::calibration`]) — to `path` (the daemons: `estimates.toml` in `--out`;
+/// `rtdrive sim --estimates FILE`), atomically.
+pub fn write_calibration(
+    path: &Path,
+    calibration: &rtdrive_config::calibration::Calibration,
+) -> io::Result<()> {
+    write_bytes_atomically(path, calibration.to_toml().as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

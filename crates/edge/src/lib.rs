@@ -9,7 +9,7 @@
 //! | [`shutdown`] | the flag SIGTERM/SIGINT/SIGHUP raise |
 //! | [`systemd`] | readiness, status and the progress-gated watchdog of `Type=notify` units |
 //! | [`exit`] | the one exit-code table of all binaries |
-//! | [`files`] | atomic writes of reports and histograms |
+//! | [`files`] | atomic writes of reports, histograms and the calibration (`estimates.toml`) |
 //! | [`bins`] | finding rtdrive's other executables |
 //!
 //! # Why a crate of its own
