@@ -57,20 +57,22 @@ impl Claim {
     pub fn take(config: &IpcConfig, role: Role) -> Result<Claim, ClaimError> {
         let root = config.root_path()?;
         if let Err(e) = DirBuilder::new().recursive(true).mode(0o755).create(&root) {
-            return Err(OwnershipError::Io {
+            return Err(OwnershipError::Io(FileError {
                 path: root.into(),
                 op: "create",
                 source: e,
-            }
+            })
             .into());
         }
         check_ownership(config)?;
         let instance = config.instance_name()?;
         let path = PathBuf::from(format!("{root}{}{instance}.{role}.claim", config.prefix));
-        let io = |op, source| ClaimError::Io {
-            path: path.clone(),
-            op,
-            source,
+        let io = |op, source| {
+            ClaimError::Io(FileError {
+                path: path.clone(),
+                op,
+                source,
+            })
         };
         let mut file = OpenOptions::new()
             .read(true)
@@ -146,16 +148,21 @@ pub enum ClaimError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// The claim file could not be used.
-    #[error("cannot {op} {}: {source}", path.display())]
-    Io {
-        /// The claim file.
-        path: PathBuf,
-        /// What was being done.
-        op: &'static str,
-        /// The system's reason.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] FileError),
+}
+
+/// A file or directory could not be used.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot {op} {}: {source}", path.display())]
+pub struct FileError {
+    /// The file or directory.
+    pub path: PathBuf,
+    /// What was being done.
+    pub op: &'static str,
+    /// The system's reason.
+    #[source]
+    pub source: std::io::Error,
 }
 
 /// A file iceoryx2 relies on is not this user's to use.
@@ -190,16 +197,8 @@ pub enum OwnershipError {
         mode: u32,
     },
     /// The root path could not be examined or created.
-    #[error("cannot {op} {}: {source}", path.display())]
-    Io {
-        /// The directory or file.
-        path: PathBuf,
-        /// What was being done.
-        op: &'static str,
-        /// The system's reason.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] FileError),
     /// The [`IpcConfig`] is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -231,10 +230,12 @@ fn fix_for(path: &Path, owner: &str) -> String {
 /// by every user.
 pub fn check_ownership(config: &IpcConfig) -> Result<(), OwnershipError> {
     let root = PathBuf::from(config.root_path()?);
-    let io = |path: &Path, op, source| OwnershipError::Io {
-        path: path.to_owned(),
-        op,
-        source,
+    let io = |path: &Path, op, source| {
+        OwnershipError::Io(FileError {
+            path: path.to_owned(),
+            op,
+            source,
+        })
     };
     match std::fs::symlink_metadata(&root) {
         Ok(meta) => {
