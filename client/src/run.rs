@@ -605,15 +605,16 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
         report
             .write_text(&mut stdout)
             .context("cannot write to stdout")?;
-        writeln!(stdout).context("cannot write to stdout")?;
-        deadlines
-            .write_text(&mut stdout)
-            .context("cannot write to stdout")?;
+        // The calibration before the deadline report: its verdict line stays the last line.
         report
             .write_calibration(
                 &mut stdout,
                 "is not kept (--out DIR keeps it as DIR/estimates.toml)",
             )
+            .context("cannot write to stdout")?;
+        writeln!(stdout).context("cannot write to stdout")?;
+        deadlines
+            .write_text(&mut stdout)
             .context("cannot write to stdout")?;
     }
     stdout.flush().context("cannot write to stdout")?;

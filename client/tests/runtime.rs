@@ -2,49 +2,23 @@
 //! daemon binaries, checked on outcomes, counts and structure only — never on timings (the
 //! machine is shared and noisy).
 //!
-//! Every test uses its own instance name `t<pid>-<n>` under one iceoryx2 root of this test
-//! process, `/tmp/rtdrive-t<pid>/`, so runs never see each other or a developer's instance.
+//! Every test uses its own instance name `r<pid>-<n>` under the iceoryx2 root and prefix of this
+//! test process (`common`: `/tmp/rtdrive-runtime-<pid>/`, `r<pid>_`), so runs never see each
+//! other or a developer's instance. The restart and kill campaigns are in `faults.rs`.
 //! Tests that start daemons take a lock and run one at a time: they pin real-time threads to
 //! both cores, and two at once would only make each other slower.
 
 mod common;
 
-use common::{bin_dir, config, daemons, rtdrive, stderr, stdout};
-use rtdrive_ipc::{node_name, open_node, CommandSubscriber, IpcConfig, Role, WheelTorqueCommand};
+use common::{
+    bin_dir, config, daemons, instance, ipc, ipc_args, rtdrive, signal, spawn_daemon, status_json,
+    stderr, stdout, temp_dir, wait_exit, wait_status, with_ipc,
+};
+use rtdrive_ipc::{node_name, open_node, CommandSubscriber, Role, WheelTorqueCommand};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-use std::time::{Duration, Instant};
-
-fn root_path() -> String {
-    format!("/tmp/rtdrive-t{}/", std::process::id())
-}
-
-fn root_arg() -> String {
-    format!("ipc.root_path={}", root_path())
-}
-
-/// A fresh instance name.
-fn instance() -> String {
-    static N: AtomicUsize = AtomicUsize::new(0);
-    format!(
-        "t{}-{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    )
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "rtdrive-runtime-test-{}/{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use std::time::Duration;
 
 /// The last stdout line as JSON.
 fn last_json(o: &Output) -> Value {
@@ -55,12 +29,12 @@ fn last_json(o: &Output) -> Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}\nstderr:\n{}", stderr(o)))
 }
 
-fn run_args<'a>(inst: &'a str, root: &'a str) -> Vec<&'a str> {
-    vec!["--instance", inst, "--service-set", root]
+fn run_args<'a>(inst: &'a str, ipc: &'a [String]) -> Vec<&'a str> {
+    with_ipc(&["--instance", inst], ipc)
 }
 
 fn lockstep_run(cfg: &Path, overrides: &[String], inst: &str) -> Output {
-    let root = root_arg();
+    let sets = ipc_args();
     let mut args = vec![
         "run",
         cfg.to_str().unwrap(),
@@ -68,7 +42,7 @@ fn lockstep_run(cfg: &Path, overrides: &[String], inst: &str) -> Output {
         "lockstep",
         "--json",
     ];
-    args.extend(run_args(inst, &root));
+    args.extend(run_args(inst, &sets));
     for o in overrides {
         args.extend(["--set", o.as_str()]);
     }
@@ -249,7 +223,7 @@ fn realtime_run_reports_every_histogram_and_consistent_counters() {
     let _one = daemons();
     let dir = temp_dir("realtime");
     let inst = instance();
-    let root = root_arg();
+    let sets = ipc_args();
     let cfg = config("parking-velocity-limits.toml");
     let mut args = vec![
         "run",
@@ -262,7 +236,7 @@ fn realtime_run_reports_every_histogram_and_consistent_counters() {
         "--out",
         dir.to_str().unwrap(),
     ];
-    args.extend(run_args(&inst, &root));
+    args.extend(run_args(&inst, &sets));
     let out = rtdrive(&args);
     assert!(out.status.success(), "{}", stderr(&out));
     let run = last_json(&out);
@@ -371,10 +345,10 @@ fn realtime_run_reports_every_histogram_and_consistent_counters() {
 fn text_report_ends_with_the_verdict_line() {
     let _one = daemons();
     let inst = instance();
-    let root = root_arg();
+    let sets = ipc_args();
     let cfg = config("dynamic-adaptive.toml");
     let mut args = vec!["run", cfg.to_str().unwrap(), "--set", "duration_s=1"];
-    args.extend(run_args(&inst, &root));
+    args.extend(run_args(&inst, &sets));
     let out = rtdrive(&args);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
@@ -408,9 +382,9 @@ fn text_report_ends_with_the_verdict_line() {
 fn demo_runs_the_built_in_scenario() {
     let _one = daemons();
     let inst = instance();
-    let root = root_arg();
+    let sets = ipc_args();
     let mut args = vec!["demo", "--json", "--set", "duration_s=2"];
-    args.extend(run_args(&inst, &root));
+    args.extend(run_args(&inst, &sets));
     let out = rtdrive(&args);
     assert!(out.status.success(), "{}", stderr(&out));
     let run = last_json(&out);
@@ -424,82 +398,6 @@ fn demo_runs_the_built_in_scenario() {
         1,
         "only the JSON line on stdout"
     );
-}
-
-/// A daemon started by the test itself, as a service manager would.
-struct Spawned(Child);
-
-impl Drop for Spawned {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn spawn_daemon(name: &str, cfg: &Path, inst: &str, extra: &[&str], out: &Path) -> Spawned {
-    let root = root_arg();
-    let child = Command::new(bin_dir().join(name))
-        .args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
-        .args(["--service-set", &root, "--out", out.to_str().unwrap()])
-        .args(extra)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(
-            std::fs::File::create(out.join(format!("{name}.log"))).unwrap(),
-        ))
-        .spawn()
-        .unwrap();
-    Spawned(child)
-}
-
-fn status_json(inst: &str) -> Option<Value> {
-    let root = root_arg();
-    let out = rtdrive(&[
-        "status",
-        "--json",
-        "--instance",
-        inst,
-        "--service-set",
-        &root,
-    ]);
-    out.status
-        .success()
-        .then(|| serde_json::from_str(&stdout(&out)).unwrap())
-}
-
-/// Polls `rtdrive status` until `ok` holds (or panics after 20 s).
-fn wait_status(inst: &str, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
-    let until = Instant::now() + Duration::from_secs(20);
-    loop {
-        if let Some(s) = status_json(inst) {
-            if ok(&s) {
-                return s;
-            }
-        }
-        assert!(Instant::now() < until, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn ipc(inst: &str) -> IpcConfig {
-    let mut c = IpcConfig::for_instance(inst);
-    c.root_path = root_path();
-    c
-}
-
-fn signal(child: &Child, sig: i32) {
-    assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
-}
-
-fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
-    let until = Instant::now() + Duration::from_secs(20);
-    loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            return s;
-        }
-        assert!(Instant::now() < until, "daemon did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[test]
@@ -522,17 +420,11 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
     assert_eq!(s["controller_pids"][0], controller.0.id());
 
     // A goal reaches the running controller.
-    let root = root_arg();
-    let out = rtdrive(&[
-        "goal",
-        "100",
-        "-50",
-        "0.5",
-        "--instance",
-        &inst,
-        "--service-set",
-        &root,
-    ]);
+    let sets = ipc_args();
+    let out = rtdrive(&with_ipc(
+        &["goal", "100", "-50", "0.5", "--instance", &inst],
+        &sets,
+    ));
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(
         stdout(&out).contains("sent goal (100, -50, 0.5) to instance"),
@@ -570,7 +462,7 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
     assert!(s["plant_pids"].as_array().unwrap().is_empty(), "{s}");
 
     // `stop` ends the controller, which still writes its report.
-    let out = rtdrive(&["stop", "--instance", &inst, "--service-set", &root]);
+    let out = rtdrive(&with_ipc(&["stop", "--instance", &inst], &sets));
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
     assert!(text.contains("sent stop to instance"), "{text}");
@@ -601,100 +493,6 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
 }
 
 #[test]
-fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() {
-    use rtdrive_record::{read_file, EventKind, Record, Topic};
-    let _one = daemons();
-    let dir = temp_dir("restart-plant");
-    let inst = instance();
-    let cfg = config("dynamic-adaptive.toml");
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let recording = dir.join("controller.mcap");
-    let record = ["--record", recording.to_str().unwrap()];
-    let mut controller = spawn_daemon(
-        "rtdrive-controller",
-        &cfg,
-        &inst,
-        &[&long[..], &record[..]].concat(),
-        &dir,
-    );
-    wait_status(&inst, "the controller", |_| true);
-    // Every plant but the last dies by SIGKILL (a crash) and the next one starts at once, as
-    // systemd's `Restart=` starts it; the last is stopped by SIGTERM, which ends the run.
-    // RTDRIVE_FAULT_RESTARTS=100 makes it the long campaign (README, reliability).
-    let kills: usize = std::env::var("RTDRIVE_FAULT_RESTARTS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(4);
-    let plants = kills + 1;
-    for i in 0..plants {
-        let out = dir.join(format!("plant-{i}"));
-        std::fs::create_dir_all(&out).unwrap();
-        let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &out);
-        let pid = plant.0.id();
-        wait_status(&inst, "the plant to run", |s| {
-            s["plant_pids"][0] == pid && s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
-        });
-        if i + 1 < plants {
-            signal(&plant.0, libc::SIGKILL);
-            let _ = wait_exit(&mut plant.0);
-        } else {
-            signal(&plant.0, libc::SIGTERM);
-            assert!(wait_exit(&mut plant.0).success());
-        }
-    }
-    assert!(wait_exit(&mut controller.0).success(), "the run ended");
-    let last: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join(format!("plant-{}/plant.json", plants - 1))).unwrap(),
-    )
-    .unwrap();
-    let c = &last["counters"];
-    assert!(
-        c["first_command_tick"].as_u64().is_some_and(|t| t <= 5),
-        "the last plant's first commanded period ended at tick {}: {c}",
-        c["first_command_tick"]
-    );
-
-    // The controller's view of every restart: the new incarnation's first state it acted on,
-    // and its first law command (not the safe output) — within 5 periods of that plant's start.
-    let rec = read_file(&recording).unwrap();
-    let restarts: Vec<_> = rec
-        .of(Topic::ControllerEvent)
-        .filter_map(|m| match &m.record {
-            Record::ControllerEvent(e) if e.event_kind() == EventKind::PlantRestarted => {
-                Some(e.seq)
-            }
-            _ => None,
-        })
-        .collect();
-    assert_eq!(restarts.len(), plants - 1, "{restarts:?}");
-    let mut first_law_command = std::collections::BTreeMap::new();
-    let safe = WheelTorqueCommand::STALE_INPUT | WheelTorqueCommand::INVALID_INPUT;
-    for m in rec.of(Topic::Command) {
-        if let Record::Command(cmd) = &m.record {
-            if cmd.flags & safe == 0 {
-                first_law_command
-                    .entry(cmd.incarnation)
-                    .or_insert(cmd.answers_seq);
-            }
-        }
-    }
-    assert_eq!(first_law_command.len(), plants, "{first_law_command:?}");
-    assert!(
-        first_law_command.values().all(|&seq| seq <= 4),
-        "first state answered by a law command, per plant: {first_law_command:?}; restarts seen at seq {restarts:?}"
-    );
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("controller.json")).unwrap())
-            .unwrap();
-    assert_eq!(
-        report["counters"]["plant_restarts"].as_u64(),
-        Some(plants as u64 - 1),
-        "{}",
-        report["counters"]
-    );
-}
-
-#[test]
 fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
     let _one = daemons();
     let dir = temp_dir("kill-controller");
@@ -712,8 +510,8 @@ fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
     std::thread::sleep(Duration::from_millis(300));
 
     // Without a controller, `status` says what is left.
-    let root = root_arg();
-    let out = rtdrive(&["status", "--instance", &inst, "--service-set", &root]);
+    let sets = ipc_args();
+    let out = rtdrive(&with_ipc(&["status", "--instance", &inst], &sets));
     assert_eq!(out.status.code(), Some(1));
     assert!(
         stderr(&out).contains(&format!("instance `{inst}` has a running plant")),
@@ -734,7 +532,7 @@ fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
 #[test]
 fn two_instances_run_side_by_side_without_crosstalk() {
     let _one = daemons();
-    let root = root_arg();
+    let sets = ipc_args();
     let cases = [
         ("dynamic-adaptive.toml", instance()),
         ("tracking-bounded-torque.toml", instance()),
@@ -746,7 +544,8 @@ fn two_instances_run_side_by_side_without_crosstalk() {
             Command::new(env!("CARGO_BIN_EXE_rtdrive"))
                 .args(["run", config(file).to_str().unwrap(), "--clock", "lockstep"])
                 .args(["--json", "--set", &overrides[0]])
-                .args(["--instance", inst, "--service-set", &root])
+                .args(["--instance", inst])
+                .args(&sets)
                 .stdout(Stdio::piped())
                 .stderr(Stdio::piped())
                 .spawn()
@@ -764,7 +563,7 @@ fn two_instances_run_side_by_side_without_crosstalk() {
 fn ctrl_c_stops_both_daemons_and_still_reports() {
     let _one = daemons();
     let inst = instance();
-    let root = root_arg();
+    let sets = ipc_args();
     let cfg = config("parking-velocity-limits.toml");
     let child = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
         .args([
@@ -774,7 +573,8 @@ fn ctrl_c_stops_both_daemons_and_still_reports() {
             "--set",
             "duration_s=600",
         ])
-        .args(["--instance", &inst, "--service-set", &root])
+        .args(["--instance", &inst])
+        .args(&sets)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -813,7 +613,7 @@ fn bad_config_exits_2_before_any_daemon_starts() {
     let bad = dir.join("bad-mass.toml");
     let text = std::fs::read_to_string(config("tracking-bounded-torque.toml")).unwrap();
     std::fs::write(&bad, text.replace("mass = 5.0", "mass = -5.0")).unwrap();
-    let root = root_arg();
+    let sets = ipc_args();
     let inst = instance();
     let good = config("tracking-bounded-torque.toml");
     for (args, message) in [
@@ -848,7 +648,7 @@ fn bad_config_exits_2_before_any_daemon_starts() {
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
             .args(&args)
-            .args(["--service-set", &root])
+            .args(&sets)
             .args(if args.contains(&"--instance") {
                 vec![]
             } else {
@@ -875,10 +675,11 @@ fn bad_config_exits_2_before_any_daemon_starts() {
 
 #[test]
 fn a_missing_daemon_exits_1_naming_it_and_where_it_looked() {
-    let root = root_arg();
+    let sets = ipc_args();
     let inst = instance();
     let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args(["demo", "--instance", &inst, "--service-set", &root])
+        .args(["demo", "--instance", &inst])
+        .args(&sets)
         .env("RTDRIVE_BIN_DIR", "/nonexistent")
         .output()
         .unwrap();
@@ -896,7 +697,8 @@ fn a_missing_daemon_exits_1_naming_it_and_where_it_looked() {
     )
     .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args(["demo", "--instance", &inst, "--service-set", &root])
+        .args(["demo", "--instance", &inst])
+        .args(&sets)
         .env("RTDRIVE_BIN_DIR", &dir)
         .output()
         .unwrap();
@@ -923,15 +725,11 @@ fn an_instance_already_running_exits_1() {
         &dir,
     );
     wait_status(&inst, "the controller", |_| true);
-    let root = root_arg();
-    let out = rtdrive(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--instance",
-        &inst,
-        "--service-set",
-        &root,
-    ]);
+    let sets = ipc_args();
+    let out = rtdrive(&with_ipc(
+        &["run", cfg.to_str().unwrap(), "--instance", &inst],
+        &sets,
+    ));
     assert_eq!(out.status.code(), Some(1));
     assert!(
         stderr(&out).contains(&format!(
@@ -947,10 +745,10 @@ fn an_instance_already_running_exits_1() {
 
 #[test]
 fn status_goal_and_stop_without_an_instance_exit_1() {
-    let root = root_arg();
+    let sets = ipc_args();
     let inst = instance();
     for cmd in ["status", "stop"] {
-        let out = rtdrive(&[cmd, "--instance", &inst, "--service-set", &root]);
+        let out = rtdrive(&with_ipc(&[cmd, "--instance", &inst], &sets));
         assert_eq!(out.status.code(), Some(1), "{cmd}");
         assert!(
             stderr(&out).contains(&format!("no running instance `{inst}`")),
@@ -958,16 +756,10 @@ fn status_goal_and_stop_without_an_instance_exit_1() {
             stderr(&out)
         );
     }
-    let out = rtdrive(&[
-        "goal",
-        "1",
-        "2",
-        "3",
-        "--instance",
-        &inst,
-        "--service-set",
-        &root,
-    ]);
+    let out = rtdrive(&with_ipc(
+        &["goal", "1", "2", "3", "--instance", &inst],
+        &sets,
+    ));
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains(&format!("no running instance `{inst}`")));
 }
@@ -1000,7 +792,7 @@ fn a_run_csv_stays_under_its_cap_and_the_rows_left_out_are_counted() {
     let _one = daemons();
     let dir = temp_dir("csv-cap");
     let inst = instance();
-    let root = root_arg();
+    let sets = ipc_args();
     let cfg = config("tracking-bounded-torque.toml");
     const CAP: u64 = 50_000;
     let cap = format!("record.csv_max_bytes={CAP}");
@@ -1016,7 +808,7 @@ fn a_run_csv_stays_under_its_cap_and_the_rows_left_out_are_counted() {
         "--service-set",
         &cap,
     ];
-    args.extend(run_args(&inst, &root));
+    args.extend(run_args(&inst, &sets));
     let out = rtdrive(&args);
     assert!(out.status.success(), "{}", stderr(&out));
     let csv = dir.join("run.csv");

@@ -104,7 +104,7 @@ impl McapSink {
             self.write(Record::Reference(reference));
         }
         if s.t_pub_ns >= self.next_pose_ns && s.is_finite() {
-            self.next_pose_ns = s.t_pub_ns + self.pose_every_ns;
+            self.next_pose_ns = s.t_pub_ns.saturating_add(self.pose_every_ns);
             self.write(Record::Pose(state.pose_in_frame()));
             self.write(Record::Transform(state.frame_transform()));
         }

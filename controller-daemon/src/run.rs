@@ -79,6 +79,15 @@ pub fn law_id(law: rtdrive_control::scenario::LawKind) -> u32 {
     }
 }
 
+/// Raises its flag when dropped, by a return or by a panic's unwinding.
+struct RaiseOnDrop(Arc<AtomicBool>);
+
+impl Drop for RaiseOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
 /// Runs the controller until the end of the run or a signal.
 pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let setup = config.scenario.setup.clone();
@@ -133,11 +142,12 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
             .name("rtdrive-ctl-rt".into())
             .stack_size(8 << 20)
             .spawn(move || {
-                let r = rt_main(
+                // Raised however the thread ends, a panic included: the main thread then stops
+                // waiting, joins it and reports the panic instead of spinning forever.
+                let _done = RaiseOnDrop(rt_done);
+                rt_main(
                     &setup, &service, clock, shutdown, counters, outlets, ready_tx,
-                );
-                rt_done.store(true, Ordering::Release);
-                r
+                )
             })
             .map_err(anyhow::Error::from)?
     };

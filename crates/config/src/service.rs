@@ -392,14 +392,20 @@ pub use rtdrive_loop::timing::{LoopTiming, ReleaseMode};
 /// cannot meet the on-time rule.
 pub const CYCLE_BUDGET_NS: u64 = 20_000;
 
+/// The largest `controller.release_offset_us`, `max_state_age_us` and `deadline_us`: 10 s.
+pub const MAX_LOOP_TIME_US: f64 = 1e7;
+
 impl ServiceConfig {
     /// Checks ranges that serde cannot (the caller adds the file name).
     pub fn validate(&self) -> Result<(), (String, String)> {
         let c = &self.controller;
+        // At most 10 s: a longer state age, offset or deadline means nothing for a control
+        // loop, and 1e308 µs would overflow the loop's nanosecond deadlines.
         let positive = |v: Option<f64>, key: &str| match v {
-            Some(x) if !(x.is_finite() && x > 0.0) => {
-                Err((key.to_string(), format!("must be in (0, inf) µs, got {x}")))
-            }
+            Some(x) if !(x.is_finite() && x > 0.0 && x <= MAX_LOOP_TIME_US) => Err((
+                key.to_string(),
+                format!("must be in (0, {MAX_LOOP_TIME_US}] µs, got {x}"),
+            )),
             _ => Ok(()),
         };
         positive(c.release_offset_us, "controller.release_offset_us")?;

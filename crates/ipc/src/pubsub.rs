@@ -475,7 +475,8 @@ impl<T: Payload> Subscriber<T> {
         let seq = value.seq();
         if let Some(prev) = self.last_seq {
             if seq > prev {
-                self.stats.missed += seq - prev - 1;
+                // Saturating: a foreign publisher may jump by nearly 2^64.
+                self.stats.missed = self.stats.missed.saturating_add(seq - prev - 1);
             } else {
                 self.stats.restarts += 1;
             }

@@ -23,6 +23,13 @@ pub enum CommandReject {
     /// `kind` is not a [`CommandKind`].
     #[error("unknown command kind {0}")]
     UnknownKind(u32),
+    /// `mode` is not a [`ControlMode`].
+    #[error("unknown control mode {0}")]
+    UnknownMode(u32),
+    /// An input beyond the scenario's `[limits]`: no controller of this run sends it (it
+    /// clamps on its last line), so it is refused, not clamped.
+    #[error("input beyond the scenario's limits")]
+    BeyondLimits,
     /// The backend does not take this kind of input.
     #[error("command kind {0:?} does not fit this plant")]
     KindMismatch(CommandKind),
@@ -70,6 +77,7 @@ pub fn to_plant_input(
     zero: PlantInput,
 ) -> Result<PlantInput, CommandReject> {
     let kind = CommandKind::try_from(cmd.kind).map_err(|e| CommandReject::UnknownKind(e.value))?;
+    ControlMode::try_from(cmd.mode).map_err(|e| CommandReject::UnknownMode(e.value))?;
     let [a, b] = cmd.u;
     let input = match kind {
         CommandKind::Zero => return Ok(zero),

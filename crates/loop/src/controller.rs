@@ -492,7 +492,10 @@ impl ControlCycle {
         let release = match newest {
             Some(s) if self.is_new(&s) => {
                 let tick = tick_of(s.t_pub_ns, p);
-                self.stale_at_ns = tick + p + self.timing.max_state_age_ns;
+                // A foreign publisher's far-future timestamp must not overflow the deadline.
+                self.stale_at_ns = tick
+                    .saturating_add(p)
+                    .saturating_add(self.timing.max_state_age_ns);
                 tick
             }
             _ if now >= self.stale_at_ns => {
@@ -553,7 +556,9 @@ impl ControlCycle {
     pub fn release_on_state(&mut self, now_ns: u64) {
         let p = self.timing.period_ns;
         self.monitor = DeadlineMonitor::new(p);
-        self.stale_at_ns = tick_of(now_ns, p) + p + self.timing.max_state_age_ns;
+        self.stale_at_ns = tick_of(now_ns, p)
+            .saturating_add(p)
+            .saturating_add(self.timing.max_state_age_ns);
     }
 
     /// A sample not handled yet: a newer `seq` of the same plant incarnation, or any sample of

@@ -49,6 +49,7 @@
 //!     divergence_scale: rtdrive_control::sim::divergence_scale(&start),
 //!     realtime: false,
 //!     incarnation: 1,
+//!     limits: Default::default(),
 //! };
 //! let mut core = PlantCore::new(cfg, backend, records, events, Arc::new(SharedStatus::default()));
 //! core.start().unwrap();

@@ -71,6 +71,9 @@ pub struct CoreConfig {
     /// This plant process's incarnation ([`StateSample::incarnation`]): stamped on every state;
     /// only commands that echo it are applied. The daemon draws a random one at every start.
     pub incarnation: u32,
+    /// The scenario's `[limits]`: a command beyond them is refused (its controller clamps on its
+    /// last line, so only a foreign or broken publisher sends one).
+    pub limits: rtdrive_control::scenario::TorqueLimits,
 }
 
 impl CoreConfig {
@@ -89,6 +92,7 @@ impl CoreConfig {
             divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
             realtime,
             incarnation: 1,
+            limits: setup.limits,
         }
     }
 }
@@ -590,6 +594,9 @@ impl<B: PlantBackend> PlantCore<B> {
             );
         }
         let input = match to_plant_input(cmd, self.info.inputs, self.cfg.zero) {
+            Ok(u) if self.cfg.limits.enforce(u).1 => {
+                return self.invalid(cmd, CommandReject::BeyondLimits)
+            }
             Ok(u) => u,
             Err(reason) => return self.invalid(cmd, reason),
         };
@@ -637,7 +644,11 @@ impl<B: PlantBackend> PlantCore<B> {
     /// torque held for `watchdog_periods` after the controller is gone is what this avoids).
     fn controller_left(&mut self, cmd: &WheelTorqueCommand) -> Result<(), BackendError> {
         self.counters.controller_left += 1;
-        self.fresh = None;
+        // A fresh command of this period that the LEAVING one replaces is counted as superseded,
+        // so that every command received is counted once.
+        if self.fresh.take().is_some() {
+            self.counters.superseded_commands += 1;
+        }
         self.held = self.cfg.zero;
         self.held_seq = 0;
         self.events
@@ -951,6 +962,7 @@ mod tests {
             divergence_scale: rtdrive_control::sim::divergence_scale(&s0),
             realtime: true,
             incarnation: 1,
+            limits: Default::default(),
         };
         let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
         core.start().unwrap();
@@ -1070,6 +1082,37 @@ mod tests {
         // Tick 1: one period; tick 6: five, four of them late.
         assert_eq!((core.backend.measured, core.backend.late), (2, 4));
         assert_eq!(core.counters().periods, 6);
+    }
+
+    #[test]
+    fn a_command_beyond_the_limits_or_of_an_unknown_mode_is_refused_and_never_applied() {
+        let mut r = rig(20, 5);
+        r.core.cfg.limits.tau_v_max = Some(10.0);
+        r.tick(0);
+        let mut bad = |force: f64, mode: u32| {
+            let cmd = WheelTorqueCommand {
+                seq: 7,
+                answers_seq: 0,
+                t_publish_ns: r.now + 1_000,
+                u: [force, 0.0],
+                kind: CommandKind::ForceMoment as u32,
+                mode,
+                incarnation: 1,
+                ..Default::default()
+            };
+            r.core.on_command(&cmd, r.now + 2_000, 11 * P).unwrap();
+        };
+        bad(-1.797e308, 0);
+        bad(10.5, 0);
+        bad(5.0, 77);
+        let t1 = r.tick(1);
+        assert_eq!(t1.sample.v, 0.0, "none of them pushed the robot");
+        let c = r.core.counters();
+        assert_eq!((c.invalid_commands, c.commands), (3, 0));
+        // At the limit itself (what a controller's clamp gives) it is applied.
+        r.command(1, 10.0, 100_000);
+        assert!(r.tick(2).sample.v > 0.0);
+        assert_eq!(r.core.counters().commands, 1);
     }
 
     #[test]
@@ -1434,6 +1477,7 @@ mod tests {
                 divergence_scale: rtdrive_control::sim::divergence_scale(&setup.initial_state),
                 realtime: false,
                 incarnation: 1,
+                limits: setup.limits,
             };
             let backend = SimulatorBackend::from_setup(&setup);
             let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
