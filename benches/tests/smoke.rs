@@ -3,12 +3,12 @@
 //! both release modes of the product and of the socket loops. Nothing about the values is asserted beyond "there
 //! are samples": timings depend on the machine.
 //!
-//! The product stage needs the client and the daemons; they are built here (same profile as
-//! this test) because `cargo test` only builds the binaries of the package under test. Without
+//! The product stage needs the client and the daemons; they are built here
+//! (`rtdrive_testkit::build_product_binaries`) because `cargo test -p` builds only the binaries
+//! of the package under test. Without
 //! `cyclictest` (package `rt-tests`) its stage must say "cyclictest not installed".
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use clap::Parser;
 use rtdrive_benches::harness::{self, BenchArgs};
@@ -26,36 +26,10 @@ fn bin_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// Builds the client and the daemons beside the peer binary.
-fn build_product_binaries(dir: &Path) {
-    let profile = if dir.ends_with("release") {
-        vec!["--release"]
-    } else {
-        vec!["--profile", "test"]
-    };
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let status = Command::new(cargo)
-        .args([
-            "build",
-            "--bins",
-            "-p",
-            "rtdrive",
-            "-p",
-            "rtdrive-controller",
-            "-p",
-            "rtdrive-plant",
-        ])
-        .args(profile)
-        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-        .status()
-        .expect("cargo runs");
-    assert!(status.success(), "building the product's binaries failed");
-}
-
 #[test]
 fn quick_run_writes_every_file_and_fills_every_cell() {
     let bins = bin_dir();
-    build_product_binaries(&bins);
+    rtdrive_testkit::build_product_binaries(&bins);
     let out = std::env::temp_dir().join(format!("rtdrive-bench-smoke-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let args = Cli::try_parse_from([

@@ -11,12 +11,12 @@
 mod common;
 
 use common::{
-    config, daemons, instance, ipc_args, rtdrive, signal, stderr, stdout, temp_dir, wait_status,
+    config, daemons, instance, rtdrive, run_lockstep, signal, spawn_rtdrive, stderr, stdout,
+    temp_dir, wait_status,
 };
 use rtdrive_control::scenario::EstimateKey;
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Stdio};
 
 /// `text` with its `[estimate]` table (header to the next table) replaced by `table`.
 fn paste(text: &str, table: &str) -> String {
@@ -65,22 +65,7 @@ fn a_lockstep_run_leaves_estimates_toml_that_loads_into_its_scenario_and_equals_
     let dir = temp_dir("lockstep");
     let out = dir.join("run");
     let cfg = config("dynamic-adaptive.toml");
-    let root = ipc_args();
-    let inst = instance();
-    let mut args = vec![
-        "run",
-        cfg.to_str().unwrap(),
-        "--clock",
-        "lockstep",
-        "--set",
-        "duration_s=3",
-        "--out",
-        out.to_str().unwrap(),
-        "--instance",
-        &inst,
-    ];
-    args.extend(root.iter().map(String::as_str));
-    let o = rtdrive(&args);
+    let o = run_lockstep(&cfg, &instance(), 3.0, &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let file = out.join("estimates.toml");
     assert!(file.exists(), "no {}", file.display());
@@ -182,14 +167,10 @@ fn a_run_stopped_by_a_signal_still_leaves_its_estimates() {
     let out = temp_dir("signal").join("run");
     let cfg = config("dynamic-adaptive.toml");
     let inst = instance();
-    let child = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args(["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .args(["--instance", &inst])
-        .args(ipc_args())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_rtdrive(
+        &["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        &inst,
+    );
     wait_status(&inst, "the run", |s| {
         s["controller"]["sim_time_s"].as_f64().unwrap_or(0.0) > 0.5
     });
@@ -212,22 +193,7 @@ fn a_law_without_estimates_writes_no_table() {
     let _one = daemons();
     let out = temp_dir("tracking").join("run");
     let cfg = config("tracking-bounded-torque.toml");
-    let root = ipc_args();
-    let inst = instance();
-    let mut args = vec![
-        "run",
-        cfg.to_str().unwrap(),
-        "--clock",
-        "lockstep",
-        "--set",
-        "duration_s=0.2",
-        "--out",
-        out.to_str().unwrap(),
-        "--instance",
-        &inst,
-    ];
-    args.extend(root.iter().map(String::as_str));
-    let o = rtdrive(&args);
+    let o = run_lockstep(&cfg, &instance(), 0.2, &out);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(out.join("controller.json").exists());
     assert!(!out.join("estimates.toml").exists());

@@ -11,13 +11,13 @@
 mod common;
 
 use common::{
-    bin_dir, config, daemons, instance, ipc, ipc_args, rtdrive, signal, spawn_daemon, status_json,
-    stderr, stdout, temp_dir, wait_exit, wait_status, with_ipc,
+    bin_dir, config, daemons, instance, ipc, ipc_args, rtdrive, signal, spawn_daemon,
+    spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit, wait_status, with_ipc,
 };
 use rtdrive_ipc::{node_name, open_node, CommandSubscriber, Role, WheelTorqueCommand};
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Output};
 use std::time::Duration;
 
 /// The last stdout line as JSON.
@@ -532,7 +532,6 @@ fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
 #[test]
 fn two_instances_run_side_by_side_without_crosstalk() {
     let _one = daemons();
-    let sets = ipc_args();
     let cases = [
         ("dynamic-adaptive.toml", instance()),
         ("tracking-bounded-torque.toml", instance()),
@@ -541,15 +540,12 @@ fn two_instances_run_side_by_side_without_crosstalk() {
     let children: Vec<Child> = cases
         .iter()
         .map(|(file, inst)| {
-            Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-                .args(["run", config(file).to_str().unwrap(), "--clock", "lockstep"])
-                .args(["--json", "--set", &overrides[0]])
-                .args(["--instance", inst])
-                .args(&sets)
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap()
+            let cfg = config(file);
+            let args = ["run", cfg.to_str().unwrap(), "--clock", "lockstep"];
+            spawn_rtdrive(
+                &[&args[..], &["--json", "--set", &overrides[0]]].concat(),
+                inst,
+            )
         })
         .collect();
     for ((file, _), child) in cases.iter().zip(children) {
@@ -563,22 +559,15 @@ fn two_instances_run_side_by_side_without_crosstalk() {
 fn ctrl_c_stops_both_daemons_and_still_reports() {
     let _one = daemons();
     let inst = instance();
-    let sets = ipc_args();
     let cfg = config("parking-velocity-limits.toml");
-    let child = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
-        .args([
-            "run",
-            cfg.to_str().unwrap(),
-            "--json",
-            "--set",
-            "duration_s=600",
-        ])
-        .args(["--instance", &inst])
-        .args(&sets)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let args = [
+        "run",
+        cfg.to_str().unwrap(),
+        "--json",
+        "--set",
+        "duration_s=600",
+    ];
+    let child = spawn_rtdrive(&args, &inst);
     wait_status(&inst, "the run", |s| {
         s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
     });

@@ -8,7 +8,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 /// `config/<name>` of this repository.
@@ -40,35 +40,11 @@ pub fn bin_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// Builds the two daemons into the directory of the `rtdrive` under test, once per test run
-/// (`cargo test -p rtdrive` alone does not build other packages' binaries).
+/// Builds the daemons beside the `rtdrive` under test (once per test process) and serialises
+/// the tests that start them.
 pub fn daemons() -> MutexGuard<'static, ()> {
-    static BUILT: OnceLock<()> = OnceLock::new();
     static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-    BUILT.get_or_init(|| {
-        let dir = bin_dir();
-        let mut cmd = Command::new(env!("CARGO"));
-        cmd.args(["build", "-p", "rtdrive-controller", "-p", "rtdrive-plant"]);
-        match dir.file_name().and_then(|n| n.to_str()) {
-            Some("debug") => {}
-            Some("release") => {
-                cmd.arg("--release");
-            }
-            Some(other) => {
-                cmd.args(["--profile", other]);
-            }
-            None => {}
-        }
-        if let Some(target) = dir.parent() {
-            cmd.env("CARGO_TARGET_DIR", target);
-        }
-        let out = cmd.output().expect("cargo build of the daemons");
-        assert!(
-            out.status.success(),
-            "cannot build the daemons: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    });
+    rtdrive_testkit::build_product_binaries(&bin_dir());
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -214,6 +190,36 @@ pub fn spawn_daemon_logged(
         .spawn()
         .unwrap();
     Spawned(child)
+}
+
+/// `rtdrive ARGS --instance INST` on the test's iceoryx2 root, running, its output piped: a run
+/// the test watches and stops.
+pub fn spawn_rtdrive(args: &[&str], inst: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args(args)
+        .args(["--instance", inst])
+        .args(ipc_args())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// `rtdrive run CFG --clock lockstep --set duration_s=D --out OUT` of instance `inst` on the
+/// test's iceoryx2 root, to its end.
+pub fn run_lockstep(cfg: &Path, inst: &str, duration_s: f64, out: &Path) -> Output {
+    let duration = format!("duration_s={duration_s}");
+    let args = [
+        "run",
+        cfg.to_str().unwrap(),
+        "--clock",
+        "lockstep",
+        "--set",
+        &duration,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    spawn_rtdrive(&args, inst).wait_with_output().unwrap()
 }
 
 /// `rtdrive status --json` of `inst`, when it succeeds (a controller runs).

@@ -10,7 +10,6 @@ use crate::angles::{Lift, Polar, Pose};
 use crate::dynamic::{DynamicRegulator, DynamicState};
 use crate::kinematic::KinematicRegulator;
 use crate::plant::PlantInput;
-use crate::scenario::EstimateKey;
 use crate::tracking::{Reference, ReferenceState, Switch, Tracker, TrackingMode, TrackingState};
 
 /// What the controller measures at a sample: time, pose and body velocities (physical ν).
@@ -33,39 +32,9 @@ impl Measurement {
 }
 
 /// The parameter estimates a user reads; `None` where the law does not estimate the quantity.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct Estimates {
-    pub wheel_radius: Option<f64>,
-    pub axle_length: Option<f64>,
-    pub mass: Option<f64>,
-    pub inertia: Option<f64>,
-}
-
-impl Estimates {
-    /// The estimate of `key`, if the law has one.
-    pub fn get(&self, key: EstimateKey) -> Option<f64> {
-        match key {
-            EstimateKey::WheelRadius => self.wheel_radius,
-            EstimateKey::AxleLength => self.axle_length,
-            EstimateKey::Mass => self.mass,
-            EstimateKey::Inertia => self.inertia,
-        }
-    }
-
-    /// (name, value) pairs of the estimates present, in a fixed order (the `[estimate]` keys).
-    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
-        let e = *self;
-        EstimateKey::ALL
-            .into_iter()
-            .filter_map(move |k| e.get(k).map(|v| (k.name(), v)))
-    }
-
-    /// As a fixed array with NaN for the absent ones (wire formats).
-    pub fn to_array(&self) -> [f64; 4] {
-        [self.wheel_radius, self.axle_length, self.mass, self.inertia]
-            .map(|v| v.unwrap_or(f64::NAN))
-    }
-}
+/// The same four quantities as the `[estimate]` table a run starts from, so one type: a run's
+/// final estimates are the next run's table.
+pub use crate::scenario::EstimateSection as Estimates;
 
 /// The mode a controller is in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

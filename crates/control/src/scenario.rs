@@ -94,7 +94,8 @@ pub struct RobotSection {
     pub inertia: Option<f64>,
 }
 
-/// `[estimate]`: the controller's initial estimates.
+/// `[estimate]`: the controller's initial estimates (and, as `controller::Estimates`, the
+/// law's current ones).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EstimateSection {
@@ -113,6 +114,20 @@ impl EstimateSection {
             EstimateKey::Mass => self.mass,
             EstimateKey::Inertia => self.inertia,
         }
+    }
+
+    /// (name, value) pairs of the values present, in a fixed order (the `[estimate]` keys).
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        let e = *self;
+        EstimateKey::ALL
+            .into_iter()
+            .filter_map(move |k| e.get(k).map(|v| (k.name(), v)))
+    }
+
+    /// As a fixed array with NaN for the absent ones (wire formats).
+    pub fn to_array(&self) -> [f64; 4] {
+        [self.wheel_radius, self.axle_length, self.mass, self.inertia]
+            .map(|v| v.unwrap_or(f64::NAN))
     }
 }
 

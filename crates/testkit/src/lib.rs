@@ -12,6 +12,9 @@
 //!   held to the same);
 //! * [`systemd::FakeSystemd`] — a test that plays systemd's notification protocol for either
 //!   daemon, and the checks both are held to;
+//! * [`build_product_binaries`] — the client and both daemons, built once per test process
+//!   into the directory of the binary under test, as the very build `cargo test --workspace`
+//!   makes, so a test of one package runs the same optimised daemons as the others;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
 //!   daemons report their loops' allocations too).
 //!
@@ -24,6 +27,8 @@
 //! ```
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
 
 pub mod systemd;
 
@@ -43,6 +48,52 @@ pub fn repo_path(rel: &str) -> PathBuf {
 /// `<root>/config/<name>`: a shipped scenario or service file.
 pub fn config_path(name: &str) -> PathBuf {
     repo_root().join("config").join(name)
+}
+
+/// Builds the product's binaries (`rtdrive`, `rtdrive-controller`, `rtdrive-plant`) into
+/// `bin_dir`, the directory of a binary under test (`env!("CARGO_BIN_EXE_…")`'s parent), once
+/// per process; panics with cargo's message when the build fails.
+///
+/// `cargo test -p <package>` builds only that package's binaries, so a test that starts the
+/// others builds them. It runs `cargo test --workspace --no-run` in the profile `bin_dir`
+/// belongs to: the same profile and feature set as the README's test command, so under that
+/// command it finds everything built and takes a second. A narrower `cargo build -p …` would
+/// resolve features, and for `target/debug` the profile (dev, unoptimised, instead of test),
+/// differently and overwrite the binaries the other packages' tests run with its own.
+pub fn build_product_binaries(bin_dir: &Path) {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    BUILT.get_or_init(|| {
+        let mut cmd = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
+        cmd.args(["test", "--workspace", "--no-run"])
+            .current_dir(repo_root());
+        // target/debug holds the test profile's output, target/release the bench profile's
+        // (`cargo test --release`), target/<p> a custom profile's.
+        match bin_dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") | None => {}
+            Some("release") => {
+                cmd.arg("--release");
+            }
+            Some(other) => {
+                cmd.args(["--profile", other]);
+            }
+        }
+        if let Some(target) = bin_dir.parent() {
+            cmd.env("CARGO_TARGET_DIR", target);
+        }
+        let out = cmd.output().expect("cargo runs");
+        assert!(
+            out.status.success(),
+            "cannot build the product's binaries: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for bin in ["rtdrive", "rtdrive-controller", "rtdrive-plant"] {
+            assert!(
+                bin_dir.join(bin).is_file(),
+                "{bin} is not in {} after the build",
+                bin_dir.display()
+            );
+        }
+    });
 }
 
 /// A test's own iceoryx2 instance and root path; removes the root when dropped.

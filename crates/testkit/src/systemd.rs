@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 pub const WATCHDOG_USEC: u64 = 400_000;
 /// How long the real-time thread is stalled.
 pub const STALL_MS: u64 = 1500;
-/// How long the daemon runs before the stall and again after it.
+/// How long the daemon runs after `READY=1` before the stall, and again after it.
 const RUN: Duration = Duration::from_millis(1500);
 
 /// The socket and what came on it, with the time since [`FakeSystemd::bind`].
@@ -105,7 +105,9 @@ impl FakeSystemd {
                 assert!(status.success(), "{status}");
                 break;
             }
-            if stalled_at.is_none() && self.ready() && now > RUN {
+            // RUN counts from READY, not from the spawn: a slow start must not shorten it.
+            let ready_at = self.at("READY=1").first().copied();
+            if stalled_at.is_none() && ready_at.is_some_and(|r| now > r + RUN) {
                 signal(libc::SIGUSR2);
                 stalled_at = Some(now);
             }
