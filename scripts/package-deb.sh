@@ -342,16 +342,22 @@ install_test() {
     DEB="$deb" WORK="$WORK" unshare -m --propagation private bash "$repo/scripts/package-deb.sh" --in-namespace
 }
 
-# Runs inside the namespace (see install_test).
-in_namespace() {
-    set -euo pipefail
+# Inside a private mount namespace: /etc, /usr and /var as overlays whose changes go to
+# $WORK/$1 (the machine's own stay untouched), /run and /dev/shm empty tmpfs.
+private_system() {
     local d
     for d in etc usr var; do
-        mkdir -p "$WORK/ov/$d/u" "$WORK/ov/$d/w"
-        mount -t overlay overlay -o "lowerdir=/$d,upperdir=$WORK/ov/$d/u,workdir=$WORK/ov/$d/w" "/$d"
+        mkdir -p "$WORK/$1/$d/u" "$WORK/$1/$d/w"
+        mount -t overlay overlay -o "lowerdir=/$d,upperdir=$WORK/$1/$d/u,workdir=$WORK/$1/$d/w" "/$d"
     done
     mount -t tmpfs -o mode=0755 tmpfs /run
     mount -t tmpfs -o mode=1777 tmpfs /dev/shm
+}
+
+# Runs inside the namespace (see install_test).
+in_namespace() {
+    set -euo pipefail
+    private_system ov
     local fail=0
     t() { echo "install test: $*"; }
     bad() { echo "install test: FAIL: $*"; fail=1; }
@@ -571,13 +577,7 @@ systemd_cleanup() {
 
 # Inside --systemd-test's namespace: set up, install, exec systemd.
 systemd_inner() {
-    local d
-    for d in etc usr var; do
-        mkdir -p "$WORK/sdov/$d/u" "$WORK/sdov/$d/w"
-        mount -t overlay overlay -o "lowerdir=/$d,upperdir=$WORK/sdov/$d/u,workdir=$WORK/sdov/$d/w" "/$d"
-    done
-    mount -t tmpfs -o mode=0755 tmpfs /run
-    mount -t tmpfs -o mode=1777 tmpfs /dev/shm
+    private_system sdov
     # A private /tmp that still shows $WORK (the package and the logs).
     mkdir -p /run/host-work && mount --bind "$WORK" /run/host-work
     mount -t tmpfs -o mode=1777 tmpfs /tmp

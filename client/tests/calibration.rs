@@ -15,24 +15,16 @@ use common::{
     temp_dir, wait_status,
 };
 use rtdrive_control::scenario::EstimateKey;
+use rtdrive_testkit::paste_estimate_table;
 use serde_json::Value;
 use std::path::Path;
-
-/// `text` with its `[estimate]` table (header to the next table) replaced by `table`.
-fn paste(text: &str, table: &str) -> String {
-    let start = text.find("\n[estimate]").expect("an [estimate] table") + 1;
-    let end = text[start + 1..]
-        .find("\n[")
-        .map_or(text.len(), |i| start + 1 + i + 1);
-    format!("{}{table}{}", &text[..start], &text[end..])
-}
 
 /// The scenario file with `estimates` pasted over its `[estimate]` table, as loaded.
 fn load_pasted(scenario: &Path, estimates: &Path) -> rtdrive_config::LoadedScenario {
     let text = std::fs::read_to_string(scenario).unwrap();
     let table = std::fs::read_to_string(estimates)
         .unwrap_or_else(|e| panic!("{}: {e}", estimates.display()));
-    let pasted = paste(&text, &table);
+    let pasted = paste_estimate_table(&text, &table);
     assert_ne!(pasted, text, "the table was replaced");
     rtdrive_config::load_str(&pasted, "pasted", &[] as &[&str])
         .unwrap_or_else(|e| panic!("{e}\n{pasted}"))
@@ -155,7 +147,7 @@ fn the_simulators_table_starts_the_next_run_from_the_final_estimates() {
     // And the scenario with the table pasted runs.
     let pasted = dir.join("next.toml");
     let scenario = std::fs::read_to_string(config("dynamic-adaptive.toml")).unwrap();
-    std::fs::write(&pasted, paste(&scenario, &text)).unwrap();
+    std::fs::write(&pasted, paste_estimate_table(&scenario, &text)).unwrap();
     let out = rtdrive(&["sim", pasted.to_str().unwrap(), "--set", "duration_s=1"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("m̂ mass"), "{}", stdout(&out));

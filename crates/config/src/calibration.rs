@@ -253,6 +253,7 @@ fn comment_safe(text: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rtdrive_testkit::paste_estimate_table;
 
     const DYNAMIC: &str = include_str!("../../../config/dynamic-adaptive.toml");
     const KINEMATIC: &str = include_str!("../../../config/parking-velocity-limits.toml");
@@ -262,15 +263,6 @@ mod tests {
         crate::load_str(text, "scenario.toml", &[] as &[&str])
             .unwrap()
             .scenario
-    }
-
-    /// `text` with its `[estimate]` table (up to the next table) replaced by `table`.
-    fn paste(text: &str, table: &str) -> String {
-        let start = text.find("\n[estimate]").expect("an [estimate] table") + 1;
-        let end = text[start + 1..]
-            .find("\n[")
-            .map_or(text.len(), |i| start + 1 + i + 1);
-        format!("{}{table}{}", &text[..start], &text[end..])
     }
 
     #[test]
@@ -305,7 +297,7 @@ mod tests {
         );
         assert!(c.has_estimates());
         // The pasted table loads, with the estimate that was physical and the kept value.
-        let pasted = paste(DYNAMIC, &c.to_toml());
+        let pasted = paste_estimate_table(DYNAMIC, &c.to_toml());
         let back = crate::load_str(&pasted, "pasted", &[] as &[&str]).unwrap();
         assert_eq!(back.scenario.estimate.mass, Some(42.8032567792066));
         assert_eq!(back.scenario.estimate.inertia, Some(7.0));
@@ -334,7 +326,12 @@ mod tests {
         // The smallest positive double is physical by the loader's rule, and survives the text.
         assert_eq!(c.value(EstimateKey::Inertia), Some(5e-324));
         assert_eq!(c.value(EstimateKey::WheelRadius), Some(0.174));
-        let back = crate::load_str(&paste(ACTUATOR_SI, &c.to_toml()), "p", &[] as &[&str]).unwrap();
+        let back = crate::load_str(
+            &paste_estimate_table(ACTUATOR_SI, &c.to_toml()),
+            "p",
+            &[] as &[&str],
+        )
+        .unwrap();
         assert_eq!(back.scenario.estimate.inertia, Some(5e-324));
         assert_eq!(back.scenario.estimate.mass, Some(76.0));
     }
@@ -404,7 +401,7 @@ mod tests {
                 };
                 let c = Calibration::new(&s, file, &end, 1);
                 assert!(c.omitted.is_empty(), "{file}: {:?}", c.omitted);
-                let pasted = paste(text, &c.to_toml());
+                let pasted = paste_estimate_table(text, &c.to_toml());
                 let back = crate::load_str(&pasted, file, &[] as &[&str])
                     .unwrap_or_else(|e| panic!("{file}: {e}\n{pasted}"));
                 for key in EstimateKey::ALL {

@@ -15,6 +15,7 @@
 //! * [`build_product_binaries`] — the client and both daemons, built once per test process
 //!   into the directory of the binary under test, as the very build `cargo test --workspace`
 //!   makes, so a test of one package runs the same optimised daemons as the others;
+//! * [`paste_estimate_table`] — a calibration's `[estimate]` table pasted into a scenario;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
 //!   daemons report their loops' allocations too).
 //!
@@ -94,6 +95,16 @@ pub fn build_product_binaries(bin_dir: &Path) {
             );
         }
     });
+}
+
+/// Scenario text `text` with its `[estimate]` table (from its header to the next table) replaced
+/// by `table`, as a user pastes an `estimates.toml` into the scenario it came from.
+pub fn paste_estimate_table(text: &str, table: &str) -> String {
+    let start = text.find("\n[estimate]").expect("an [estimate] table") + 1;
+    let end = text[start + 1..]
+        .find("\n[")
+        .map_or(text.len(), |i| start + 1 + i + 1);
+    format!("{}{table}{}", &text[..start], &text[end..])
 }
 
 /// A test's own iceoryx2 instance and root path; removes the root when dropped.
