@@ -244,10 +244,10 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
 }
 
 #[test]
-#[ignore = "not met on this VM: measured 4.5e-3 m true final error at 1 Mbps against 2.2e-3 m \
-            in `rtdrive sim` (bound 4.4e-3), with 1817 watchdog trips and 4852 late commands on \
-            the 2-vCPU VM (emulator in the test process); run with --include-ignored"]
-fn tracking_on_the_emulator_at_1_and_4_mbps_matches_the_simulator() {
+#[ignore = "not met: measured 6.1e-3 m true final error at 4 Mbps against 2.2e-3 m in \
+            `rtdrive sim` (bound 4.4e-3), with 12 watchdog trips and 166 missing commands in \
+            30 000 periods; run with --include-ignored"]
+fn tracking_on_the_emulator_at_4_and_4_5_mbps_matches_the_simulator() {
     let _one = daemons();
     let (_, loaded) = scenario();
     let sim = sim_error();
