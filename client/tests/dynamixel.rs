@@ -244,9 +244,9 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
 }
 
 #[test]
-#[ignore = "not met: measured 6.1e-3 m true final error at 4 Mbps against 2.2e-3 m in \
-            `rtdrive sim` (bound 4.4e-3), with 12 watchdog trips and 166 missing commands in \
-            30 000 periods; run with --include-ignored"]
+#[ignore = "60 s of real-time bus traffic, measured only on a quiet VM so far (2.7e-3 m and \
+            2.6e-3 m against 2.2e-3 m in `rtdrive sim`, bound 4.4e-3); run with \
+            --include-ignored"]
 fn tracking_on_the_emulator_at_4_and_4_5_mbps_matches_the_simulator() {
     let _one = daemons();
     let (_, loaded) = scenario();

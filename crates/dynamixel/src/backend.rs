@@ -337,6 +337,8 @@ pub struct DynamixelBackend {
     velocity_limit: [u32; 2],
     /// Goals in register units (current or velocity).
     goal: [i32; 2],
+    /// Each goal's rounding error, carried into the next ([`table::round_with_feedback`]).
+    goal_carried: [f64; 2],
     started: bool,
     realtime: bool,
     period_ns: u64,
@@ -392,6 +394,7 @@ impl DynamixelBackend {
             current_limit: [0; 2],
             velocity_limit: [0; 2],
             goal: [0; 2],
+            goal_carried: [0.0; 2],
             started: false,
             realtime: false,
             period_ns: 0,
@@ -570,7 +573,9 @@ impl DynamixelBackend {
     }
 
     /// Goals in register units for `input` (validated by the caller).
-    fn goals_of(&self, input: &PlantInput) -> [i32; 2] {
+    /// The register goals of `input`, rounded with error feedback (so `&mut`: it carries each
+    /// servo's rounding error to the next command).
+    fn goals_of(&mut self, input: &PlantInput) -> [i32; 2] {
         let g = self.geometry();
         let wheel = match *input {
             PlantInput::WheelSpeeds { right, left } | PlantInput::WheelTorques { right, left } => {
@@ -584,20 +589,22 @@ impl DynamixelBackend {
         };
         let mut out = [0; 2];
         for s in 0..2 {
-            out[s] = match self.law {
+            let (steps, limit) = match self.law {
                 Law::Torque => {
                     let tau =
                         (self.signs[s] * wheel[s]).clamp(-self.cfg.max_torque, self.cfg.max_torque);
-                    self.units
-                        .current_units(tau / self.units.torque_constant, self.current_limit[s])
-                        as i32
+                    (
+                        self.units.current_steps(tau / self.units.torque_constant),
+                        self.current_limit[s] as f64,
+                    )
                 }
                 Law::Speed => {
                     let w =
                         (self.signs[s] * wheel[s]).clamp(-self.cfg.max_speed, self.cfg.max_speed);
-                    self.units.velocity_units(w, self.velocity_limit[s])
+                    (self.units.velocity_steps(w), self.velocity_limit[s] as f64)
                 }
             };
+            out[s] = table::round_with_feedback(steps, limit, &mut self.goal_carried[s]);
         }
         out
     }
@@ -809,6 +816,7 @@ impl DynamixelBackend {
             }
         }
         self.goal = [0; 2];
+        self.goal_carried = [0.0; 2];
         self.send_goals()?;
         for s in 0..2 {
             if self.write_reg(s, table::TORQUE_ENABLE, 1)? != 0 {
@@ -928,6 +936,7 @@ impl PlantBackend for DynamixelBackend {
 
     fn safe_stop(&mut self) {
         self.goal = [0; 2];
+        self.goal_carried = [0.0; 2];
         if self.started {
             let _ = self.send_goals();
         }
@@ -938,6 +947,7 @@ impl PlantBackend for DynamixelBackend {
             return;
         }
         self.goal = [0; 2];
+        self.goal_carried = [0.0; 2];
         let _ = self.send_goals();
         for s in 0..2 {
             let _ = self.write_reg(s, table::TORQUE_ENABLE, 0);

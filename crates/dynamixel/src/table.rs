@@ -181,9 +181,19 @@ impl Units {
         units as f64 * self.current_unit_ma * 1e-3
     }
 
+    /// Current in register steps for `amps`, unrounded.
+    pub fn current_steps(&self, amps: f64) -> f64 {
+        amps / (self.current_unit_ma * 1e-3)
+    }
+
+    /// Velocity in register steps for `rad_s`, unrounded.
+    pub fn velocity_steps(&self, rad_s: f64) -> f64 {
+        rad_s * 60.0 / (2.0 * PI * self.velocity_unit_rpm)
+    }
+
     /// Current register value (rounded, saturated at ±`limit`) for `amps`.
     pub fn current_units(&self, amps: f64, limit: u16) -> i16 {
-        let u = (amps / (self.current_unit_ma * 1e-3)).round();
+        let u = self.current_steps(amps).round();
         u.clamp(-(limit as f64), limit as f64) as i16
     }
 
@@ -199,7 +209,7 @@ impl Units {
 
     /// Velocity register value (rounded, saturated at ±`limit`) for `rad_s`.
     pub fn velocity_units(&self, rad_s: f64, limit: u32) -> i32 {
-        let u = (rad_s * 60.0 / (2.0 * PI * self.velocity_unit_rpm)).round();
+        let u = self.velocity_steps(rad_s).round();
         u.clamp(-(limit as f64), limit as f64) as i32
     }
 
@@ -220,9 +230,64 @@ pub fn position_delta(prev: i32, now: i32) -> i32 {
     now.wrapping_sub(prev)
 }
 
+/// A goal rounded to register steps with error feedback: the rounding error of each goal is
+/// carried into the next, so that over a few periods the goals average the commanded `steps`
+/// instead of the nearest step.
+///
+/// Why: one Goal Current step of an XM430 is 2.69 mA, 4.8 mN·m at the shaft, and a small
+/// robot's steady wheel torques are a few steps; plain rounding then biases every period the
+/// same way (the bridge's tracking on the emulator ended 2.8× farther from the reference than the
+/// simulator's, and matched it with steps ten times finer). The wheels integrate the torque over
+/// milliseconds to seconds, so at 1 kHz they see the average. Zero (a safe stop) is exactly
+/// zero and clears the carried error; so does a goal clamped at ±`limit` (no wind-up).
+pub fn round_with_feedback(steps: f64, limit: f64, carried: &mut f64) -> i32 {
+    if steps == 0.0 {
+        *carried = 0.0;
+        return 0;
+    }
+    let wanted = steps + *carried;
+    let goal = wanted.round();
+    if goal.abs() > limit {
+        *carried = 0.0;
+        return goal.clamp(-limit, limit) as i32;
+    }
+    *carried = wanted - goal;
+    goal as i32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn goals_rounded_with_feedback_average_the_commanded_steps() {
+        // 2.4 steps: plain rounding gives 2 every period (a 17 % bias); with the error carried,
+        // 10 periods sum to 24 and no goal is more than one step from 2.4.
+        let mut carried = 0.0;
+        let goals: Vec<i32> = (0..10)
+            .map(|_| round_with_feedback(2.4, 100.0, &mut carried))
+            .collect();
+        assert_eq!(goals.iter().sum::<i32>(), 24, "{goals:?}");
+        assert!(goals.iter().all(|g| (2..=3).contains(g)), "{goals:?}");
+        let mut carried = 0.0;
+        let sum: i32 = (0..1000)
+            .map(|_| round_with_feedback(-0.37, 100.0, &mut carried))
+            .sum();
+        assert_eq!(sum, -370);
+    }
+
+    #[test]
+    fn a_zero_goal_is_zero_and_a_clamped_one_carries_nothing() {
+        let mut carried = 0.0;
+        round_with_feedback(0.4, 100.0, &mut carried);
+        assert_eq!(carried, 0.4);
+        assert_eq!(round_with_feedback(0.0, 100.0, &mut carried), 0);
+        assert_eq!(carried, 0.0);
+        assert_eq!(round_with_feedback(250.7, 100.0, &mut carried), 100);
+        assert_eq!(carried, 0.0);
+        assert_eq!(round_with_feedback(-250.7, 100.0, &mut carried), -100);
+        assert_eq!(round_with_feedback(1.2, 100.0, &mut carried), 1);
+    }
 
     #[test]
     fn unit_round_trips() {
