@@ -244,8 +244,9 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
 }
 
 #[test]
-#[ignore = "60 s of real-time bus traffic, measured only on a quiet VM so far (2.7e-3 m and \
-            2.6e-3 m against 2.2e-3 m in `rtdrive sim`, bound 4.4e-3); run with \
+#[ignore = "quiet VM: 2.7e-3 m and 2.6e-3 m against 2.2e-3 m in `rtdrive sim` (bound 4.4e-3); \
+            beside a concurrent cargo build the emulated 100 ms Bus Watchdog tripped (the \
+            emulator runs in the test process at normal priority) and ended the run; run with \
             --include-ignored"]
 fn tracking_on_the_emulator_at_4_and_4_5_mbps_matches_the_simulator() {
     let _one = daemons();
