@@ -29,6 +29,7 @@ use rtdrive_ipc::{
 use rtdrive_record::{
     read_file, CommandSent, EventKind, PlantTick, Record, Recording, StateReceived, Topic,
 };
+use rtdrive_testkit::Rng;
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -1228,41 +1229,6 @@ fn a_stopped_controller_trips_the_plant_watchdog_and_is_obeyed_again_after_sigco
 // ---------------------------------------------------------------------------------------------
 // 6. Mutated configuration files.
 
-/// A small seeded generator (SplitMix64): the fuzzers' cases are the same for the same seed, and
-/// each failure names its case.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64) -> Rng {
-        Rng(seed)
-    }
-
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-
-    fn pick<'a, T>(&mut self, v: &'a [T]) -> &'a T {
-        &v[self.below(v.len())]
-    }
-
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform in `[-a, a]`.
-    fn sym(&mut self, a: f64) -> f64 {
-        (2.0 * self.unit() - 1.0) * a
-    }
-}
-
 /// Values no key allows: beyond every range, negative, zero, NaN and infinities, integers beyond
 /// `i64`, subnormals.
 const EXTREMES: &[&str] = &[
@@ -1478,7 +1444,7 @@ fn mutate(text: &str, rng: &mut Rng) -> (Vec<u8>, String) {
             let at = rng.below(bytes.len().max(1));
             what.push(format!("{n} random bytes at {at}"));
             for k in 0..n {
-                let b = (rng.next() & 0xff) as u8;
+                let b = (rng.next_u64() & 0xff) as u8;
                 match bytes.get_mut(at + k) {
                     Some(slot) => *slot = b,
                     None => bytes.push(b),
@@ -1905,7 +1871,7 @@ impl ForeignPlant {
                 s
             }
             NewIncarnation => {
-                self.incarnation = rng.next() as u32;
+                self.incarnation = rng.next_u64() as u32;
                 self.seq = if extremes {
                     *rng.pick(&[0, (u64::MAX / 2) & !1, u64::MAX - 1 - 2000])
                 } else {
@@ -1933,7 +1899,7 @@ impl ForeignPlant {
             UnknownFlags => {
                 // Bits the protocol does not define (END_OF_RUN and SIMULATED are defined: they end
                 // the run, and make the controller check the plant's scenario).
-                s.flags |= (rng.next() as u32) & !0x3f | StateSample::POSE_EXTERNAL;
+                s.flags |= (rng.next_u64() as u32) & !0x3f | StateSample::POSE_EXTERNAL;
             }
             Absurd => match rng.below(4) {
                 0 => s.theta = *rng.pick(&[1e300, -1e300, f64::MAX, 1e15]),
@@ -2389,7 +2355,7 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
                 c.kind = CommandKind::Zero as u32;
                 c.u = [f64::NAN, 1e300];
             }
-            OtherIncarnation => c.incarnation ^= 1 + rng.next() as u32 % 0xffff_fffe,
+            OtherIncarnation => c.incarnation ^= 1 + rng.next_u64() as u32 % 0xffff_fffe,
             FutureSeq => c.answers_seq = *rng.pick(&[s.seq + 1000, s.seq + (1 << 40), u64::MAX]),
             OldSeq => c.answers_seq = s.seq.saturating_sub(1 + rng.below(5) as u64),
             NonFinite => {

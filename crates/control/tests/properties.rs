@@ -17,22 +17,7 @@ use rtdrive_control::tracking::{
     approach_law, approach_lyapunov, approach_lyapunov_rate, d_max_rule, torque_bounds,
     track_law_form, track_lyapunov, track_lyapunov_rate, SpeedBounds, TrackingMode, TrackingState,
 };
-
-/// A small deterministic generator (splitmix64), so failures reproduce.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next()
-    }
-}
+use rtdrive_testkit::Rng;
 
 /// Directional derivative of `v` along `f` at `x`, by a Richardson-extrapolated central difference.
 fn rate_along<const N: usize>(
@@ -87,7 +72,7 @@ const SAMPLES: usize = 500;
 
 #[test]
 fn kinematic_lyapunov_identity() {
-    let mut rng = Rng(61);
+    let mut rng = Rng::new(61);
     for variant in [
         KinematicVariant::Adaptive,
         KinematicVariant::AdaptiveQ,
@@ -150,7 +135,7 @@ fn kinematic_lyapunov_identity() {
 }
 
 fn dynamic_identity(actuator: bool) {
-    let mut rng = Rng(if actuator { 63 } else { 62 });
+    let mut rng = Rng::new(if actuator { 63 } else { 62 });
     let truth = TRUTH_62;
     for _ in 0..SAMPLES {
         // x = (ρ, φ, β, v, ω, m̂, Î, R̂, (R/L)^)
@@ -283,7 +268,7 @@ fn tracking_field(
 fn tracker_identity_failures(form: TrackerForm, positive_rates: &mut usize) -> f64 {
     let g = gains_64();
     let (m, iz) = (5.0, 1.0);
-    let mut rng = Rng(64);
+    let mut rng = Rng::new(64);
     let mut failures = 0;
     for _ in 0..SAMPLES {
         let x0 = random_tracking_point(&mut rng, 8.0);
@@ -329,7 +314,7 @@ fn tracker_lyapunov_identity_and_the_printed_forms_negative_control() {
 fn approach_lyapunov_identity() {
     let g = gains_64();
     let (m, iz) = (5.0, 1.0);
-    let mut rng = Rng(65);
+    let mut rng = Rng::new(65);
     let mut checked = 0;
     while checked < SAMPLES {
         let x0 = random_tracking_point(&mut rng, 15.0);

@@ -572,9 +572,14 @@ impl DynamixelBackend {
             .map_err(|_| BackendError::Communication { device: "bus" })
     }
 
-    /// Goals in register units for `input` (validated by the caller).
-    /// The register goals of `input`, rounded with error feedback (so `&mut`: it carries each
-    /// servo's rounding error to the next command).
+    /// Zero goals, and no rounding error carried into the next.
+    fn zero_goals(&mut self) {
+        self.goal = [0; 2];
+        self.goal_carried = [0.0; 2];
+    }
+
+    /// The register goals of `input` (validated by the caller), rounded with error feedback (so
+    /// `&mut`: it carries each servo's rounding error to the next command).
     fn goals_of(&mut self, input: &PlantInput) -> [i32; 2] {
         let g = self.geometry();
         let wheel = match *input {
@@ -815,8 +820,7 @@ impl DynamixelBackend {
                 self.write_reg(s, table::BUS_WATCHDOG, units)?;
             }
         }
-        self.goal = [0; 2];
-        self.goal_carried = [0.0; 2];
+        self.zero_goals();
         self.send_goals()?;
         for s in 0..2 {
             if self.write_reg(s, table::TORQUE_ENABLE, 1)? != 0 {
@@ -935,8 +939,7 @@ impl PlantBackend for DynamixelBackend {
     }
 
     fn safe_stop(&mut self) {
-        self.goal = [0; 2];
-        self.goal_carried = [0.0; 2];
+        self.zero_goals();
         if self.started {
             let _ = self.send_goals();
         }
@@ -946,8 +949,7 @@ impl PlantBackend for DynamixelBackend {
         if self.port.is_none() {
             return;
         }
-        self.goal = [0; 2];
-        self.goal_carried = [0.0; 2];
+        self.zero_goals();
         let _ = self.send_goals();
         for s in 0..2 {
             let _ = self.write_reg(s, table::TORQUE_ENABLE, 0);

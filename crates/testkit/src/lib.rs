@@ -16,6 +16,7 @@
 //!   into the directory of the binary under test, as the very build `cargo test --workspace`
 //!   makes, so a test of one package runs the same optimised daemons as the others;
 //! * [`paste_estimate_table`] — a calibration's `[estimate]` table pasted into a scenario;
+//! * [`Rng`] — the seeded generator of the property and fuzz tests;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
 //!   daemons report their loops' allocations too).
 //!
@@ -105,6 +106,49 @@ pub fn paste_estimate_table(text: &str, table: &str) -> String {
         .find("\n[")
         .map_or(text.len(), |i| start + 1 + i + 1);
     format!("{}{table}{}", &text[..start], &text[end..])
+}
+
+/// A small seeded generator (SplitMix64), no dependency: the same seed gives the same cases, so
+/// a property or fuzz test's failure reproduces.
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (0 for `n` = 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+
+    /// One element of `v`, uniformly.
+    pub fn pick<'a, T>(&mut self, v: &'a [T]) -> &'a T {
+        &v[self.below(v.len())]
+    }
+
+    /// Uniform in `[0, 1)`.
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+
+    /// Uniform in `[-a, a]`.
+    pub fn sym(&mut self, a: f64) -> f64 {
+        (2.0 * self.unit() - 1.0) * a
+    }
 }
 
 /// A test's own iceoryx2 instance and root path; removes the root when dropped.
