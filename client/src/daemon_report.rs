@@ -159,6 +159,8 @@ pub struct PlantCounters {
     pub missing_commands: u64,
     pub watchdog_trips: u64,
     pub watchdog_periods_zeroed: u64,
+    /// States whose pose came from `rtdrive/<instance>/pose` (a hardware bridge).
+    pub external_pose_states: u64,
 }
 
 /// The plant's final state.

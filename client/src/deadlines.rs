@@ -447,6 +447,7 @@ mod tests {
                 missing_commands: 10,
                 watchdog_trips: 0,
                 watchdog_periods_zeroed: 0,
+                external_pose_states: 0,
             },
             histograms: [
                 ("e2e".to_string(), h(19993, 20_000)),

@@ -6,7 +6,7 @@ mod common;
 
 use common::{assert_bit_exact, config, daemons, replay, rtdrive, stderr, stdout};
 use rtdrive_control::{PlantState, RobotParams};
-use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig};
+use rtdrive_dynamixel::emulator::{EmuStats, Emulator, EmulatorConfig, PoseFeed};
 use rtdrive_dynamixel::table;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -20,12 +20,15 @@ fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// The scenario's true robot and start, from the file.
-fn scenario() -> (PathBuf, rtdrive_config::LoadedScenario) {
-    let path = config("dynamixel-tracking.toml");
+/// A scenario file of `config/`, loaded.
+fn scenario(file: &str) -> (PathBuf, rtdrive_config::LoadedScenario) {
+    let path = config(file);
     let loaded = rtdrive_config::load(&path).unwrap();
     (path, loaded)
 }
+
+const TRACKING: &str = "dynamixel-tracking.toml";
+const REGULATION: &str = "dynamixel-regulation.toml";
 
 /// Watches the emulator and keeps the true pose at the moment the bridge disabled torque (the
 /// end of the run; afterwards the robot coasts).
@@ -67,20 +70,53 @@ impl EndWatch {
 
 struct Outcome {
     run: Value,
-    /// Published (odometry) final position against the emulator's true one, m.
+    /// Published final position against the emulator's true one, m.
     odometry_error: f64,
-    true_error: f64,
-    emu_limited: u64,
+    /// The emulator's true pose when the bridge disabled torque.
+    truth: PlantState,
+    emu: EmuStats,
 }
 
-fn run_on_emulator(
-    name: &str,
+/// How a run on the emulator is set up.
+struct EmulatorRun<'a> {
+    name: &'a str,
+    scenario: &'a str,
     baud: u32,
     robot: RobotParams,
-    extra: &[String],
-    record: Option<&Path>,
-) -> Outcome {
-    let (cfg, loaded) = scenario();
+    /// `--service-set` values.
+    extra: &'a [String],
+    /// `--set` values (the scenario).
+    sets: &'a [String],
+    record: Option<&'a Path>,
+    /// The emulator publishes the true pose on the run's `pose` service, as motion capture would.
+    pose_feed: bool,
+}
+
+impl<'a> EmulatorRun<'a> {
+    fn new(name: &'a str, scenario_file: &'a str, baud: u32) -> Self {
+        EmulatorRun {
+            name,
+            scenario: scenario_file,
+            baud,
+            robot: scenario(scenario_file).1.setup.robot,
+            extra: &[],
+            sets: &[],
+            record: None,
+            pose_feed: false,
+        }
+    }
+}
+
+fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
+    let EmulatorRun {
+        name,
+        baud,
+        robot,
+        extra,
+        record,
+        ..
+    } = spec;
+    let (cfg, loaded) = scenario(spec.scenario);
     let setup = &loaded.setup;
     let mut ec = EmulatorConfig::new(robot);
     ec.baud = baud;
@@ -92,7 +128,13 @@ fn run_on_emulator(
     let emu = Arc::new(Emulator::spawn(ec).expect("emulator"));
     let dir = temp_dir(name);
     let inst = format!("dxl{}-{name}", std::process::id());
-    let root = format!("ipc.root_path=/tmp/rtdrive-dxl{}/", std::process::id());
+    let root_path = format!("/tmp/rtdrive-dxl{}/", std::process::id());
+    let root = format!("ipc.root_path={root_path}");
+    let feed = spec.pose_feed.then(|| {
+        let mut ipc = rtdrive_ipc::IpcConfig::for_instance(inst.clone());
+        ipc.root_path = root_path.clone();
+        emu.publish_pose(PoseFeed::new(ipc)).expect("pose feed")
+    });
     let service = config("robot-dynamixel.toml");
     let s0 = setup.initial_state;
     let mut sets = vec![
@@ -122,6 +164,9 @@ fn run_on_emulator(
     for s in &sets {
         args.extend(["--service-set".into(), s.clone()]);
     }
+    for s in spec.sets {
+        args.extend(["--set".into(), s.clone()]);
+    }
     if let Some(file) = record {
         args.extend(["--record".into(), file.display().to_string()]);
     }
@@ -129,6 +174,10 @@ fn run_on_emulator(
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let out = rtdrive(&argv);
     let end_pose = watch.pose();
+    if let Some(feed) = feed {
+        let published = feed.stop().expect("the pose feed ran");
+        println!("{name}: {published} poses published");
+    }
     assert!(
         out.status.success(),
         "{name}: {}\n{}",
@@ -146,13 +195,9 @@ fn run_on_emulator(
         assert_eq!(emu.register(s, table::GOAL_CURRENT), 0, "{name}: servo {s}");
     }
     let truth = end_pose.expect("the bridge disabled torque at the end");
-    let t_end = setup.steps as f64 / setup.rate_hz;
-    let r = match setup.controller.law() {
-        rtdrive_control::controller::Law::Tracking { reference, .. } => reference.at(t_end),
-        _ => panic!("a tracking scenario"),
-    };
+    let emu_stats = emu.stats();
     println!(
-        "{name}: truth at end {truth:?}, reference {r:?}, run final {}",
+        "{name}: truth at end {truth:?}, run final {}, emulator {emu_stats:?}",
         run["final"]
     );
     let f = &run["final"];
@@ -160,9 +205,21 @@ fn run_on_emulator(
     Outcome {
         odometry_error: (fx - truth.x).hypot(fy - truth.y),
         run,
-        true_error: (r.x - truth.x).hypot(r.y - truth.y),
-        emu_limited: emu.stats().current_limited,
+        truth,
+        emu: emu_stats,
     }
+}
+
+/// Distance of the true end pose from the tracking reference at the end of the run, m.
+fn tracking_error(o: &Outcome) -> f64 {
+    let (_, loaded) = scenario(TRACKING);
+    let setup = &loaded.setup;
+    let t_end = setup.steps as f64 / setup.rate_hz;
+    let r = match setup.controller.law() {
+        rtdrive_control::controller::Law::Tracking { reference, .. } => reference.at(t_end),
+        _ => panic!("a tracking scenario"),
+    };
+    (r.x - o.truth.x).hypot(r.y - o.truth.y)
 }
 
 /// The wire time of one period's transaction at `baud` (10 bits a byte, Return Delay Time 0 as
@@ -182,12 +239,14 @@ fn transaction_wire_ns(baud: u32) -> u64 {
     rtdrive_dynamixel::serial::wire_time_ns(goals + read + status, baud)
 }
 
-fn sim_error() -> f64 {
-    let out = rtdrive(&[
-        "sim",
-        config("dynamixel-tracking.toml").to_str().unwrap(),
-        "--json",
-    ]);
+/// `rtdrive sim`'s final tracking error of the tracking scenario with `sets`.
+fn sim_error(sets: &[String]) -> f64 {
+    let file = config(TRACKING);
+    let mut args = vec!["sim", file.to_str().unwrap(), "--json"];
+    for s in sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let out = rtdrive(&args);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
     v["final_error"].as_f64().unwrap()
@@ -196,9 +255,12 @@ fn sim_error() -> f64 {
 #[test]
 fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() {
     let _one = daemons();
-    let (_, loaded) = scenario();
+    let (_, loaded) = scenario(TRACKING);
     let file = temp_dir("bridge4m-rec").join("run.mcap");
-    let o = run_on_emulator("bridge4m", 4_000_000, loaded.setup.robot, &[], Some(&file));
+    let o = run_on_emulator(EmulatorRun {
+        record: Some(&file),
+        ..EmulatorRun::new("bridge4m", TRACKING, 4_000_000)
+    });
     let plant = &o.run["deadlines"]["plant"]["counters"];
     println!(
         "odometry vs truth at the end: {:.3e} m; plant counters {plant}",
@@ -244,28 +306,85 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
 }
 
 #[test]
-#[ignore = "quiet VM: 2.7e-3 m and 2.6e-3 m against 2.2e-3 m in `rtdrive sim` (bound 4.4e-3); \
-            beside a concurrent cargo build the emulated 100 ms Bus Watchdog tripped (the \
-            emulator runs in the test process at normal priority) and ended the run; run with \
-            --include-ignored"]
-fn tracking_on_the_emulator_at_4_and_4_5_mbps_matches_the_simulator() {
+fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_1_mbps_at_500_hz_matches_the_simulator() {
     let _one = daemons();
-    let (_, loaded) = scenario();
-    let sim = sim_error();
-    for baud in [4_000_000u32, 4_500_000] {
-        let o = run_on_emulator(&format!("track{baud}"), baud, loaded.setup.robot, &[], None);
+    // At 1 kHz one period's 92 bytes need 1.84 Mbps (a slower bus is refused at start): 1 Mbps
+    // runs the same scenario at 500 Hz.
+    for (baud, rate) in [(4_000_000u32, 1000), (4_500_000, 1000), (1_000_000, 500)] {
+        let sets = [format!("rate_hz={rate}")];
+        let sim = sim_error(&sets);
+        let name = format!("track{baud}");
+        let o = run_on_emulator(EmulatorRun {
+            sets: &sets,
+            ..EmulatorRun::new(&name, TRACKING, baud)
+        });
         let c = &o.run["deadlines"]["controller"]["counters"];
+        let error = tracking_error(&o);
         println!(
-            "{baud} baud: true final tracking error {:.3e} m (sim {sim:.3e} m), saturated {}, \
-             emulator Current-Limit clamps {}",
-            o.true_error, c["saturated"], o.emu_limited
+            "{baud} baud, {rate} Hz: true final tracking error {error:.3e} m (sim {sim:.3e} m), \
+             saturated {}, emulator Current-Limit clamps {}, host stalls {}",
+            c["saturated"], o.emu.current_limited, o.emu.host_stalls
         );
         assert_eq!(c["saturated"], 0, "{baud}: {}", o.run);
-        assert_eq!(o.emu_limited, 0, "{baud}");
+        assert_eq!(o.emu.current_limited, 0, "{baud}");
         assert!(
-            o.true_error <= 2.0 * sim,
-            "{baud}: true error {} > 2 × sim {sim}",
-            o.true_error
+            error <= 2.0 * sim,
+            "{baud}: true error {error} > 2 × sim {sim}"
         );
     }
+}
+
+/// Distance of the true end pose from the regulation goal (the origin), m.
+fn goal_distance(p: &PlantState) -> f64 {
+    p.x.hypot(p.y)
+}
+
+#[test]
+fn an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_radius_misses() {
+    let _one = daemons();
+    let (_, loaded) = scenario(REGULATION);
+    let est = &loaded.scenario.estimate;
+    let (r_true, r_nominal) = (loaded.setup.robot.wheel_radius, est.wheel_radius.unwrap());
+    // The bridge's odometry uses the nominal radius: 10 % off the emulator's truth.
+    assert!(((r_nominal - r_true) / r_true - 0.1).abs() < 1e-9);
+    let rho0 = goal_distance(&loaded.setup.initial_state);
+    let odometry = run_on_emulator(EmulatorRun::new("reg-odometry", REGULATION, 4_000_000));
+    let fed = run_on_emulator(EmulatorRun {
+        pose_feed: true,
+        ..EmulatorRun::new("reg-pose", REGULATION, 4_000_000)
+    });
+    let (miss, reach) = (goal_distance(&odometry.truth), goal_distance(&fed.truth));
+    let external =
+        |o: &Outcome| o.run["deadlines"]["plant"]["counters"]["external_pose_states"].clone();
+    let saturated = |o: &Outcome| o.run["deadlines"]["controller"]["counters"]["saturated"].clone();
+    println!(
+        "start {rho0:.4} m from the goal; true final distance on odometry alone {miss:.3e} m \
+         (published {:.3e} m, heading {:.4} rad), with the external pose {reach:.3e} m (heading \
+         {:.4} rad); external-pose states {} / {}; saturated {} / {}",
+        goal_distance(&PlantState {
+            x: odometry.run["final"]["x"].as_f64().unwrap(),
+            y: odometry.run["final"]["y"].as_f64().unwrap(),
+            ..odometry.truth
+        }),
+        odometry.truth.theta,
+        fed.truth.theta,
+        external(&odometry),
+        external(&fed),
+        saturated(&odometry),
+        saturated(&fed),
+    );
+    for o in [&odometry, &fed] {
+        assert_eq!(o.emu.current_limited, 0, "{:?}", o.emu);
+    }
+    // Odometry alone: the controller brings its *believed* pose to the goal, the robot stops
+    // short by about the radius error's share of the way (1 − 1/1.1 of ρ0).
+    assert!(
+        miss > 0.04 * rho0,
+        "odometry alone ended {miss} m from the goal"
+    );
+    // With the external pose the truth converges.
+    assert!(
+        reach < 0.1 * miss,
+        "with the external pose {reach} m against {miss} m"
+    );
 }

@@ -42,6 +42,10 @@ pub struct DynamicGains {
     pub gamma_d: Vector2<f64>,
     /// Γ_a = diag(γ_a1, γ_a2) (actuator adaptation only).
     pub gamma_a: Vector2<f64>,
+    /// Adaptation dead zone: the estimates hold while ρ is below this (0: always adapt, as the
+    /// paper and SPEC do). The rates carry 1/ρ (R̂', through the normalised speed ν/ρ even 1/ρ²):
+    /// near the goal they turn a real robot's encoder quantisation into estimate drift.
+    pub adapt_min_rho: f64,
 }
 
 /// The measured state the law needs: lifted polar pose and the *normalised* speed v = ν/ρ.
@@ -198,7 +202,7 @@ impl DynamicRegulator {
     /// One control period: evaluate and integrate the estimates by forward Euler (SPEC §7).
     pub fn step(&mut self, s: DynamicState) -> DynamicOutput {
         let out = self.evaluate(s);
-        if !self.frozen {
+        if !self.frozen && s.polar.rho >= self.gains.adapt_min_rho {
             let (e, r, dt) = (&mut self.estimate, &out.rates, self.dt);
             e.mass += dt * r.mass;
             e.inertia += dt * r.inertia;

@@ -248,6 +248,8 @@ pub struct GainsSection {
     pub gamma_d: Option<[f64; 2]>,
     /// Γ_a = diag(γ_a1, γ_a2).
     pub gamma_a: Option<[f64; 2]>,
+    /// Dynamic laws: the estimates hold while ρ is below this (default 0: always adapt).
+    pub adapt_min_rho: Option<f64>,
     /// K_b = diag(kb1, kb2).
     pub kb: Option<[f64; 2]>,
     pub kbv: Option<f64>,
@@ -773,6 +775,11 @@ impl Scenario {
                             kb,
                             gamma_d,
                             gamma_a,
+                            adapt_min_rho: g
+                                .adapt_min_rho
+                                .map(|v| non_negative(v, "gains.adapt_min_rho"))
+                                .transpose()?
+                                .unwrap_or(0.0),
                         },
                         variant,
                         adapt_actuator,

@@ -712,3 +712,42 @@ fn rho0_warnings_name_the_configured_and_the_needed_value() {
         "{w:?}"
     );
 }
+
+#[test]
+fn estimates_hold_inside_the_adaptation_dead_zone_and_move_outside_it() {
+    let mut gains = gains_62(true);
+    gains.adapt_min_rho = 0.01;
+    let est = DynamicParams {
+        mass: 2.0 * TRUTH_62.mass,
+        inertia: 2.0 * TRUTH_62.inertia,
+        wheel_radius: 1.1 * TRUTH_62.wheel_radius,
+        wheel_radius_over_axle: 1.1 * TRUTH_62.wheel_radius_over_axle,
+    };
+    let mut law =
+        DynamicRegulator::new(gains, DynamicVariant::Adaptive, true, est, TRUTH_62, 1000.0);
+    let at = |rho| DynamicState {
+        polar: Polar {
+            rho,
+            phi: 0.3,
+            beta: 0.2,
+        },
+        v: 0.5,
+        omega: -0.1,
+    };
+    // Inside: the law still acts, the estimates do not move although their rates are not zero.
+    let out = law.step(at(0.005));
+    assert!(
+        out.rates.mass != 0.0 && out.rates.wheel_radius != 0.0,
+        "{out:?}"
+    );
+    assert!(out.tau_r.is_finite() && out.tau_r != 0.0);
+    assert_eq!(law.estimate(), est);
+    // At and beyond the edge they move by one Euler step of their rates.
+    let out = law.step(at(0.01));
+    let e = law.estimate();
+    assert_eq!(e.mass, est.mass + 1e-3 * out.rates.mass);
+    assert_eq!(
+        e.wheel_radius,
+        est.wheel_radius + 1e-3 * out.rates.wheel_radius
+    );
+}

@@ -19,13 +19,15 @@
 //! * **Odometry** from Present Position (32-bit wrap handled) and Present Velocity with the
 //!   *nominal* geometry, dead-reckoned from the configured start pose.
 //! * **Faults.** A status with the Alert bit makes the bridge read Hardware Error Status and
-//!   fail with [`BackendError::Fault`] naming the wheel and the error; after a host stall longer
-//!   than the Bus Watchdog it reads the watchdog and reports a trip the same way.
+//!   fail with [`BackendError::Fault`] naming the wheel and the error; after more than a Bus
+//!   Watchdog without an answer (a host stall of the bridge, or a bus that lost its bytes) it
+//!   reads the watchdog and reports a trip the same way.
 //!
 //! Timing is [`CommandTiming::OnArrival`]: `apply` writes the goal at once. Without a real-time
 //! loop (`StartContext::realtime == false`, the conformance suite and tests) `advance` itself
 //! waits for the end of each period on the `CLOCK_MONOTONIC` grid, so a period is a period of
-//! real time for the servos.
+//! real time for the servos; behind the grid it catches up at twice the rate, not back to back (a
+//! read right after `safe_stop`'s write would show the servos before they could act on it).
 //!
 //! After `start` no call allocates (`tests/no_alloc.rs`).
 
@@ -337,15 +339,22 @@ pub struct DynamixelBackend {
     velocity_limit: [u32; 2],
     /// Goals in register units (current or velocity).
     goal: [i32; 2],
+    /// The held goal of each servo in register steps, unrounded, and its register limit.
+    goal_steps: [(f64, f64); 2],
     /// Each goal's rounding error, carried into the next ([`table::round_with_feedback`]).
     goal_carried: [f64; 2],
+    /// `apply` rounded the goals since the last period's transaction.
+    rounded_since_cycle: bool,
     started: bool,
     realtime: bool,
     period_ns: u64,
     start_ns: u64,
     periods: u64,
     t_s: f64,
-    last_txn_ns: u64,
+    /// When the servos last answered a whole transaction: they surely heard the bridge then.
+    last_answered_ns: u64,
+    /// When the last period's transaction was sent.
+    last_cycle_ns: u64,
     last_pos: [i32; 2],
     pose: [f64; 3],
     wheels: [f64; 2],
@@ -362,7 +371,9 @@ pub struct DynamixelBackend {
     pose_in: Option<PoseSubscriber>,
     /// Newest external pose received.
     external: Option<PoseSample>,
-    /// This period's pose is the external one.
+    /// `(seq, t_measured_ns)` of the fix the pose was last reset to.
+    external_applied: Option<(u64, u64)>,
+    /// This period's pose is anchored on a fresh external fix.
     pose_external: bool,
     /// Periods whose pose was external.
     external_periods: u64,
@@ -394,14 +405,17 @@ impl DynamixelBackend {
             current_limit: [0; 2],
             velocity_limit: [0; 2],
             goal: [0; 2],
+            goal_steps: [(0.0, 0.0); 2],
             goal_carried: [0.0; 2],
+            rounded_since_cycle: false,
             started: false,
             realtime: false,
             period_ns: 0,
             start_ns: 0,
             periods: 0,
             t_s: 0.0,
-            last_txn_ns: 0,
+            last_answered_ns: 0,
+            last_cycle_ns: 0,
             last_pos: [0; 2],
             pose: [0.0; 3],
             wheels: [0.0; 2],
@@ -415,6 +429,7 @@ impl DynamixelBackend {
             report: StartReport::default(),
             pose_in: None,
             external: None,
+            external_applied: None,
             pose_external: false,
             external_periods: 0,
         }
@@ -438,7 +453,10 @@ impl DynamixelBackend {
         self.external_periods
     }
 
-    /// Takes the newest external pose and, if fresh at `now`, makes it the pose.
+    /// Takes the newest external pose; a new fix that is fresh at `now` becomes the pose, and
+    /// odometry carries the pose on from it until the next fix. The pose counts as external while
+    /// the fix it grew from is fresh (a pose feed slower than the loop, 200 Hz against 1 kHz, must
+    /// not hold the pose still between its fixes).
     fn fuse_external(&mut self, now: u64) {
         self.pose_external = false;
         let Some(sub) = self.pose_in.as_mut() else {
@@ -451,10 +469,13 @@ impl DynamixelBackend {
         }
         let max_age = (self.cfg.pose_max_age_ms * 1e6) as u64;
         if let Some(p) = self.external {
-            if max_age > 0 && now.saturating_sub(p.t_measured_ns) <= max_age {
+            let fresh = max_age > 0 && now.saturating_sub(p.t_measured_ns) <= max_age;
+            let id = Some((p.seq, p.t_measured_ns));
+            if fresh && self.external_applied != id {
                 self.pose = [p.x, p.y, p.theta];
-                self.pose_external = true;
+                self.external_applied = id;
             }
+            self.pose_external = fresh && self.external_applied == id;
         }
     }
 
@@ -575,12 +596,23 @@ impl DynamixelBackend {
     /// Zero goals, and no rounding error carried into the next.
     fn zero_goals(&mut self) {
         self.goal = [0; 2];
+        self.goal_steps = [(0.0, 0.0); 2];
         self.goal_carried = [0.0; 2];
     }
 
-    /// The register goals of `input` (validated by the caller), rounded with error feedback (so
-    /// `&mut`: it carries each servo's rounding error to the next command).
-    fn goals_of(&mut self, input: &PlantInput) -> [i32; 2] {
+    /// Rounds the held goals to register steps, with error feedback: once per command, and once
+    /// per period while a command is held, so the goals average the command whether it is
+    /// applied once or every period.
+    fn round_goals(&mut self) {
+        for s in 0..2 {
+            let (steps, limit) = self.goal_steps[s];
+            self.goal[s] = table::round_with_feedback(steps, limit, &mut self.goal_carried[s]);
+        }
+    }
+
+    /// The goals of `input` (validated by the caller) in register steps, unrounded, with each
+    /// servo's register limit.
+    fn goal_steps_of(&self, input: &PlantInput) -> [(f64, f64); 2] {
         let g = self.geometry();
         let wheel = match *input {
             PlantInput::WheelSpeeds { right, left } | PlantInput::WheelTorques { right, left } => {
@@ -592,9 +624,9 @@ impl DynamixelBackend {
                 [(fr + mr) / 2.0, (fr - mr) / 2.0]
             }
         };
-        let mut out = [0; 2];
+        let mut out = [(0.0, 0.0); 2];
         for s in 0..2 {
-            let (steps, limit) = match self.law {
+            out[s] = match self.law {
                 Law::Torque => {
                     let tau =
                         (self.signs[s] * wheel[s]).clamp(-self.cfg.max_torque, self.cfg.max_torque);
@@ -609,7 +641,6 @@ impl DynamixelBackend {
                     (self.units.velocity_steps(w), self.velocity_limit[s] as f64)
                 }
             };
-            out[s] = table::round_with_feedback(steps, limit, &mut self.goal_carried[s]);
         }
         out
     }
@@ -630,7 +661,8 @@ impl DynamixelBackend {
         }
         self.periods += 1;
         if !self.realtime {
-            sleep_until_ns(self.start_ns + self.periods * period.ns);
+            let grid = self.start_ns + self.periods * period.ns;
+            sleep_until_ns(grid.max(self.last_cycle_ns + period.ns / 2));
         }
         self.t_s = self.periods as f64 * period.s;
         self.round_trip_this_period = None;
@@ -639,6 +671,10 @@ impl DynamixelBackend {
 
     /// One bus transaction: goals out, present values in. Updates the sample.
     fn cycle(&mut self) -> Result<(), BackendError> {
+        if !self.rounded_since_cycle {
+            self.round_goals();
+        }
+        self.rounded_since_cycle = false;
         let mut n = self.encode_goals();
         let Some(port) = self.port.as_ref() else {
             return Err(BackendError::NotStarted);
@@ -653,6 +689,7 @@ impl DynamixelBackend {
         };
         n += read.map_err(|_| BackendError::Communication { device: "bus" })?;
         let t_send = monotonic_ns();
+        self.last_cycle_ns = t_send;
         let deadline = t_send + self.timeout_ns();
         let io = BackendError::Communication { device: "bus" };
         port.write_all(&self.tx[..n], deadline).map_err(|_| io)?;
@@ -696,8 +733,6 @@ impl DynamixelBackend {
         }
         let now = monotonic_ns();
         self.stats.transactions += 1;
-        let gap = now.saturating_sub(self.last_txn_ns);
-        self.last_txn_ns = now;
         if !(got[0] && got[1]) {
             self.stats.missed += 1;
             self.validity = Validity::default();
@@ -708,6 +743,8 @@ impl DynamixelBackend {
             return Ok(());
         }
         self.consecutive_missed = 0;
+        let unheard_ns = now.saturating_sub(self.last_answered_ns);
+        self.last_answered_ns = now;
         let rt = now - t_send;
         self.round_trip_this_period = Some(rt);
         self.stats.last_round_trip_ns = rt;
@@ -724,9 +761,10 @@ impl DynamixelBackend {
                 });
             }
         }
-        // After a host stall longer than the Bus Watchdog the servos may have stopped for good.
+        // After more than a Bus Watchdog without an answer (a host stall of the bridge, or a bus
+        // that lost its bytes) the servos may have stopped for good: ask them.
         let wd_ns = self.cfg.bus_watchdog_ms as u64 * 1_000_000;
-        if wd_ns > 0 && gap > wd_ns {
+        if wd_ns > 0 && unheard_ns > wd_ns {
             for s in 0..2 {
                 if self.read_reg(s, table::BUS_WATCHDOG)? == table::WATCHDOG_TRIPPED as u32 {
                     return Err(BackendError::Fault {
@@ -867,7 +905,7 @@ impl PlantBackend for DynamixelBackend {
         self.period_ns = ctx.period.ns;
         self.stats = BusStats::default();
         self.consecutive_missed = 0;
-        self.last_txn_ns = monotonic_ns();
+        self.last_answered_ns = monotonic_ns();
         // First reading: positions become the odometry's origin.
         self.cycle()?;
         if self.validity != Validity::ALL {
@@ -879,6 +917,7 @@ impl PlantBackend for DynamixelBackend {
         // Start pose: the external one when fresh, else the configured one.
         self.pose = self.cfg.start_pose;
         self.external = None;
+        self.external_applied = None;
         self.external_periods = 0;
         self.fuse_external(monotonic_ns());
         self.start_ns = monotonic_ns();
@@ -901,7 +940,9 @@ impl PlantBackend for DynamixelBackend {
         if !input.is_finite() {
             return Err(BackendError::NonFiniteInput);
         }
-        self.goal = self.goals_of(input);
+        self.goal_steps = self.goal_steps_of(input);
+        self.round_goals();
+        self.rounded_since_cycle = true;
         self.send_goals()
     }
 

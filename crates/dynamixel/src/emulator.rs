@@ -23,7 +23,10 @@
 //! * **Bus Watchdog (98, 20 ms units):** armed (1..=127) with Torque Enable = 1, when no valid
 //!   instruction packet arrives within it the servo stops (brakes to zero speed), the register
 //!   becomes −1 (0xFF) and goal writes fail with a Data Range error until 0 is written, as the
-//!   e-manual describes.
+//!   e-manual describes. Silence is judged by the bus thread only, after it has read what was
+//!   waiting, and never across a gap in its own scheduling ([`HOST_STALL_NS`]: counted in
+//!   [`EmuStats::host_stalls`]). The limit of that rule: a stall of the whole host, bridge and
+//!   emulator alike, does not trip the emulated watchdog, where a real servo's would trip.
 //! * **Timing:** each reply is written when it would have fully arrived on a real bus: request
 //!   wire time (queued behind any request still on the wire) + Return Delay Time (9, 2 µs units) + reply wire time (10 bits per byte at the
 //!   configured baud) + a configurable USB adapter latency.
@@ -36,7 +39,7 @@
 //!
 //! [`Faults`]: drop every Nth reply, corrupt the CRC of every Nth, stall every Nth by some ms,
 //! latch an Overload hardware error (bit 5 of Hardware Error Status, Torque Enable → 0) at a time,
-//! vanish (close the pty) at a time. Times count from spawn or the last [`Emulator::reset`].
+//! vanish (close the pty) at a time, go deaf (lose every byte the bridge sends) for a while. Times count from spawn or the last [`Emulator::reset`].
 //!
 //! # Why a wire-level fake
 //!
@@ -117,6 +120,11 @@ pub struct Faults {
     pub overload_servo: usize,
     /// Close the pty at this time, s.
     pub vanish_at_s: Option<f64>,
+    /// From this time, s, the servos hear nothing for `deaf_ms` (the bytes are lost, as on a
+    /// loose cable): their Bus Watchdog sees the silence.
+    pub deaf_at_s: Option<f64>,
+    /// How long the servos stay deaf, ms.
+    pub deaf_ms: u32,
 }
 
 /// How the emulator is set up.
@@ -185,7 +193,19 @@ pub struct EmuStats {
     /// Integration sub-steps (≤ 0.25 ms) in which a servo's commanded torque exceeded its
     /// Current Limit and was clamped to it.
     pub current_limited: u64,
+    /// Times the bus thread itself was not scheduled for longer than [`HOST_STALL_NS`].
+    pub host_stalls: u64,
+    /// The longest of them, ns.
+    pub host_stall_max_ns: u64,
+    /// Bytes lost while deaf ([`Faults::deaf_at_s`]).
+    pub deaf_bytes: u64,
 }
+
+/// A gap in the bus thread's own loop (which wakes at least every millisecond) longer than this
+/// is the host not running the emulator. It could not watch the bus meanwhile, so the Bus
+/// Watchdog counts silence only from the end of such a gap: bytes the bridge wrote during it are
+/// read first, as a servo with its own processor would have read them on time.
+pub const HOST_STALL_NS: u64 = 10_000_000;
 
 struct Servo {
     table: [u8; TABLE_SIZE],
@@ -241,6 +261,11 @@ struct World {
     t0_ns: u64,
     stats: EmuStats,
     vanish: bool,
+    /// The servos hear nothing now ([`Faults::deaf_at_s`]).
+    deaf: bool,
+    /// The Bus Watchdog counts silence from here at the earliest (the end of the last host
+    /// stall).
+    watching_since_ns: u64,
 }
 
 impl World {
@@ -256,6 +281,8 @@ impl World {
             t0_ns: now,
             stats: EmuStats::default(),
             vanish: false,
+            deaf: false,
+            watching_since_ns: now,
         }
     }
 
@@ -293,13 +320,31 @@ impl World {
                 self.vanish = true;
             }
         }
-        // Watchdogs.
+        self.deaf =
+            self.config.faults.deaf_at_s.is_some_and(|t| {
+                t_rel >= t && t_rel < t + self.config.faults.deaf_ms as f64 * 1e-3
+            });
+        const H_NS: u64 = 250_000;
+        while self.t_ns < now {
+            let step = (now - self.t_ns).min(H_NS);
+            self.substep(step as f64 * 1e-9);
+            self.t_ns += step;
+        }
+        self.update_present();
+    }
+
+    /// Trips the Bus Watchdog of each servo that has heard no instruction for longer than it
+    /// (only the bus thread calls this: only it watches the bus).
+    fn watch_bus(&mut self, now: u64) {
         for s in 0..2 {
+            let since = self.servos[s]
+                .last_instruction_ns
+                .max(self.watching_since_ns);
             let servo = &mut self.servos[s];
             let wd = servo.get(table::BUS_WATCHDOG);
             if (1..=127).contains(&wd)
                 && servo.get(table::TORQUE_ENABLE) == 1
-                && now.saturating_sub(servo.last_instruction_ns)
+                && now.saturating_sub(since)
                     > wd as u64 * table::WATCHDOG_UNIT_MS as u64 * 1_000_000
             {
                 put(
@@ -310,13 +355,6 @@ impl World {
                 self.stats.watchdog_trips += 1;
             }
         }
-        const H_NS: u64 = 250_000;
-        while self.t_ns < now {
-            let step = (now - self.t_ns).min(H_NS);
-            self.substep(step as f64 * 1e-9);
-            self.t_ns += step;
-        }
-        self.update_present();
     }
 
     fn substep(&mut self, h: f64) {
@@ -588,6 +626,13 @@ impl Emulator {
         *w = World::new(config, monotonic_ns());
     }
 
+    /// Stops the emulated world for `d`, as a host that does not schedule the emulator would:
+    /// the bus thread waits, bytes the bridge writes meanwhile queue in the pty, time goes on.
+    pub fn hold_for(&self, d: std::time::Duration) {
+        let _w = self.lock();
+        std::thread::sleep(d);
+    }
+
     /// Replaces the faults; fault times count from now (counters keep counting).
     pub fn set_faults(&self, faults: Faults) {
         let mut w = self.lock();
@@ -758,6 +803,30 @@ struct Reply {
     due_ns: u64,
 }
 
+/// The bus thread's hold of the world: the time it got it, the world advanced to then, a gap in
+/// the thread's own running counted as a host stall, and the Bus Watchdog checked.
+struct BusThread {
+    world: Arc<Mutex<World>>,
+    last_held_ns: u64,
+}
+
+impl BusThread {
+    fn hold(&mut self) -> (MutexGuard<'_, World>, u64) {
+        let mut w = self.world.lock().unwrap_or_else(|e| e.into_inner());
+        let now = monotonic_ns();
+        let gap = now.saturating_sub(self.last_held_ns);
+        if gap > HOST_STALL_NS {
+            w.stats.host_stalls += 1;
+            w.stats.host_stall_max_ns = w.stats.host_stall_max_ns.max(gap);
+            w.watching_since_ns = now;
+        }
+        self.last_held_ns = now;
+        w.advance_to(now);
+        w.watch_bus(now);
+        (w, now)
+    }
+}
+
 fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper: SerialPort) {
     let mut port = Some(port);
     let mut keeper = Some(keeper);
@@ -768,12 +837,14 @@ fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper
     // When the last request would have finished arriving on a real bus: packets written back
     // to back (a Sync Write then a Sync Read) queue behind each other on the wire.
     let mut wire_end_ns = 0u64;
+    let mut bus = BusThread {
+        world,
+        last_held_ns: monotonic_ns(),
+    };
     while !stop.load(Ordering::Relaxed) {
-        let now = monotonic_ns();
-        let vanish = {
-            let mut w = world.lock().unwrap_or_else(|e| e.into_inner());
-            w.advance_to(now);
-            w.vanish
+        let (now, vanish) = {
+            let (w, now) = bus.hold();
+            (now, w.vanish)
         };
         if vanish {
             port = None;
@@ -799,7 +870,15 @@ fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper
                 0
             }
         };
-        for &b in &rx[..n] {
+        let mut heard = n;
+        if n > 0 {
+            let (mut w, _) = bus.hold();
+            if w.deaf {
+                w.stats.deaf_bytes += n as u64;
+                heard = 0;
+            }
+        }
+        for &b in &rx[..heard] {
             if !dec.in_packet() {
                 request_len = 0;
             }
@@ -807,16 +886,10 @@ fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper
             match dec.push(b) {
                 None => {}
                 Some(Err(_)) => {
-                    world
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .stats
-                        .bad_packets += 1;
+                    bus.hold().0.stats.bad_packets += 1;
                 }
                 Some(Ok(())) => {
-                    let t_rx = monotonic_ns();
-                    let mut w = world.lock().unwrap_or_else(|e| e.into_inner());
-                    w.advance_to(t_rx);
+                    let (mut w, t_rx) = bus.hold();
                     let mut r = Reply {
                         buf: [0; 2 * MAX_PACKET],
                         len: 0,

@@ -2,7 +2,7 @@
 //! documented outcome of every injected fault.
 
 use rtdrive_control::{PlantInput, RobotParams};
-use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig, Faults};
+use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig, Faults, PoseFeed};
 use rtdrive_dynamixel::plant_api::backend::{BackendError, Period, PlantBackend, StartContext};
 use rtdrive_dynamixel::plant_api::conformance::{run_all, Spec};
 use rtdrive_dynamixel::table;
@@ -319,4 +319,173 @@ fn a_catch_up_after_a_stall_is_one_bus_transaction_and_each_period_one_round_tri
     assert!((s.t_s - 6.0 * period.s).abs() < 1e-12, "t = {}", s.t_s);
     assert_eq!(b.bus_stats().transactions, before + 2);
     b.shutdown();
+}
+
+/// Largest distance between the bridge's pose and the emulator's true one over `n` periods of
+/// at least 2 ms, and how many of them had an external pose.
+fn pose_error_over(b: &mut DynamixelBackend, emu: &Emulator, n: usize) -> (f64, usize) {
+    let (mut worst, mut external) = (0.0f64, 0);
+    for _ in 0..n {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        b.advance(Period::from_rate(500.0)).unwrap();
+        let s = b.sample().unwrap();
+        let t = emu.state();
+        worst = worst.max((s.state.x - t.x).hypot(s.state.y - t.y));
+        external += usize::from(s.pose_external);
+    }
+    (worst, external)
+}
+
+#[test]
+fn an_external_pose_anchors_the_pose_and_odometry_carries_it_between_fixes() {
+    let _serial = serial();
+    let ipc = rtdrive_testkit::IsolatedIpc::new("dxl-pose");
+    let emu = emulator(Faults::default());
+    // The bridge believes a wheel radius 10 % too large: its odometry runs 10 % long.
+    let mut c = config(&emu);
+    c.wheel_radius = ROBOT.wheel_radius * 1.1;
+    c.pose_max_age_ms = 50.0;
+    let mut b = DynamixelBackend::new(c, Law::Speed);
+    let node = rtdrive_ipc::open_node(&ipc.config, "pose-test").unwrap();
+    b.set_pose_input(
+        rtdrive_ipc::Subscriber::builder(&node, &ipc.config)
+            .history(true)
+            .create()
+            .unwrap(),
+    );
+    let mut feed = PoseFeed::new(ipc.config.clone());
+    feed.rate_hz = 100.0; // slower than the loop: odometry fills in between fixes
+    let feed = emu.publish_pose(feed).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    b.start(&ctx()).unwrap();
+    b.apply(&PlantInput::WheelSpeeds {
+        right: 3.0,
+        left: 2.0,
+    })
+    .unwrap();
+    // With the feed: within a few 10 ms fixes of the truth (a fix's 10 % odometry drift over
+    // 10 ms at ~0.08 m/s is under 0.1 mm; the rest is the emulator moving between reads).
+    let (with_feed, external) = pose_error_over(&mut b, &emu, 500);
+    let published = feed.stop().unwrap();
+    // Without it: after the last fix ages out, odometry alone, 10 % long.
+    let (without, external_after) = pose_error_over(&mut b, &emu, 500);
+    b.shutdown();
+    println!(
+        "{published} fixes; pose error with the feed {with_feed:.2e} m ({external}/500 external), \
+         without {without:.2e} m ({external_after}/500 external)"
+    );
+    assert!(external >= 450, "{external} of 500 periods external");
+    assert!(with_feed < 2e-3, "{with_feed} m from the truth with fixes");
+    // 50 ms of the 1 s after the feed stopped may still count as external.
+    assert!(
+        external_after <= 30,
+        "{external_after} external after the feed stopped"
+    );
+    assert!(without > 5e-3, "odometry alone stayed within {without} m");
+    assert!(without > 4.0 * with_feed, "{without} vs {with_feed}");
+}
+
+#[test]
+fn a_host_stall_of_the_emulator_is_not_bus_silence_to_its_watchdog() {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
+    b.start(&ctx()).unwrap();
+    b.apply(&forward()).unwrap();
+    let paced = |b: &mut DynamixelBackend, n: usize| {
+        for _ in 0..n {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            b.advance(Period::from_rate(500.0)).unwrap();
+        }
+    };
+    paced(&mut b, 50);
+    // The emulator is not scheduled for 1.5 Bus Watchdog times while the bridge keeps writing
+    // (its replies time out meanwhile: the emulator is not answering either).
+    std::thread::scope(|s| {
+        s.spawn(|| emu.hold_for(std::time::Duration::from_millis(150)));
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        paced(&mut b, 20);
+    });
+    paced(&mut b, 50);
+    let st = emu.stats();
+    println!("emulator after the hold: {st:?}");
+    assert!(st.host_stalls >= 1, "{st:?}");
+    assert_eq!(st.watchdog_trips, 0, "{st:?}");
+    assert_ne!(
+        emu.register(0, table::BUS_WATCHDOG),
+        table::WATCHDOG_TRIPPED as u32
+    );
+    let w = emu.wheel_speeds();
+    assert!(
+        w[0].abs() > 1.0 && w[1].abs() > 1.0,
+        "the wheels stopped: {w:?}"
+    );
+    b.shutdown();
+}
+
+#[test]
+fn a_bus_that_lost_its_bytes_past_the_watchdog_is_a_named_fault_once_it_answers_again() {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
+    b.start(&ctx()).unwrap();
+    b.apply(&forward()).unwrap();
+    let mut periods = 0;
+    let mut paced = |b: &mut DynamixelBackend, n: usize| {
+        for _ in 0..n {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            periods += 1;
+            b.advance(Period::from_rate(500.0))?;
+        }
+        Ok(())
+    };
+    paced(&mut b, 50).unwrap();
+    // The servos hear nothing for twice their 100 ms Bus Watchdog; the bridge's own loop never
+    // stalls, its replies just time out (20 ms each), fewer than max_missed_periods of them.
+    emu.set_faults(Faults {
+        deaf_at_s: Some(0.0),
+        deaf_ms: 200,
+        ..Faults::default()
+    });
+    let err = paced(&mut b, 400).expect_err("the tripped watchdog is noticed");
+    let st = emu.stats();
+    println!("after {periods} periods: {err}; emulator {st:?}");
+    assert!(st.watchdog_trips >= 1 && st.deaf_bytes > 0, "{st:?}");
+    assert!(
+        matches!(err, BackendError::Fault { code, .. } if code == table::WATCHDOG_TRIPPED as u32),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("bus watchdog"), "{err}");
+    b.safe_stop();
+    b.shutdown();
+    assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
+    assert_eq!(emu.register(1, table::TORQUE_ENABLE), 0);
+}
+
+#[test]
+fn a_held_torque_is_rounded_with_error_feedback_every_period_not_once() {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let c = config(&emu);
+    // 2.4 Goal Current steps on the right wheel: held, plain rounding would write 2 every period.
+    let step_nm = c.current_unit_ma * 1e-3 * c.torque_constant;
+    let mut b = DynamixelBackend::new(c, Law::Torque);
+    b.start(&ctx()).unwrap();
+    b.apply(&PlantInput::WheelTorques {
+        right: 2.4 * step_nm,
+        left: 0.0,
+    })
+    .unwrap();
+    // Each period's transaction writes the goal before its read, so after `advance` returns the
+    // emulator holds that period's goal.
+    let mut sum = 0;
+    for _ in 0..10 {
+        b.advance(Period::from_rate(500.0)).unwrap();
+        sum += emu.register(0, table::GOAL_CURRENT) as u16 as i16 as i64;
+    }
+    b.shutdown();
+    assert!(
+        (23..=25).contains(&sum),
+        "10 periods of a held 2.4 steps wrote {sum} steps"
+    );
 }

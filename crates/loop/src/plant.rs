@@ -144,6 +144,9 @@ pub struct Counters {
     /// The tick that ended the first period run under a fresh command: how many periods it
     /// took this plant to get control (after a restart: how fast control resumed).
     pub first_command_tick: Option<u64>,
+    /// States published with an external pose ([`StateSample::POSE_EXTERNAL`]: a hardware
+    /// bridge fed by `rtdrive/<instance>/pose`; always 0 for a simulator).
+    pub external_pose_states: u64,
 }
 
 /// How a run ended.
@@ -814,6 +817,7 @@ impl<B: PlantBackend> PlantCore<B> {
         }
         if self.sample.pose_external {
             flags |= StateSample::POSE_EXTERNAL;
+            self.counters.external_pose_states += 1;
         }
         if end.is_some() {
             flags |= StateSample::END_OF_RUN;

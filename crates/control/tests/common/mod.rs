@@ -35,6 +35,7 @@ pub fn gains_62(actuator: bool) -> DynamicGains {
         } else {
             Vector2::new(1.0, 1.0)
         },
+        adapt_min_rho: 0.0,
     }
 }
 

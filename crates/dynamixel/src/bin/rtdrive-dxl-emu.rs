@@ -45,6 +45,12 @@ struct Args {
     /// Close the pty at this time, s.
     #[arg(long)]
     vanish_at: Option<f64>,
+    /// Lose every byte the bridge sends from this time, s, for --deaf-ms.
+    #[arg(long)]
+    deaf_at: Option<f64>,
+    /// How long the servos stay deaf, ms.
+    #[arg(long, default_value_t = 200)]
+    deaf_ms: u32,
     /// Publish the true pose on rtdrive/<INSTANCE>/pose (as motion capture would).
     #[arg(long, value_name = "INSTANCE")]
     pose_instance: Option<String>,
@@ -93,6 +99,8 @@ fn main() -> anyhow::Result<()> {
         overload_at_s: a.overload_at,
         overload_servo: a.overload_servo,
         vanish_at_s: a.vanish_at,
+        deaf_at_s: a.deaf_at,
+        deaf_ms: a.deaf_ms,
     };
     let emu = Emulator::spawn(c)?;
     let _feed = match &a.pose_instance {
