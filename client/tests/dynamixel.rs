@@ -5,7 +5,7 @@
 mod common;
 
 use common::{assert_bit_exact, config, daemons, replay, rtdrive, stderr, stdout};
-use rtdrive_control::{PlantState, RobotParams};
+use rtdrive_control::PlantState;
 use rtdrive_dynamixel::emulator::{EmuStats, Emulator, EmulatorConfig, PoseFeed};
 use rtdrive_dynamixel::table;
 use serde_json::Value;
@@ -77,14 +77,11 @@ struct Outcome {
     emu: EmuStats,
 }
 
-/// How a run on the emulator is set up.
+/// How a run on the emulator is set up (the emulator's robot is the scenario's `[robot]`).
 struct EmulatorRun<'a> {
     name: &'a str,
     scenario: &'a str,
     baud: u32,
-    robot: RobotParams,
-    /// `--service-set` values.
-    extra: &'a [String],
     /// `--set` values (the scenario).
     sets: &'a [String],
     record: Option<&'a Path>,
@@ -98,8 +95,6 @@ impl<'a> EmulatorRun<'a> {
             name,
             scenario: scenario_file,
             baud,
-            robot: scenario(scenario_file).1.setup.robot,
-            extra: &[],
             sets: &[],
             record: None,
             pose_feed: false,
@@ -109,16 +104,11 @@ impl<'a> EmulatorRun<'a> {
 
 fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     let EmulatorRun {
-        name,
-        baud,
-        robot,
-        extra,
-        record,
-        ..
+        name, baud, record, ..
     } = spec;
     let (cfg, loaded) = scenario(spec.scenario);
     let setup = &loaded.setup;
-    let mut ec = EmulatorConfig::new(robot);
+    let mut ec = EmulatorConfig::new(setup.robot);
     ec.baud = baud;
     ec.initial = PlantState {
         v: 0.0,
@@ -137,7 +127,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     });
     let service = config("robot-dynamixel.toml");
     let s0 = setup.initial_state;
-    let mut sets = vec![
+    let sets = [
         root,
         format!("plant.dynamixel.port=\"{}\"", emu.path()),
         format!("plant.dynamixel.baud={baud}"),
@@ -149,7 +139,6 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         "plant.dynamixel.reply_timeout_us=20000".into(),
         "plant.dynamixel.max_missed_periods=200".into(),
     ];
-    sets.extend(extra.iter().cloned());
     let mut args: Vec<String> = vec![
         "run".into(),
         cfg.display().to_string(),

@@ -375,8 +375,6 @@ pub struct DynamixelBackend {
     external_applied: Option<(u64, u64)>,
     /// This period's pose is anchored on a fresh external fix.
     pose_external: bool,
-    /// Periods whose pose was external.
-    external_periods: u64,
 }
 
 impl std::fmt::Debug for DynamixelBackend {
@@ -431,7 +429,6 @@ impl DynamixelBackend {
             external: None,
             external_applied: None,
             pose_external: false,
-            external_periods: 0,
         }
     }
 
@@ -446,11 +443,6 @@ impl DynamixelBackend {
     /// Whether the newest sample's pose is the external one.
     pub fn pose_is_external(&self) -> bool {
         self.pose_external
-    }
-
-    /// Periods whose pose was the external one.
-    pub fn external_pose_periods(&self) -> u64 {
-        self.external_periods
     }
 
     /// Takes the newest external pose; a new fix that is fresh at `now` becomes the pose, and
@@ -776,9 +768,6 @@ impl DynamixelBackend {
         }
         self.odometry(&data);
         self.fuse_external(now);
-        if self.pose_external {
-            self.external_periods += 1;
-        }
         Ok(())
     }
 
@@ -918,7 +907,6 @@ impl PlantBackend for DynamixelBackend {
         self.pose = self.cfg.start_pose;
         self.external = None;
         self.external_applied = None;
-        self.external_periods = 0;
         self.fuse_external(monotonic_ns());
         self.start_ns = monotonic_ns();
         self.periods = 0;

@@ -137,6 +137,23 @@ fn forward() -> PlantInput {
     }
 }
 
+/// A velocity-mode bridge on `emu`, started and driving forward.
+fn started_forward(emu: &Emulator) -> DynamixelBackend {
+    let mut b = DynamixelBackend::new(config(emu), Law::Speed);
+    b.start(&ctx()).unwrap();
+    b.apply(&forward()).unwrap();
+    b
+}
+
+/// `n` periods of at least 2 ms each (the wall-clock emulator moves between them).
+fn paced(b: &mut DynamixelBackend, n: usize) -> Result<(), BackendError> {
+    for _ in 0..n {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        b.advance(Period::from_rate(500.0))?;
+    }
+    Ok(())
+}
+
 #[test]
 fn dropped_and_corrupted_and_stalled_replies_give_invalid_samples() {
     let _serial = serial();
@@ -218,9 +235,7 @@ fn overload_is_a_named_fault_and_torque_ends_disabled() {
 fn vanished_bus_is_a_communication_error_and_the_watchdog_stops_the_wheels() {
     let _serial = serial();
     let emu = emulator(Faults::default());
-    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
-    b.start(&ctx()).unwrap();
-    b.apply(&forward()).unwrap();
+    let mut b = started_forward(&emu);
     let (valid, _, err) = drive(&mut b, 50);
     assert_eq!((valid, err), (50, None));
     emu.set_faults(Faults {
@@ -326,8 +341,7 @@ fn a_catch_up_after_a_stall_is_one_bus_transaction_and_each_period_one_round_tri
 fn pose_error_over(b: &mut DynamixelBackend, emu: &Emulator, n: usize) -> (f64, usize) {
     let (mut worst, mut external) = (0.0f64, 0);
     for _ in 0..n {
-        std::thread::sleep(std::time::Duration::from_millis(2));
-        b.advance(Period::from_rate(500.0)).unwrap();
+        paced(b, 1).unwrap();
         let s = b.sample().unwrap();
         let t = emu.state();
         worst = worst.max((s.state.x - t.x).hypot(s.state.y - t.y));
@@ -389,24 +403,16 @@ fn an_external_pose_anchors_the_pose_and_odometry_carries_it_between_fixes() {
 fn a_host_stall_of_the_emulator_is_not_bus_silence_to_its_watchdog() {
     let _serial = serial();
     let emu = emulator(Faults::default());
-    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
-    b.start(&ctx()).unwrap();
-    b.apply(&forward()).unwrap();
-    let paced = |b: &mut DynamixelBackend, n: usize| {
-        for _ in 0..n {
-            std::thread::sleep(std::time::Duration::from_millis(2));
-            b.advance(Period::from_rate(500.0)).unwrap();
-        }
-    };
-    paced(&mut b, 50);
+    let mut b = started_forward(&emu);
+    paced(&mut b, 50).unwrap();
     // The emulator is not scheduled for 1.5 Bus Watchdog times while the bridge keeps writing
     // (its replies time out meanwhile: the emulator is not answering either).
     std::thread::scope(|s| {
         s.spawn(|| emu.hold_for(std::time::Duration::from_millis(150)));
         std::thread::sleep(std::time::Duration::from_millis(5));
-        paced(&mut b, 20);
+        paced(&mut b, 20).unwrap();
     });
-    paced(&mut b, 50);
+    paced(&mut b, 50).unwrap();
     let st = emu.stats();
     println!("emulator after the hold: {st:?}");
     assert!(st.host_stalls >= 1, "{st:?}");
@@ -427,18 +433,7 @@ fn a_host_stall_of_the_emulator_is_not_bus_silence_to_its_watchdog() {
 fn a_bus_that_lost_its_bytes_past_the_watchdog_is_a_named_fault_once_it_answers_again() {
     let _serial = serial();
     let emu = emulator(Faults::default());
-    let mut b = DynamixelBackend::new(config(&emu), Law::Speed);
-    b.start(&ctx()).unwrap();
-    b.apply(&forward()).unwrap();
-    let mut periods = 0;
-    let mut paced = |b: &mut DynamixelBackend, n: usize| {
-        for _ in 0..n {
-            std::thread::sleep(std::time::Duration::from_millis(2));
-            periods += 1;
-            b.advance(Period::from_rate(500.0))?;
-        }
-        Ok(())
-    };
+    let mut b = started_forward(&emu);
     paced(&mut b, 50).unwrap();
     // The servos hear nothing for twice their 100 ms Bus Watchdog; the bridge's own loop never
     // stalls, its replies just time out (20 ms each), fewer than max_missed_periods of them.
@@ -449,7 +444,7 @@ fn a_bus_that_lost_its_bytes_past_the_watchdog_is_a_named_fault_once_it_answers_
     });
     let err = paced(&mut b, 400).expect_err("the tripped watchdog is noticed");
     let st = emu.stats();
-    println!("after {periods} periods: {err}; emulator {st:?}");
+    println!("{err}; emulator {st:?}");
     assert!(st.watchdog_trips >= 1 && st.deaf_bytes > 0, "{st:?}");
     assert!(
         matches!(err, BackendError::Fault { code, .. } if code == table::WATCHDOG_TRIPPED as u32),
