@@ -462,7 +462,31 @@ fn deliver(m: &mut Monitor, sp: &Setpoint) -> Result<bool> {
     Ok(false)
 }
 
+/// Refuses a goal or reference no robot can reach before any instance is looked for (exit 2).
+fn check_goal_range(a: &GoalArgs) -> Result<()> {
+    let (x, y, v, omega) = match (&a.reference, a.pose.as_slice()) {
+        (Some(r), _) => (r[0], r[1], r[3], r[4]),
+        (None, &[x, y, _]) => (x, y, 0.0, 0.0),
+        _ => return Ok(()),
+    };
+    let numbers = a.reference.as_ref().map_or(&a.pose[..], |r| &r[..]);
+    if !numbers.iter().all(|n| n.is_finite()) {
+        return Err(BadConfig("goal: every number must be finite".into()).into());
+    }
+    let w = rtdrive_control::scenario::DEFAULT_WORKSPACE;
+    if !w.contains_position(x, y) || v.abs() > w.speed_max || omega.abs() > w.yaw_rate_max {
+        return Err(BadConfig(format!(
+            "goal: outside any robot's range: |x|, |y| <= {}, |v| <= {}, |omega| <= {} (the \
+             scenario's [workspace] may be narrower; the controller checks that one)",
+            w.position_max, w.speed_max, w.yaw_rate_max
+        ))
+        .into());
+    }
+    Ok(())
+}
+
 pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
+    check_goal_range(a)?;
     let found = find_controller(&a.attach)?;
     let mut m = gather(&found)?;
     let mode = m
@@ -513,24 +537,7 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
             .into())
         }
     };
-    if !sp.is_finite() {
-        return Err(BadConfig("goal: every number must be finite".into()).into());
-    }
-    let w = rtdrive_control::scenario::DEFAULT_WORKSPACE;
-    let [x, y] = if sp.kind == SetpointKind::Goal as u32 {
-        [sp.goal[0], sp.goal[1]]
-    } else {
-        [sp.reference[0], sp.reference[1]]
-    };
-    let (v, omega) = (sp.reference[3], sp.reference[4]);
-    if !w.contains_position(x, y) || v.abs() > w.speed_max || omega.abs() > w.yaw_rate_max {
-        return Err(BadConfig(format!(
-            "goal: outside any robot's range: |x|, |y| <= {}, |v| <= {}, |omega| <= {} (the \
-             scenario's [workspace] may be narrower; the controller checks that one)",
-            w.position_max, w.speed_max, w.yaw_rate_max
-        ))
-        .into());
-    }
+    debug_assert!(sp.is_finite());
     let rejected_before = m.controller.map(|c| c.setpoints_rejected);
     let delivered = deliver(&mut m, &sp)?;
     if let (Some(before), Some(c)) = (rejected_before, m.controller) {

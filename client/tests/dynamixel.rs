@@ -30,38 +30,39 @@ fn scenario(file: &str) -> (PathBuf, rtdrive_config::LoadedScenario) {
 const TRACKING: &str = "dynamixel-tracking.toml";
 const REGULATION: &str = "dynamixel-regulation.toml";
 
-/// Watches the emulator and keeps the true pose at the moment the bridge disabled torque (the
-/// end of the run; afterwards the robot coasts).
-struct EndWatch {
+/// Watches the emulator and keeps the true pose at the moment the bridge enabled torque (the
+/// start of the run, just before its first reading) or disabled it (the end of the run;
+/// afterwards the robot coasts).
+struct TorqueWatch {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<Option<PlantState>>>,
 }
 
-fn watch_end(emu: Arc<Emulator>) -> EndWatch {
+fn watch_torque(emu: Arc<Emulator>, until_on: bool) -> TorqueWatch {
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();
     let thread = std::thread::spawn(move || {
-        let mut was_on = false;
+        let mut was = emu.register(0, table::TORQUE_ENABLE) == 1;
         let mut last = None;
         while !s2.load(Ordering::Relaxed) {
             let on = emu.register(0, table::TORQUE_ENABLE) == 1;
             let st = emu.state();
-            if was_on && !on {
-                return Some(last.unwrap_or(st));
+            if on != was && on == until_on {
+                return Some(if until_on { st } else { last.unwrap_or(st) });
             }
-            was_on |= on;
+            was = on;
             last = Some(st);
             std::thread::sleep(std::time::Duration::from_micros(500));
         }
         None
     });
-    EndWatch {
+    TorqueWatch {
         stop,
         thread: Some(thread),
     }
 }
 
-impl EndWatch {
+impl TorqueWatch {
     fn pose(mut self) -> Option<PlantState> {
         self.stop.store(true, Ordering::Relaxed);
         self.thread.take().and_then(|t| t.join().ok()).flatten()
@@ -74,6 +75,8 @@ struct Outcome {
     odometry_error: f64,
     /// The emulator's true pose when the bridge disabled torque.
     truth: PlantState,
+    /// Its true pose when the bridge enabled torque (just before its first reading).
+    truth_at_start: PlantState,
     emu: EmuStats,
 }
 
@@ -87,6 +90,10 @@ struct EmulatorRun<'a> {
     record: Option<&'a Path>,
     /// The emulator publishes the true pose on the run's `pose` service, as motion capture would.
     pose_feed: bool,
+    /// An emulator that lives on after the run (default: one of its own, at the scenario's
+    /// `[initial]`), and the run's `--out` (default: a fresh one).
+    emulator: Option<Arc<Emulator>>,
+    out: Option<PathBuf>,
 }
 
 impl<'a> EmulatorRun<'a> {
@@ -98,8 +105,22 @@ impl<'a> EmulatorRun<'a> {
             sets: &[],
             record: None,
             pose_feed: false,
+            emulator: None,
+            out: None,
         }
     }
+}
+
+/// The emulator of a scenario's `[robot]` at `baud`, the robot at rest at `[initial]`.
+fn emulator_for(setup: &rtdrive_control::Setup, baud: u32) -> Arc<Emulator> {
+    let mut ec = EmulatorConfig::new(setup.robot);
+    ec.baud = baud;
+    ec.initial = PlantState {
+        v: 0.0,
+        omega: 0.0,
+        ..setup.initial_state
+    };
+    Arc::new(Emulator::spawn(ec).expect("emulator"))
 }
 
 fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
@@ -108,15 +129,11 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     } = spec;
     let (cfg, loaded) = scenario(spec.scenario);
     let setup = &loaded.setup;
-    let mut ec = EmulatorConfig::new(setup.robot);
-    ec.baud = baud;
-    ec.initial = PlantState {
-        v: 0.0,
-        omega: 0.0,
-        ..setup.initial_state
-    };
-    let emu = Arc::new(Emulator::spawn(ec).expect("emulator"));
-    let dir = temp_dir(name);
+    let emu = spec
+        .emulator
+        .clone()
+        .unwrap_or_else(|| emulator_for(setup, baud));
+    let dir = spec.out.clone().unwrap_or_else(|| temp_dir(name));
     let inst = format!("dxl{}-{name}", std::process::id());
     let root_path = format!("/tmp/rtdrive-dxl{}/", std::process::id());
     let root = format!("ipc.root_path={root_path}");
@@ -159,10 +176,12 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     if let Some(file) = record {
         args.extend(["--record".into(), file.display().to_string()]);
     }
-    let watch = watch_end(emu.clone());
+    let start_watch = watch_torque(emu.clone(), true);
+    let watch = watch_torque(emu.clone(), false);
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let out = rtdrive(&argv);
     let end_pose = watch.pose();
+    let start_pose = start_watch.pose();
     if let Some(feed) = feed {
         let published = feed.stop().expect("the pose feed ran");
         println!("{name}: {published} poses published");
@@ -195,6 +214,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         odometry_error: (fx - truth.x).hypot(fy - truth.y),
         run,
         truth,
+        truth_at_start: start_pose.expect("the bridge enabled torque at the start"),
         emu: emu_stats,
     }
 }
@@ -376,4 +396,74 @@ fn an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_ra
         reach < 0.1 * miss,
         "with the external pose {reach} m against {miss} m"
     );
+}
+
+/// The controller's first state of a recording.
+fn first_state(file: &Path) -> rtdrive_record::StateReceived {
+    let rec = rtdrive_record::read_file(file).unwrap();
+    let first = rec
+        .of(rtdrive_record::Topic::State)
+        .find_map(|m| match &m.record {
+            rtdrive_record::Record::State(s) => Some(s.clone()),
+            _ => None,
+        });
+    first.expect("a state")
+}
+
+#[test]
+fn a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_at_start_pose() {
+    let _d = daemons();
+    let (_, loaded) = scenario(TRACKING);
+    let s0 = loaded.setup.initial_state;
+    let baud = 4_000_000;
+    let emu = emulator_for(&loaded.setup, baud);
+    let out = temp_dir("restart");
+    let short = ["duration_s=2".to_string()];
+    let first = run_on_emulator(EmulatorRun {
+        sets: &short,
+        emulator: Some(emu.clone()),
+        out: Some(out.clone()),
+        ..EmulatorRun::new("restart-1", TRACKING, baud)
+    });
+    // robot-dynamixel.toml keeps the odometry in --out.
+    let saved: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("odometry.json")).unwrap()).unwrap();
+    let pose: Vec<f64> = serde_json::from_value(saved["pose"].clone()).unwrap();
+    let end = first.truth;
+    println!("saved {saved}; the robot at the end of the run {end:?}");
+    assert!(
+        (pose[0] - end.x).hypot(pose[1] - end.y) < 5e-3,
+        "saved {pose:?}, truth at the end {end:?}"
+    );
+    assert!(
+        (end.x - s0.x).hypot(end.y - s0.y) > 0.05,
+        "the first run did not move the robot: {end:?}"
+    );
+
+    // Between the runs the unpowered robot coasts on: the restarted bridge must count that too.
+    let rec = out.join("restart-2.mcap");
+    let second = run_on_emulator(EmulatorRun {
+        sets: &short,
+        emulator: Some(emu.clone()),
+        out: Some(out.clone()),
+        record: Some(&rec),
+        ..EmulatorRun::new("restart-2", TRACKING, baud)
+    });
+    let log = std::fs::read_to_string(out.join("plant.log")).unwrap_or_default();
+    let resumed = log.lines().find(|l| l.contains("odometry: resumed"));
+    println!("{resumed:?}");
+    assert!(resumed.is_some(), "plant.log:\n{log}");
+    let s = first_state(&rec);
+    let truth = second.truth_at_start;
+    let off = (s.x - truth.x).hypot(s.y - truth.y);
+    println!(
+        "second run's first state ({}, {}, {}), {off:.2e} m from the truth at its start {truth:?} \
+         ({:.3} m from the end of the first run)",
+        s.x,
+        s.y,
+        s.theta,
+        (truth.x - end.x).hypot(truth.y - end.y)
+    );
+    assert!(off < 5e-3, "{off} m");
+    assert!((s.theta - truth.theta).abs() < 0.02);
 }

@@ -34,6 +34,11 @@ fn run_args<'a>(inst: &'a str, ipc: &'a [String]) -> Vec<&'a str> {
 }
 
 fn lockstep_run(cfg: &Path, overrides: &[String], inst: &str) -> Output {
+    lockstep_run_into(cfg, overrides, inst, None)
+}
+
+/// A lockstep `rtdrive run` of `cfg` with `--set` `overrides`, into `--out` `out` if given.
+fn lockstep_run_into(cfg: &Path, overrides: &[String], inst: &str, out: Option<&Path>) -> Output {
     let sets = ipc_args();
     let mut args = vec![
         "run",
@@ -42,6 +47,9 @@ fn lockstep_run(cfg: &Path, overrides: &[String], inst: &str) -> Output {
         "lockstep",
         "--json",
     ];
+    if let Some(dir) = out {
+        args.extend(["--out", dir.to_str().unwrap()]);
+    }
     args.extend(run_args(inst, &sets));
     for o in overrides {
         args.extend(["--set", o.as_str()]);
@@ -818,4 +826,57 @@ fn a_run_csv_stays_under_its_cap_and_the_rows_left_out_are_counted() {
         log.contains("run.csv reached record.csv_max_bytes"),
         "{log}"
     );
+}
+
+#[test]
+fn an_unlimited_scenario_is_warned_of_by_both_daemons_at_every_start() {
+    let _one = daemons();
+    let dir = temp_dir("unlimited");
+    let text = std::fs::read_to_string(config("tracking-bounded-torque.toml")).unwrap();
+    let limits = "tau_v_max = 100.0\ntau_omega_max = 50.0\n";
+    assert!(text.contains(limits));
+    let cfg = dir.join("unlimited.toml");
+    std::fs::write(&cfg, text.replacen(limits, "unlimited = true\n", 1)).unwrap();
+    let out_dir = dir.join("out");
+    let out = lockstep_run_into(
+        &cfg,
+        &["duration_s=0.2".into()],
+        &instance(),
+        Some(&out_dir),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("limits.unlimited = true"),
+        "{}",
+        stderr(&out)
+    );
+    for role in ["controller", "plant"] {
+        let log = std::fs::read_to_string(out_dir.join(format!("{role}.log"))).unwrap();
+        assert!(
+            log.lines()
+                .any(|l| l.contains("warning: ") && l.contains("limits.unlimited = true")),
+            "{role}.log:\n{log}"
+        );
+    }
+}
+
+#[test]
+fn a_goal_outside_any_robots_range_is_refused_with_exit_2_before_an_instance_is_looked_for() {
+    // No daemon runs on this instance: the refusal comes first, naming the range.
+    let inst = instance();
+    for args in [
+        &["goal", "1e308", "1e308", "0"][..],
+        &["goal", "NaN", "0", "0"][..],
+        &["goal", "--reference", "0", "0", "0", "1e300", "0"][..],
+    ] {
+        let mut all = args.to_vec();
+        all.extend(["--instance", &inst]);
+        let out = rtdrive(&all);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(
+            err.contains("outside any robot's range") || err.contains("must be finite"),
+            "{args:?}: {err}"
+        );
+    }
 }

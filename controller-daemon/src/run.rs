@@ -97,6 +97,10 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let clock = service.plant.clock;
     // Exactly one controller per instance, decided before anything is opened or written.
     let _claim = claim_instance("rtdrive-controller", &ipc, Role::Controller)?;
+    // Every start says so again: `[limits] unlimited = true`, a limit the law leaves open.
+    for w in &setup.warnings {
+        crate::log!("warning: {w}");
+    }
     let shutdown = shutdown_flag().map_err(anyhow::Error::from)?;
     let counters = Arc::new(LoopCounters::default());
     let cap = service.controller.handoff_capacity;

@@ -113,20 +113,31 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
         BackendKind::Simulator => {
             let setup = cfg.scenario.setup.clone();
             let probe = SimulatorBackend::from_setup(&setup);
-            run_with(args, &cfg, &probe, move |_node, _ipc| {
-                Ok(SimulatorBackend::from_setup(&setup))
-            })
+            run_with(
+                args,
+                &cfg,
+                &probe,
+                move |_node, _ipc| Ok(SimulatorBackend::from_setup(&setup)),
+                None,
+            )
         }
         BackendKind::Dynamixel => {
-            let (dxl, law, pose_input) = crate::bridge::dynamixel_config(&cfg)?;
+            let (mut dxl, law, pose_input) = crate::bridge::dynamixel_config(&cfg)?;
+            let odometry = crate::bridge::OdometryFile::open(&cfg);
+            dxl.resume = odometry.as_ref().and_then(|o| o.saved());
+            let anchor_out = odometry.as_ref().map(|o| o.cell());
             let probe = DynamixelBackend::new(dxl.clone(), law);
-            run_with(args, &cfg, &probe, move |node, ipc| {
+            let make = move |node: &IpcNode, ipc: &IpcConfig| {
                 let mut b = DynamixelBackend::new(dxl, law);
                 if pose_input {
                     b.set_pose_input(crate::bridge::pose_subscriber(node, ipc)?);
                 }
+                if let Some(cell) = anchor_out {
+                    b.set_anchor_output(cell);
+                }
                 Ok(b)
-            })
+            };
+            run_with(args, &cfg, &probe, make, odometry)
         }
     }
 }
@@ -141,6 +152,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     cfg: &rtdrive_edge::args::DaemonConfig,
     probe: &P,
     make: impl MakeBackend<B> + 'static,
+    mut odometry: Option<crate::bridge::OdometryFile>,
 ) -> anyhow::Result<Exit> {
     let setup = &cfg.scenario.setup;
     let service = &cfg.service;
@@ -316,11 +328,17 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     while let Err(mpsc::RecvTimeoutError::Timeout) = done_rx.recv_timeout(status_period) {
         monitor.poll();
         systemd.progress(monitor.progress());
+        if let Some(o) = odometry.as_mut() {
+            o.poll();
+        }
     }
     systemd.stopping();
     let outcome = loop_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
+    if let Some(o) = odometry.as_mut() {
+        o.finish();
+    }
     monitor.poll();
     if let Some(r) = monitor.finish_recording() {
         if let Some(e) = &r.error {

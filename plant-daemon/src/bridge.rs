@@ -3,8 +3,9 @@
 //!
 //! The nominal geometry (odometry, force/moment split) is `[plant.dynamixel] wheel_radius` /
 //! `axle_length` when given, else the scenario's `[estimate]`, else its `[robot]`. Odometry
-//! starts from the first external pose when a fresh one is there, else from `start_pose`; never
-//! from the scenario's `[initial]`, which a real robot does not know.
+//! starts from the first external pose when a fresh one is there, else from the odometry the
+//! bridge saved before a restart ([`OdometryFile`], `odometry_file`), else from `start_pose`;
+//! never from the scenario's `[initial]`, which a real robot does not know.
 
 use rtdrive_config::service::{DynamixelMode, DynamixelSettings};
 use rtdrive_config::ConfigError;
@@ -13,6 +14,11 @@ use rtdrive_edge::args::DaemonConfig;
 use rtdrive_ipc::{IpcConfig, IpcNode, PoseSubscriber, Subscriber};
 
 use crate::app::StartError;
+use crate::monitor::log;
+use rtdrive_dynamixel::odometry::{AnchorCell, OdometryAnchor};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// The bridge's configuration, its law (mode), and whether to read the pose service.
 pub fn dynamixel_config(cfg: &DaemonConfig) -> Result<(DynamixelConfig, Law, bool), ConfigError> {
@@ -95,6 +101,7 @@ fn convert(d: &DynamixelSettings, cfg: &DaemonConfig) -> (DynamixelConfig, Law, 
     c.zero_return_delay = d.zero_return_delay;
     c.start_pose = d.start_pose;
     c.pose_max_age_ms = d.pose_max_age_ms;
+    c.resume_max_travel_m = d.resume_max_travel_m;
     (c, law, d.pose_max_age_ms > 0.0)
 }
 
@@ -104,9 +111,191 @@ pub fn pose_subscriber(node: &IpcNode, ipc: &IpcConfig) -> Result<PoseSubscriber
     Ok(Subscriber::builder(node, ipc).history(true).create()?)
 }
 
+/// How often the saved odometry is brought up to date while the bridge runs.
+const ODOMETRY_SAVE_EVERY: Duration = Duration::from_millis(200);
+
+/// The bridge's odometry across restarts: the anchor saved by the previous run (read at start)
+/// and the saving of this run's, by the daemon's non-real-time thread from the bridge's
+/// [`AnchorCell`]. Every save replaces the file whole (a temporary file beside it, renamed over
+/// it), so a kill at any moment leaves the previous or the new anchor, never a torn one; the
+/// wheel turns since the last save are what the restarted bridge adds ([`rtdrive_dynamixel::odometry`]).
+pub struct OdometryFile {
+    path: PathBuf,
+    cell: Arc<AnchorCell>,
+    saved: Option<OdometryAnchor>,
+    last_save: Option<Instant>,
+    resume_logged: bool,
+    failing: bool,
+}
+
+impl OdometryFile {
+    /// `[plant.dynamixel] odometry_file` of `cfg` (relative to `--out`, else the working
+    /// directory), with the anchor saved there, if any; `None` when the key is empty.
+    pub fn open(cfg: &DaemonConfig) -> Option<OdometryFile> {
+        let d = cfg.service.plant.dynamixel.as_ref()?;
+        if d.odometry_file.is_empty() {
+            return None;
+        }
+        let file = Path::new(&d.odometry_file);
+        let path = match &cfg.out {
+            Some(out) if file.is_relative() => out.join(file),
+            _ => file.to_path_buf(),
+        };
+        let saved = match load_anchor(&path) {
+            Ok(a) => a,
+            Err(e) => {
+                log(format_args!(
+                    "warning: odometry: cannot use {}: {e}; starting at start_pose",
+                    path.display()
+                ));
+                None
+            }
+        };
+        if let Some(a) = &saved {
+            log(format_args!(
+                "odometry: saved at ({:.4}, {:.4}, {:.4}) with the servos at {:?} in {}",
+                a.pose[0],
+                a.pose[1],
+                a.pose[2],
+                a.positions,
+                path.display()
+            ));
+        }
+        Some(OdometryFile {
+            path,
+            cell: Arc::new(AnchorCell::default()),
+            saved,
+            last_save: None,
+            resume_logged: false,
+            failing: false,
+        })
+    }
+
+    /// The anchor the bridge resumes from.
+    pub fn saved(&self) -> Option<OdometryAnchor> {
+        self.saved
+    }
+
+    /// The cell the bridge publishes into ([`rtdrive_dynamixel::DynamixelBackend::set_anchor_output`]).
+    pub fn cell(&self) -> Arc<AnchorCell> {
+        Arc::clone(&self.cell)
+    }
+
+    /// Logs what the start did with the saved anchor, and saves the current one when it is
+    /// due; call it from the daemon's non-real-time loop.
+    pub fn poll(&mut self) {
+        if !self.resume_logged {
+            if let Some(r) = self.cell.resumed() {
+                log(format_args!("odometry: {r}"));
+                self.resume_logged = true;
+            }
+        }
+        if self
+            .last_save
+            .is_none_or(|t| t.elapsed() >= ODOMETRY_SAVE_EVERY)
+        {
+            self.save();
+        }
+    }
+
+    /// Saves the last anchor (at exit, after the bridge stopped).
+    pub fn finish(&mut self) {
+        self.poll();
+        self.save();
+    }
+
+    fn save(&mut self) {
+        self.last_save = Some(Instant::now());
+        // Before the bridge's first reading there is nothing new: the saved anchor stays.
+        let Some(a) = self.cell.read() else {
+            return;
+        };
+        if self.saved == Some(a) {
+            return;
+        }
+        match save_anchor(&self.path, &a) {
+            Ok(()) => {
+                self.saved = Some(a);
+                if self.failing {
+                    log(format_args!(
+                        "odometry: saving into {} again",
+                        self.path.display()
+                    ));
+                }
+                self.failing = false;
+            }
+            Err(e) => {
+                if !self.failing {
+                    log(format_args!(
+                        "error: odometry: cannot save into {}: {e} (a restart will start at                          start_pose)",
+                        self.path.display()
+                    ));
+                }
+                self.failing = true;
+            }
+        }
+    }
+}
+
+/// The anchor saved at `path`: `Ok(None)` when there is no file.
+pub fn load_anchor(path: &Path) -> Result<Option<OdometryAnchor>, String> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e.to_string()),
+    };
+    let a: OdometryAnchor = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+    if !a.pose.iter().all(|v| v.is_finite()) {
+        return Err(format!("the saved pose {:?} is not finite", a.pose));
+    }
+    Ok(Some(a))
+}
+
+/// Replaces the file at `path` with `a` (JSON, every f64 round-trips exactly): written to a
+/// temporary file in the same directory and renamed over it; the temporary file never stays.
+pub fn save_anchor(path: &Path, a: &OdometryAnchor) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let text = serde_json::to_string(a).map_err(std::io::Error::other)?;
+    let written = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_saved_anchor_loads_back_bit_for_bit_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("rtdrive-odometry-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("odometry.json");
+        assert_eq!(load_anchor(&path), Ok(None));
+        let a = OdometryAnchor {
+            pose: [0.1 + 0.2, -1e-300, std::f64::consts::PI],
+            positions: [i32::MAX, i32::MIN],
+            ids: [1, 2],
+        };
+        save_anchor(&path, &a).unwrap();
+        assert_eq!(load_anchor(&path), Ok(Some(a)));
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["odometry.json"]);
+        // A file that is not an anchor is an error naming why, never a pose.
+        std::fs::write(&path, "{\"pose\": [1, 2]}").unwrap();
+        assert!(load_anchor(&path).is_err());
+        // Unwritable: the error is returned and nothing is left behind.
+        let gone = dir.join("missing").join("odometry.json");
+        assert!(save_anchor(&gone, &a).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_baud_too_slow_for_one_transaction_per_period_is_refused_naming_the_minimum() {

@@ -155,6 +155,11 @@ pub struct DynamixelSettings {
     pub start_pose: [f64; 3],
     /// An external pose (`rtdrive/<instance>/pose`) older than this is not used, ms; 0: never.
     pub pose_max_age_ms: f64,
+    /// Where the bridge keeps its odometry across restarts (pose and servo positions, saved
+    /// every 200 ms and at exit); relative to `--out`, else the working directory; "": off.
+    pub odometry_file: String,
+    /// Largest wheel travel since the saved odometry that a restart believes, m.
+    pub resume_max_travel_m: f64,
 }
 
 impl Default for DynamixelSettings {
@@ -182,6 +187,8 @@ impl Default for DynamixelSettings {
             axle_length: None,
             start_pose: [0.0; 3],
             pose_max_age_ms: 50.0,
+            odometry_file: String::new(),
+            resume_max_travel_m: 0.5,
         }
     }
 }
@@ -280,6 +287,15 @@ impl DynamixelSettings {
                 format!("must be in [0, 10000] ms, got {}", self.pose_max_age_ms),
             ));
         }
+        if !(self.resume_max_travel_m.is_finite()
+            && self.resume_max_travel_m > 0.0
+            && self.resume_max_travel_m <= 100.0)
+        {
+            return Err((
+                key("resume_max_travel_m"),
+                format!("must be in (0, 100] m, got {}", self.resume_max_travel_m),
+            ));
+        }
         Ok(())
     }
 }
@@ -341,12 +357,13 @@ pub struct RecordSettings {
     /// into `controller-<unix seconds>.mcap` / `plant-<unix seconds>.mcap`.
     pub path: Option<std::path::PathBuf>,
     /// Size cap of one file, bytes: a file reaching it is closed (complete, with summary) and
-    /// recording goes on in `<name>-001.mcap`, … (0: no cap).
+    /// recording goes on in `<name>-001.mcap`, … (0: no cap). Default 512 MiB.
     pub max_bytes: u64,
     /// Cap of all this daemon's recordings in the directory together, bytes: before each file
     /// is opened (at every start and rotation) the oldest are deleted until the rest plus one
     /// full file (`max_bytes`) fit (0: keep everything). Only the daemon's own files are
     /// touched (`controller-*.mcap` / `plant-*.mcap`, or `<name>-*.mcap` of a file path).
+    /// Default 4 GiB: a service that records every start never fills the disk unless told to.
     pub max_total_bytes: u64,
     /// Decimation of the Foxglove pose and transform channels, Hz (the full-rate state is on
     /// `/rtdrive/controller/state` regardless).
@@ -375,8 +392,8 @@ impl Default for RecordSettings {
     fn default() -> Self {
         RecordSettings {
             path: None,
-            max_bytes: 0,
-            max_total_bytes: 0,
+            max_bytes: 512 << 20,
+            max_total_bytes: 4 << 30,
             pose_hz: 50.0,
             compression: RecordCompression::Zstd,
             csv_max_bytes: 256 << 20,

@@ -17,7 +17,8 @@
 //!   reply costs at most `reply_timeout_us` and leaves the period's sample invalid; nothing is
 //!   replayed or made up. `max_missed_periods` misses in a row are a lost bus.
 //! * **Odometry** from Present Position (32-bit wrap handled) and Present Velocity with the
-//!   *nominal* geometry, dead-reckoned from the configured start pose.
+//!   *nominal* geometry, dead-reckoned from the configured start pose, or across a restart from
+//!   the saved odometry ([`DynamixelConfig::resume`], [`crate::odometry`]).
 //! * **Faults.** A status with the Alert bit makes the bridge read Hardware Error Status and
 //!   fail with [`BackendError::Fault`] naming the wheel and the error; after more than a Bus
 //!   Watchdog without an answer (a host stall of the bridge, or a bus that lost its bytes) it
@@ -40,6 +41,9 @@ use crate::plant_api::backend::{
     PlantBackend, Sample, StartContext, Validity,
 };
 use rtdrive_ipc::{PoseSample, PoseSubscriber};
+use std::sync::Arc;
+
+use crate::odometry::{self, AnchorCell, OdometryAnchor, Resumed};
 
 use crate::protocol::{self, inst, status_error, Decoder, FastBlock, MAX_PACKET};
 use crate::serial::{latency_timer_warning, monotonic_ns, sleep_until_ns, SerialPort};
@@ -92,6 +96,9 @@ fn d_missed() -> u32 {
 }
 fn d_pose_age() -> f64 {
     50.0
+}
+fn d_resume_travel() -> f64 {
+    0.5
 }
 
 /// The `[plant.dynamixel]` service table.
@@ -158,6 +165,14 @@ pub struct DynamixelConfig {
     /// An external pose older than this is not used (odometry is), ms; 0: never used.
     #[serde(default = "d_pose_age")]
     pub pose_max_age_ms: f64,
+    /// The saved odometry of a previous run of the bridge: the start continues from it instead
+    /// of `start_pose` ([`crate::odometry`]).
+    #[serde(skip)]
+    pub resume: Option<OdometryAnchor>,
+    /// Largest wheel travel since `resume` that is believed, m (more: the servos were
+    /// power-cycled or replaced, and the pose starts at `start_pose`).
+    #[serde(default = "d_resume_travel")]
+    pub resume_max_travel_m: f64,
 }
 
 impl DynamixelConfig {
@@ -215,6 +230,8 @@ impl DynamixelConfig {
             zero_return_delay: true,
             max_missed_periods: d_missed(),
             pose_max_age_ms: d_pose_age(),
+            resume: None,
+            resume_max_travel_m: d_resume_travel(),
         }
     }
 
@@ -375,6 +392,8 @@ pub struct DynamixelBackend {
     external_applied: Option<(u64, u64)>,
     /// This period's pose is anchored on a fresh external fix.
     pose_external: bool,
+    /// Where each period's odometry anchor goes ([`DynamixelBackend::set_anchor_output`]).
+    anchor_out: Option<Arc<AnchorCell>>,
 }
 
 impl std::fmt::Debug for DynamixelBackend {
@@ -429,6 +448,48 @@ impl DynamixelBackend {
             external: None,
             external_applied: None,
             pose_external: false,
+            anchor_out: None,
+        }
+    }
+
+    /// Publishes the odometry anchor (pose and Present Positions) into `cell` every period, and
+    /// at start what became of [`DynamixelConfig::resume`], for a non-real-time thread to save
+    /// and report.
+    pub fn set_anchor_output(&mut self, cell: Arc<AnchorCell>) {
+        self.anchor_out = Some(cell);
+    }
+
+    fn publish_anchor(&self) {
+        if let Some(cell) = &self.anchor_out {
+            cell.publish(&OdometryAnchor {
+                pose: self.pose,
+                positions: self.last_pos,
+                ids: self.ids,
+            });
+        }
+    }
+
+    /// The start pose: the saved odometry advanced by the wheel turns since it when there is
+    /// one the wheels can have come from, else `start_pose`. Needs the first reading.
+    fn start_pose(&mut self) -> Resumed {
+        self.pose = self.cfg.start_pose;
+        let Some(a) = self.cfg.resume else {
+            return Resumed::NoAnchor;
+        };
+        if a.ids != self.ids {
+            return Resumed::OtherServos { ids: a.ids };
+        }
+        let g = self.geometry();
+        let travel_m = [0, 1].map(|s| {
+            let dticks = table::position_delta(a.positions[s], self.last_pos[s]);
+            self.signs[s] * self.units.angle_rad(dticks as i64) * g.wheel_radius
+        });
+        match odometry::resume(&a, travel_m, g.axle_length, self.cfg.resume_max_travel_m) {
+            Some(pose) => {
+                self.pose = pose;
+                Resumed::Resumed { travel_m }
+            }
+            None => Resumed::Refused { travel_m },
         }
     }
 
@@ -768,6 +829,7 @@ impl DynamixelBackend {
         }
         self.odometry(&data);
         self.fuse_external(now);
+        self.publish_anchor();
         Ok(())
     }
 
@@ -783,12 +845,7 @@ impl DynamixelBackend {
             ds[s] = self.signs[s] * self.units.angle_rad(dticks as i64) * g.wheel_radius;
             self.wheels[s] = self.signs[s] * self.units.velocity_rad_s(vel);
         }
-        let d = (ds[0] + ds[1]) / 2.0;
-        let dth = (ds[0] - ds[1]) / g.axle_length;
-        let mid = self.pose[2] + dth / 2.0;
-        self.pose[0] += d * mid.cos();
-        self.pose[1] += d * mid.sin();
-        self.pose[2] += dth;
+        odometry::advance_pose(&mut self.pose, ds, g.axle_length);
         self.v = g.wheel_radius * (self.wheels[0] + self.wheels[1]) / 2.0;
         self.omega = g.wheel_radius * (self.wheels[0] - self.wheels[1]) / g.axle_length;
         self.validity = Validity::ALL;
@@ -903,11 +960,19 @@ impl PlantBackend for DynamixelBackend {
         if self.validity != Validity::ALL {
             return Err(BackendError::Communication { device: "bus" });
         }
-        // Start pose: the external one when fresh, else the configured one.
-        self.pose = self.cfg.start_pose;
+        // Start pose: the external one when fresh, else the saved odometry carried on, else the
+        // configured one.
+        let resumed = self.start_pose();
+        if resumed != Resumed::NoAnchor {
+            self.report.notes.push(format!("odometry: {resumed}"));
+        }
         self.external = None;
         self.external_applied = None;
         self.fuse_external(monotonic_ns());
+        if let Some(cell) = &self.anchor_out {
+            cell.set_resumed(resumed);
+        }
+        self.publish_anchor();
         self.start_ns = monotonic_ns();
         self.periods = 0;
         self.t_s = 0.0;

@@ -11,6 +11,7 @@
 //! | [`serial`] | raw tty at any baud (termios2/BOTHER), reads against monotonic deadlines |
 //! | [`emulator`] | two servos on a pty, moving a true [`rtdrive_control::Unicycle`], with faults |
 //! | [`backend`] | [`DynamixelBackend`], the [`plant_api::backend::PlantBackend`] of the loop |
+//! | [`odometry`] | the odometry anchor that carries the pose across a restart of the bridge |
 //!
 //! The binary `rtdrive-dxl-emu --scenario FILE` runs the emulator on its own and prints the pty
 //! path to give the bridge as `port`.
@@ -72,6 +73,7 @@
 pub mod backend;
 pub use backend::{DynamixelBackend, DynamixelConfig, Law};
 pub mod emulator;
+pub mod odometry;
 pub mod protocol;
 pub mod serial;
 pub mod table;

@@ -1,12 +1,14 @@
 //! The bridge against the wire-level emulator over a pty: the backend conformance suite, and the
 //! documented outcome of every injected fault.
 
-use rtdrive_control::{PlantInput, RobotParams};
+use rtdrive_control::{PlantInput, PlantState, RobotParams};
 use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig, Faults, PoseFeed};
+use rtdrive_dynamixel::odometry::{AnchorCell, OdometryAnchor, Resumed};
 use rtdrive_dynamixel::plant_api::backend::{BackendError, Period, PlantBackend, StartContext};
 use rtdrive_dynamixel::plant_api::conformance::{run_all, Spec};
 use rtdrive_dynamixel::table;
 use rtdrive_dynamixel::{DynamixelBackend, DynamixelConfig, Law};
+use std::sync::Arc;
 
 /// A small robot on two XM430s.
 const ROBOT: RobotParams = RobotParams {
@@ -482,5 +484,116 @@ fn a_held_torque_is_rounded_with_error_feedback_every_period_not_once() {
     assert!(
         (23..=25).contains(&sum),
         "10 periods of a held 2.4 steps wrote {sum} steps"
+    );
+}
+
+/// A bridge on `emu` that publishes its odometry anchor into `cell`, resuming `resume`.
+fn bridge_with_anchor(
+    emu: &Emulator,
+    cell: &Arc<AnchorCell>,
+    resume: Option<OdometryAnchor>,
+) -> DynamixelBackend {
+    let mut c = config(emu);
+    c.resume = resume;
+    let mut b = DynamixelBackend::new(c, Law::Speed);
+    b.set_anchor_output(cell.clone());
+    b.start(&ctx()).unwrap();
+    b
+}
+
+fn distance(a: &PlantState, b: &PlantState) -> f64 {
+    (a.x - b.x).hypot(a.y - b.y)
+}
+
+#[test]
+fn a_killed_and_restarted_bridge_carries_its_odometry_on_with_the_wheel_turns_since_the_saved_anchor(
+) {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let cell = Arc::new(AnchorCell::default());
+    let mut a = bridge_with_anchor(&emu, &cell, None);
+    a.apply(&PlantInput::WheelSpeeds {
+        right: 3.0,
+        left: 2.0,
+    })
+    .unwrap();
+    paced(&mut a, 400).unwrap();
+    // The anchor a daemon saved last; the bridge drives on 100 more periods, then dies without
+    // a word (SIGKILL: the goals stay until the servos' Bus Watchdog stops the wheels).
+    let saved = cell.read().expect("an anchor every period");
+    paced(&mut a, 100).unwrap();
+    std::mem::forget(a);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let truth = emu.state();
+
+    let mut b = bridge_with_anchor(&emu, &cell, Some(saved));
+    let resumed = b.sample().unwrap().state;
+    let outcome = cell.resumed();
+    let notes = b.start_report().notes.clone();
+    b.shutdown();
+    let mut fresh = bridge_with_anchor(&emu, &cell, None);
+    let from_start_pose = fresh.sample().unwrap().state;
+    fresh.shutdown();
+    println!(
+        "truth {truth:?}\nresumed {resumed:?} ({outcome:?}, {notes:?})\nwithout the anchor \
+         {from_start_pose:?}"
+    );
+    let Some(Resumed::Resumed { travel_m }) = outcome else {
+        panic!("not resumed: {outcome:?}");
+    };
+    // The 100 periods and the coast after the anchor are in the travel: 0.2 s at 0.08 m/s.
+    assert!(travel_m.iter().all(|d| *d > 5e-3), "{travel_m:?}");
+    assert!(notes.iter().any(|n| n.contains("resumed")), "{notes:?}");
+    assert!(
+        distance(&resumed, &truth) < 3e-3,
+        "resumed {:.2e} m from the truth",
+        distance(&resumed, &truth)
+    );
+    assert!((resumed.theta - truth.theta).abs() < 0.02);
+    assert_eq!(cell.resumed(), Some(Resumed::NoAnchor));
+    assert!(
+        distance(&from_start_pose, &truth) > 0.05,
+        "the robot did not move"
+    );
+}
+
+#[test]
+fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_starts_at_start_pose() {
+    let _serial = serial();
+    let emu = emulator(Faults::default());
+    let cell = Arc::new(AnchorCell::default());
+    let mut a = started_forward(&emu);
+    paced(&mut a, 200).unwrap();
+    a.shutdown();
+    let here = bridge_with_anchor(&emu, &cell, None);
+    let mut anchor = cell.read().unwrap();
+    drop(here);
+    anchor.pose = [5.0, 5.0, 1.0];
+    // Servos power-cycled: their positions are 100 turns from the saved ones.
+    let mut power_cycled = anchor;
+    power_cycled.positions[0] = power_cycled.positions[0].wrapping_add(409_600);
+    let mut b = bridge_with_anchor(&emu, &cell, Some(power_cycled));
+    let s = b.sample().unwrap().state;
+    assert!(
+        matches!(cell.resumed(), Some(Resumed::Refused { travel_m }) if travel_m[0].abs() > 20.0),
+        "{:?}",
+        cell.resumed()
+    );
+    assert_eq!((s.x, s.y, s.theta), (0.0, 0.0, 0.0), "start_pose");
+    drop(b);
+    // Another pair of servos.
+    let mut other = anchor;
+    other.ids = [3, 4];
+    let mut b = bridge_with_anchor(&emu, &cell, Some(other));
+    assert_eq!(cell.resumed(), Some(Resumed::OtherServos { ids: [3, 4] }));
+    assert_eq!(b.sample().unwrap().state.x, 0.0);
+    drop(b);
+    // The same anchor, unchanged: resumed where it was saved.
+    let mut b = bridge_with_anchor(&emu, &cell, Some(anchor));
+    let s = b.sample().unwrap().state;
+    assert!(matches!(cell.resumed(), Some(Resumed::Resumed { .. })));
+    assert!(
+        (s.x - 5.0).abs() < 1e-3 && (s.y - 5.0).abs() < 1e-3,
+        "{s:?}"
     );
 }
