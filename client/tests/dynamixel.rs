@@ -77,6 +77,8 @@ struct Outcome {
     truth: PlantState,
     /// Its true pose when the bridge enabled torque (just before its first reading).
     truth_at_start: PlantState,
+    /// The loop's dead time as the servos saw it (`Emulator::dead_times_ns`): p50, p90, p99, ns.
+    dead_time_ns: [u64; 3],
     emu: EmuStats,
 }
 
@@ -176,6 +178,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     if let Some(file) = record {
         args.extend(["--record".into(), file.display().to_string()]);
     }
+    let readings_before = emu.dead_times_ns(0).len();
     let start_watch = watch_torque(emu.clone(), true);
     let watch = watch_torque(emu.clone(), false);
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -204,6 +207,24 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     }
     let truth = end_pose.expect("the bridge disabled torque at the end");
     let emu_stats = emu.stats();
+    let mut dead = emu.dead_times_ns(readings_before);
+    dead.sort_unstable();
+    let at = |q: f64| dead[((dead.len() - 1) as f64 * q).round() as usize];
+    let steps = run["steps"].as_u64().unwrap();
+    assert!(
+        dead.len() as u64 >= steps / 2,
+        "{name}: {} dead times of {steps} periods",
+        dead.len()
+    );
+    let dead_time_ns = [at(0.5), at(0.9), at(0.99)];
+    println!(
+        "{name}: dead time (servo sample -> first goal write after it) over {} readings: p50 \
+         {:.1} µs, p90 {:.1} µs, p99 {:.1} µs",
+        dead.len(),
+        dead_time_ns[0] as f64 / 1e3,
+        dead_time_ns[1] as f64 / 1e3,
+        dead_time_ns[2] as f64 / 1e3
+    );
     println!(
         "{name}: truth at end {truth:?}, run final {}, emulator {emu_stats:?}",
         run["final"]
@@ -216,6 +237,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         truth,
         truth_at_start: start_pose.expect("the bridge enabled torque at the start"),
         emu: emu_stats,
+        dead_time_ns,
     }
 }
 
@@ -329,9 +351,11 @@ fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_1_mbps_at_500_hz_matches_th
         });
         let c = &o.run["deadlines"]["controller"]["counters"];
         let error = tracking_error(&o);
+        let [d50, d90, d99] = o.dead_time_ns.map(|d| d as f64 / 1e3);
         println!(
             "{baud} baud, {rate} Hz: true final tracking error {error:.3e} m (sim {sim:.3e} m), \
-             saturated {}, emulator Current-Limit clamps {}, host stalls {}",
+             saturated {}, emulator Current-Limit clamps {}, host stalls {}, dead time p50 \
+             {d50:.1} / p90 {d90:.1} / p99 {d99:.1} µs",
             c["saturated"], o.emu.current_limited, o.emu.host_stalls
         );
         assert_eq!(c["saturated"], 0, "{baud}: {}", o.run);

@@ -266,7 +266,15 @@ struct World {
     /// The Bus Watchdog counts silence from here at the earliest (the end of the last host
     /// stall).
     watching_since_ns: u64,
+    /// When the servos last sampled their present block for a (Fast) Sync Read, until the next
+    /// goal write.
+    sampled_at_ns: Option<u64>,
+    /// Each reading's dead time: its sample → the first goal write after it, ns.
+    dead_times_ns: Vec<u64>,
 }
+
+/// At most this many dead times are kept (about 3 h at 1 kHz).
+const MAX_DEAD_TIMES: usize = 10_000_000;
 
 impl World {
     fn new(config: EmulatorConfig, now: u64) -> Self {
@@ -283,6 +291,8 @@ impl World {
             vanish: false,
             deaf: false,
             watching_since_ns: now,
+            sampled_at_ns: None,
+            dead_times_ns: Vec::new(),
         }
     }
 
@@ -616,6 +626,17 @@ impl Emulator {
     /// Counters.
     pub fn stats(&self) -> EmuStats {
         self.lock().stats
+    }
+
+    /// The loop's dead time as the servos see it, one per reading: from the moment they sampled
+    /// their present block for a (Fast) Sync Read to the first goal write after it, ns. With a
+    /// bridge that applies commands on arrival that write is the command computed from that
+    /// reading, when it comes within the period; otherwise the next period's refresh of the held
+    /// goal. In the emulator's clock (`CLOCK_MONOTONIC`), bus time and the host's included.
+    /// From the `from`-th reading on (0: all since the start or [`reset`](Self::reset)).
+    pub fn dead_times_ns(&self, from: usize) -> Vec<u64> {
+        let w = self.lock();
+        w.dead_times_ns.get(from..).unwrap_or_default().to_vec()
     }
 
     /// Back to power-on: robot at rest at the initial pose, default tables, counters and fault
@@ -1008,6 +1029,13 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
                     w.write(s, addr, &b[1..]);
                 }
             }
+            if addr == table::GOAL_CURRENT.addr || addr == table::GOAL_VELOCITY.addr {
+                if let Some(t) = w.sampled_at_ns.take() {
+                    if w.dead_times_ns.len() < MAX_DEAD_TIMES {
+                        w.dead_times_ns.push(now.saturating_sub(t));
+                    }
+                }
+            }
             false
         }
         inst::SYNC_READ | inst::FAST_SYNC_READ => {
@@ -1033,6 +1061,7 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
             if ours.is_empty() {
                 return false;
             }
+            w.sampled_at_ns = Some(now);
             if p.instruction == inst::SYNC_READ {
                 let mut off = 0;
                 for &s in ours {
