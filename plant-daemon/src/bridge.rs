@@ -34,8 +34,47 @@ pub fn dynamixel_config(cfg: &DaemonConfig) -> Result<(DynamixelConfig, Law, boo
             })?;
     let (c, law, pose) = convert(&d, cfg);
     check_bus_budget(&c, law, cfg.scenario.setup.rate_hz)?;
+    if cfg.service.controller.release == rtdrive_loop::timing::ReleaseMode::Offset {
+        let offset_ns = cfg
+            .service
+            .timing(cfg.scenario.setup.rate_hz)
+            .release_offset_ns;
+        if let Some(w) = offset_release_warning(&c, law, offset_ns) {
+            log(format_args!("warning: {w}"));
+        }
+    }
     Ok((c, law, pose))
 }
+
+/// The bus time before a period's state is published: the tick's goal write and the read with
+/// its reply, on the wire (the serial adapter's latency comes on top).
+fn state_bus_ns(c: &DynamixelConfig, law: Law) -> u64 {
+    rtdrive_dynamixel::serial::wire_time_ns(c.goal_write_bytes(law) + c.read_bytes(), c.baud)
+}
+
+/// An offset-released controller wakes `offset_ns` after the tick; released before the bridge
+/// can have published the period's state it answers the previous one, and every command
+/// arrives a period late (measured at 4 Mbps, 1 kHz, the default 250 µs offset: 9 991 of
+/// 10 000 commands late, the servos' dead time a whole period; on-state 269 missing, dead
+/// time p50 ≈ 0.37 ms). Not refused: the comparison is worth running; warned of at every start.
+fn offset_release_warning(c: &DynamixelConfig, law: Law, offset_ns: u64) -> Option<String> {
+    let bus_ns = state_bus_ns(c, law);
+    (offset_ns < bus_ns + OFFSET_MARGIN_NS).then(|| {
+        format!(
+            "controller.release = \"offset\" releases the controller {} µs after the tick, \
+             before this bridge can have published the tick's state (the bus alone takes {} µs at \
+             {} baud): its commands will arrive a period late; use release = \"on_state\" (the \
+             default) or a release_offset_us above {}",
+            offset_ns / 1000,
+            bus_ns / 1000,
+            c.baud,
+            (bus_ns + OFFSET_MARGIN_NS) / 1000
+        )
+    })
+}
+
+/// Room for the serial adapter's latency and the bridge's wake-up after the bus time.
+const OFFSET_MARGIN_NS: u64 = 200_000;
 
 /// The share of each period the bus may be busy: the rest is for the controller's answer, the
 /// USB adapter's latency and the host's wake-ups.
@@ -313,5 +352,18 @@ mod tests {
         check_bus_budget(&c, Law::Torque, 500.0).unwrap();
         c.baud = 4_000_000;
         check_bus_budget(&c, Law::Torque, 1000.0).unwrap();
+    }
+
+    #[test]
+    fn an_offset_release_before_the_bridge_can_publish_its_state_is_warned_of() {
+        let mut c = DynamixelConfig::new("/dev/null", 0.033, 0.287);
+        c.baud = 4_000_000;
+        // The tick's 20-byte goal write, the 16-byte read and its 36-byte reply: 180 µs.
+        assert_eq!(state_bus_ns(&c, Law::Torque), 180_000);
+        let w = offset_release_warning(&c, Law::Torque, 250_000).unwrap();
+        assert!(w.contains("250 µs after the tick"), "{w}");
+        assert!(w.contains("the bus alone takes 180 µs"), "{w}");
+        assert!(w.contains("release_offset_us above 380"), "{w}");
+        assert_eq!(offset_release_warning(&c, Law::Torque, 400_000), None);
     }
 }

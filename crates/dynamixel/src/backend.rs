@@ -182,9 +182,14 @@ impl DynamixelConfig {
     /// Sync Read, one status per servo for a Sync Read). At 10 bits a byte,
     /// [`crate::serial::wire_time_ns`] of it is the time the bus is busy each period.
     pub fn period_bytes(&self, law: Law) -> usize {
+        2 * self.goal_write_bytes(law) + self.read_bytes()
+    }
+
+    /// Bytes of one Sync Write of both goals under `law`.
+    pub fn goal_write_bytes(&self, law: Law) -> usize {
         let mut buf = [0u8; 128];
         let ids = [self.right_id, self.left_id];
-        let goals = match law {
+        match law {
             Law::Torque => {
                 protocol::sync_write(&mut buf, table::GOAL_CURRENT.addr, &ids, &[[0u8; 2]; 2])
             }
@@ -192,18 +197,23 @@ impl DynamixelConfig {
                 protocol::sync_write(&mut buf, table::GOAL_VELOCITY.addr, &ids, &[[0u8; 4]; 2])
             }
         }
-        .unwrap_or(0);
+        .unwrap_or(0)
+    }
+
+    /// Bytes of one period's read of both servos' present block with its reply.
+    pub fn read_bytes(&self) -> usize {
+        let mut buf = [0u8; 128];
+        let ids = [self.right_id, self.left_id];
         let f = table::PRESENT_BLOCK;
         let data = [0u8; table::PRESENT_BLOCK.len as usize];
-        let read = if self.fast_sync_read {
+        if self.fast_sync_read {
             protocol::fast_sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
                 + protocol::fast_sync_status(&mut buf, &[(ids[0], 0, &data), (ids[1], 0, &data)])
                     .unwrap_or(0)
         } else {
             protocol::sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
                 + 2 * protocol::status(&mut buf, ids[0], 0, &data).unwrap_or(0)
-        };
-        2 * goals + read
+        }
     }
 
     /// A config with every default, for `port` and the nominal geometry.
