@@ -207,20 +207,16 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     }
     let truth = end_pose.expect("the bridge disabled torque at the end");
     let emu_stats = emu.stats();
-    let mut dead = emu.dead_times_ns(readings_before);
-    dead.sort_unstable();
-    let at = |q: f64| dead[((dead.len() - 1) as f64 * q).round() as usize];
+    let (readings, dead) = emu.dead_time_quantiles_ns(readings_before, [0.5, 0.9, 0.99]);
     let steps = run["steps"].as_u64().unwrap();
     assert!(
-        dead.len() as u64 >= steps / 2,
-        "{name}: {} dead times of {steps} periods",
-        dead.len()
+        readings as u64 >= steps / 2,
+        "{name}: {readings} dead times of {steps} periods"
     );
-    let dead_time_ns = [at(0.5), at(0.9), at(0.99)];
+    let dead_time_ns = dead.map(Option::unwrap);
     println!(
-        "{name}: dead time (servo sample -> first goal write after it) over {} readings: p50 \
+        "{name}: dead time (servo sample -> first goal write after it) over {readings} readings: p50 \
          {:.1} µs, p90 {:.1} µs, p99 {:.1} µs",
-        dead.len(),
         dead_time_ns[0] as f64 / 1e3,
         dead_time_ns[1] as f64 / 1e3,
         dead_time_ns[2] as f64 / 1e3

@@ -489,12 +489,9 @@ impl DynamixelBackend {
         if a.ids != self.ids {
             return Resumed::OtherServos { ids: a.ids };
         }
-        let g = self.geometry();
-        let travel_m = [0, 1].map(|s| {
-            let dticks = table::position_delta(a.positions[s], self.last_pos[s]);
-            self.signs[s] * self.units.angle_rad(dticks as i64) * g.wheel_radius
-        });
-        match odometry::resume(&a, travel_m, g.axle_length, self.cfg.resume_max_travel_m) {
+        let travel_m = [0, 1].map(|s| self.wheel_travel_m(s, a.positions[s], self.last_pos[s]));
+        let axle = self.cfg.axle_length;
+        match odometry::resume(&a, travel_m, axle, self.cfg.resume_max_travel_m) {
             Some(pose) => {
                 self.pose = pose;
                 Resumed::Resumed { travel_m }
@@ -843,6 +840,13 @@ impl DynamixelBackend {
         Ok(())
     }
 
+    /// How far wheel `s` rolled forward while its Present Position went from `from` to `to`
+    /// (32-bit wrap included), m, with the nominal radius.
+    fn wheel_travel_m(&self, s: usize, from: i32, to: i32) -> f64 {
+        let dticks = table::position_delta(from, to);
+        self.signs[s] * self.units.angle_rad(dticks as i64) * self.cfg.wheel_radius
+    }
+
     fn odometry(&mut self, data: &[[u8; 10]; 2]) {
         let g = self.geometry();
         let mut ds = [0.0; 2];
@@ -850,9 +854,8 @@ impl DynamixelBackend {
             let d = &data[s];
             let vel = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
             let pos = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
-            let dticks = table::position_delta(self.last_pos[s], pos);
+            ds[s] = self.wheel_travel_m(s, self.last_pos[s], pos);
             self.last_pos[s] = pos;
-            ds[s] = self.signs[s] * self.units.angle_rad(dticks as i64) * g.wheel_radius;
             self.wheels[s] = self.signs[s] * self.units.velocity_rad_s(vel);
         }
         odometry::advance_pose(&mut self.pose, ds, g.axle_length);

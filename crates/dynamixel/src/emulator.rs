@@ -639,6 +639,24 @@ impl Emulator {
         w.dead_times_ns.get(from..).unwrap_or_default().to_vec()
     }
 
+    /// The dead times from the `from`-th reading on ([`dead_times_ns`](Self::dead_times_ns)):
+    /// how many, and their value at each of `quantiles` (HdrHistogram's rank rule,
+    /// `rtdrive_rt::cycle::quantile_rank`); `None` for each when there is none.
+    pub fn dead_time_quantiles_ns<const N: usize>(
+        &self,
+        from: usize,
+        quantiles: [f64; N],
+    ) -> (usize, [Option<u64>; N]) {
+        let mut d = self.dead_times_ns(from);
+        d.sort_unstable();
+        let n = d.len();
+        let at = |q: f64| {
+            let rank = rtdrive_rt::cycle::quantile_rank(q, n as u64) as usize;
+            d.get(rank.checked_sub(1)?).copied()
+        };
+        (n, quantiles.map(at))
+    }
+
     /// Back to power-on: robot at rest at the initial pose, default tables, counters and fault
     /// clocks from zero.
     pub fn reset(&self) {

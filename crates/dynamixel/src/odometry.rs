@@ -24,7 +24,7 @@
 //! beyond `max_travel_m`; a power cycle of a servo whose saved position happened to lie within a
 //! turn of its power-up position is not detectable from the positions alone.
 
-use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
@@ -116,8 +116,10 @@ pub struct AnchorCell {
     pose: [AtomicU64; 3],
     positions: AtomicU64,
     ids: AtomicU64,
-    /// The start's [`Resumed`], coded (0: not started).
-    resumed: AtomicU8,
+    /// The start's [`Resumed`]: its kind (0: not started) and, for `OtherServos`, the anchor's
+    /// IDs in bits 8..24.
+    resumed: AtomicU64,
+    /// The wheel travel of `Resumed` / `Refused`, f64 bits.
     travel: [AtomicU64; 2],
 }
 
@@ -170,7 +172,10 @@ impl AnchorCell {
             Resumed::NoAnchor => (1, [0.0; 2]),
             Resumed::Resumed { travel_m } => (2, travel_m),
             Resumed::Refused { travel_m } => (3, travel_m),
-            Resumed::OtherServos { ids } => (4, [f64::from(ids[0]), f64::from(ids[1])]),
+            Resumed::OtherServos { ids } => (
+                4 | u64::from(ids[0]) << 8 | u64::from(ids[1]) << 16,
+                [0.0; 2],
+            ),
         };
         for (cell, v) in self.travel.iter().zip(travel) {
             cell.store(v.to_bits(), Ordering::Relaxed);
@@ -182,12 +187,12 @@ impl AnchorCell {
     pub fn resumed(&self) -> Option<Resumed> {
         let code = self.resumed.load(Ordering::Acquire);
         let t = [0, 1].map(|i| f64::from_bits(self.travel[i].load(Ordering::Relaxed)));
-        match code {
+        match code & 0xff {
             1 => Some(Resumed::NoAnchor),
             2 => Some(Resumed::Resumed { travel_m: t }),
             3 => Some(Resumed::Refused { travel_m: t }),
             4 => Some(Resumed::OtherServos {
-                ids: [t[0] as u8, t[1] as u8],
+                ids: [(code >> 8) as u8, (code >> 16) as u8],
             }),
             _ => None,
         }

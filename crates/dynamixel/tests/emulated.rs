@@ -147,6 +147,14 @@ fn started_forward(emu: &Emulator) -> DynamixelBackend {
     b
 }
 
+/// `safe_stop`, `shutdown`, and both servos' torque off in the emulator's tables.
+fn stop_with_torque_off(mut b: DynamixelBackend, emu: &Emulator) {
+    b.safe_stop();
+    b.shutdown();
+    assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
+    assert_eq!(emu.register(1, table::TORQUE_ENABLE), 0);
+}
+
 /// `n` periods of at least 2 ms each (the wall-clock emulator moves between them).
 fn paced(b: &mut DynamixelBackend, n: usize) -> Result<(), BackendError> {
     for _ in 0..n {
@@ -227,10 +235,7 @@ fn overload_is_a_named_fault_and_torque_ends_disabled() {
         }
     );
     assert!(e.to_string().contains("left wheel: overload"), "{e}");
-    b.safe_stop();
-    b.shutdown();
-    assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
-    assert_eq!(emu.register(1, table::TORQUE_ENABLE), 0);
+    stop_with_torque_off(b, &emu);
 }
 
 #[test]
@@ -453,10 +458,7 @@ fn a_bus_that_lost_its_bytes_past_the_watchdog_is_a_named_fault_once_it_answers_
         "{err:?}"
     );
     assert!(err.to_string().contains("bus watchdog"), "{err}");
-    b.safe_stop();
-    b.shutdown();
-    assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
-    assert_eq!(emu.register(1, table::TORQUE_ENABLE), 0);
+    stop_with_torque_off(b, &emu);
 }
 
 #[test]

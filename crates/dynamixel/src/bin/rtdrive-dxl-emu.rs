@@ -123,13 +123,9 @@ fn main() -> anyhow::Result<()> {
     loop {
         std::thread::sleep(std::time::Duration::from_secs(1));
         let s = emu.state();
-        let mut dead = emu.dead_times_ns(readings);
-        readings += dead.len();
-        dead.sort_unstable();
-        let us = |q: f64| match dead.len() {
-            0 => f64::NAN,
-            n => dead[((n - 1) as f64 * q).round() as usize] as f64 / 1e3,
-        };
+        let (n, [p50, p99]) = emu.dead_time_quantiles_ns(readings, [0.5, 0.99]);
+        readings += n;
+        let us = |v: Option<u64>| v.map_or(f64::NAN, |ns| ns as f64 / 1e3);
         eprintln!(
             "pose ({:.4}, {:.4}, {:.4}) v {:.4} omega {:.4}; dead time (sample -> goal) of the \
              last {} readings p50 {:.1} p99 {:.1} us; {:?}",
@@ -138,9 +134,9 @@ fn main() -> anyhow::Result<()> {
             s.theta,
             s.v,
             s.omega,
-            dead.len(),
-            us(0.5),
-            us(0.99),
+            n,
+            us(p50),
+            us(p99),
             emu.stats()
         );
     }
