@@ -268,12 +268,19 @@ fn realtime_run_reports_every_histogram_and_consistent_counters() {
         "{d}"
     );
     // Once the plant runs, the controller cycles once per tick; a stall makes both skip
-    // (differently), so count the skipped ones too.
+    // (differently), so count the skipped ones too. A state-released controller that was itself
+    // not scheduled for more than a period (its wake-up lateness says so) has no count of the
+    // periods it slept through, which the plant counts as skipped ticks: then the plant's
+    // skipped ticks bound the difference.
     let running = cycles - n(&c["waiting_for_plant"]) + n(&c["skipped_periods"]);
-    let samples = ticks + n(&d["plant"]["counters"]["skipped_ticks"]);
+    let skipped_ticks = n(&d["plant"]["counters"]["skipped_ticks"]);
+    let samples = ticks + skipped_ticks;
+    let controller_stalled =
+        n(&d["controller"]["histograms"]["wake_lateness"]["max"]) > n(&d["period_ns"]);
+    let slack = 20 + if controller_stalled { skipped_ticks } else { 0 };
     assert!(
-        running.abs_diff(samples) <= 20,
-        "controller {running} vs plant {samples}: {d}"
+        running.abs_diff(samples) <= slack,
+        "controller {running} vs plant {samples} (controller stalled: {controller_stalled}): {d}"
     );
     assert_eq!(n(&d["plant"]["counters"]["periods"]), 3000);
     // The invariants every transport's loop keeps (benches/tests/transports.rs), from the
