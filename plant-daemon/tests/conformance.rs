@@ -170,3 +170,86 @@ fn the_suite_catches_broken_backends() {
     assert_eq!(failing(true, false), vec!["safe_stop_zeroes_the_effect"]);
     assert!(failing(false, true).contains(&"zero_input_keeps_rest"));
 }
+
+/// A speed drive whose first sample after `safe_stop` was measured before the zero goal took
+/// effect (a bus write still on the wire, an emulator the host did not schedule) passes; one
+/// still moving a period later, or never stopping, fails.
+#[test]
+fn a_speed_drive_may_stop_one_period_after_safe_stop_but_not_two() {
+    use rtdrive_loop::backend::{BackendError, BackendInfo, PlantBackend, Sample, StartContext};
+
+    /// The simulator with `safe_stop` reaching the drive `late` periods after the call.
+    struct LateStop {
+        sim: SimulatorBackend,
+        late: Option<usize>,
+        pending: Option<usize>,
+    }
+
+    impl PlantBackend for LateStop {
+        fn name(&self) -> &'static str {
+            "late-stop"
+        }
+        fn info(&self) -> BackendInfo {
+            self.sim.info()
+        }
+        fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
+            self.sim.start(ctx)
+        }
+        fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
+            self.pending = None;
+            self.sim.apply(input)
+        }
+        fn advance(&mut self, period: Period) -> Result<(), BackendError> {
+            match self.pending {
+                Some(0) => {
+                    self.sim.safe_stop();
+                    self.pending = None;
+                }
+                Some(n) => self.pending = Some(n - 1),
+                None => {}
+            }
+            self.sim.advance(period)
+        }
+        fn sample(&mut self) -> Result<Sample, BackendError> {
+            self.sim.sample()
+        }
+        fn safe_stop(&mut self) {
+            match self.late {
+                Some(0) => self.sim.safe_stop(),
+                Some(n) if self.pending.is_none() => self.pending = Some(n),
+                _ => {}
+            }
+        }
+    }
+
+    let spec = Spec::exact(
+        Period::from_rate(1000.0),
+        100,
+        PlantInput::WheelSpeeds {
+            right: 2.0,
+            left: 2.0,
+        },
+        PlantInput::WheelSpeeds {
+            right: 3.0,
+            left: 1.0,
+        },
+    );
+    let failing = |late: Option<usize>| -> Vec<&'static str> {
+        run_all(
+            || LateStop {
+                sim: SimulatorBackend::new(ROBOT, PlantModel::Kinematic, at_rest(0.0)),
+                late,
+                pending: None,
+            },
+            &spec,
+        )
+        .into_iter()
+        .filter(|o| o.result.is_err())
+        .map(|o| o.check)
+        .collect()
+    };
+    assert_eq!(failing(Some(0)), Vec::<&str>::new());
+    assert_eq!(failing(Some(1)), Vec::<&str>::new());
+    assert_eq!(failing(Some(2)), vec!["safe_stop_zeroes_the_effect"]);
+    assert_eq!(failing(None), vec!["safe_stop_zeroes_the_effect"]);
+}

@@ -385,7 +385,13 @@ pub fn wheel_speeds_match_velocity<B: PlantBackend>(
 }
 
 /// After `safe_stop` the input has no effect: speeds no longer grow (torque drives coast or
-/// brake; speed drives stop within a period).
+/// brake), and a speed drive is at rest from the second period on.
+///
+/// Why the second: the first sample after `safe_stop` may have been measured before the zero
+/// goal took effect. A bus delivers the write after its wire time, a servo's velocity loop
+/// needs time to brake, and an emulator thread the host did not schedule for a period reads the
+/// stop and the next period's request in one go. From then on the zero goal has been in force
+/// for a whole period.
 pub fn safe_stop_zeroes_the_effect<B: PlantBackend>(
     make: &mut dyn FnMut() -> B,
     spec: &Spec,
@@ -414,7 +420,7 @@ pub fn safe_stop_zeroes_the_effect<B: PlantBackend>(
                 ),
             ));
         }
-        if speed_drive && speed(&s) > tol {
+        if speed_drive && k >= 1 && speed(&s) > tol {
             return Err(fail(
                 C,
                 format!(
