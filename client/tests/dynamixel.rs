@@ -330,6 +330,32 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
     // states it received, whatever the bus did.
     let v = replay(&file, &[]);
     assert_bit_exact(&v, loaded.setup.steps / 2);
+    // The recording alone draws the bus round trips, one per measured period as the plant's
+    // own histogram counts them (the start's reading is the histogram's, not a period's).
+    let plots = file.parent().unwrap().join("plots");
+    let p = rtdrive(&[
+        "plot",
+        file.to_str().unwrap(),
+        "--out",
+        plots.to_str().unwrap(),
+    ]);
+    assert!(p.status.success(), "{}", stderr(&p));
+    let drawn = stdout(&p)
+        .lines()
+        .find(|l| l.contains("plant-bus_rtt.png"))
+        .and_then(|l| l.split_whitespace().rev().nth(1)?.parse::<u64>().ok())
+        .unwrap_or_else(|| panic!("no plant-bus_rtt plot: {}", stdout(&p)));
+    assert!(
+        drawn <= count && drawn + 1 >= count,
+        "{drawn} round trips drawn, {count} in the plant's histogram"
+    );
+    for f in [
+        "plant-bus_rtt.png",
+        "plant-wake_lateness.png",
+        "controller-cycle_end.png",
+    ] {
+        assert!(plots.join(f).metadata().unwrap().len() > 1000, "{f}");
+    }
 }
 
 #[test]

@@ -116,6 +116,7 @@ impl McapSink {
             wake_lateness_ns: log.wake_lateness_ns,
             compute_ns: log.compute_ns,
             state_age_ns: log.state_age_ns,
+            cycle_end_ns: log.cycle_end_ns,
         };
         let mut sent = CommandSent::new(c, timing);
         sent.cycle = log.cycle;

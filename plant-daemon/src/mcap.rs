@@ -76,6 +76,8 @@ impl RecordingSink for McapSink {
             missing_periods: t.missing_periods,
             received_ns: t.received_ns,
             end_to_end_ns: t.end_to_end_ns,
+            wake_lateness_ns: t.wake_lateness_ns,
+            bus_rtt_ns: t.bus_rtt_ns,
         }));
     }
 

@@ -227,6 +227,8 @@ pub struct CycleLog {
     pub compute_ns: u64,
     /// Age of the state the cycle judged, ns (`u64::MAX`: none).
     pub state_age_ns: u64,
+    /// Cycle end − planned release, ns (0: the leaving command, sent outside a cycle).
+    pub cycle_end_ns: u64,
     /// The law's estimates after the cycle, `[R, L, m, I]`, NaN where not estimated.
     pub estimates: [f64; 4],
 }
@@ -241,6 +243,7 @@ impl CycleLog {
             wake_lateness_ns: 0,
             compute_ns: 0,
             state_age_ns: u64::MAX,
+            cycle_end_ns: 0,
             estimates: [f64::NAN; 4],
         }
     }
@@ -686,6 +689,7 @@ impl ControlCycle {
             log.wake_lateness_ns = rec.wake_lateness_ns as i64;
             log.compute_ns = u64::from(rec.compute_ns);
             log.state_age_ns = rec.state_age_ns;
+            log.cycle_end_ns = rec.response_ns;
             log.estimates = self.controller.estimates().to_array();
             let _ = self.out.log.push(*log);
         }

@@ -321,6 +321,13 @@ pub struct TickLog {
     /// Its end-to-end latency: received − the publication of the state it answers, ns (0: no
     /// fresh command).
     pub end_to_end_ns: u64,
+    /// Wake-up lateness of the tick that advanced this period (actual − planned release), on
+    /// the tick's last period only: the one whose state it publishes, as the loop's histogram
+    /// counts it (`None` for the earlier periods of a catch-up).
+    pub wake_lateness_ns: Option<u64>,
+    /// The bus round trip that measured this period's state (a hardware bridge; `None` for a
+    /// simulator or a period not measured).
+    pub bus_rtt_ns: Option<u64>,
 }
 
 /// How the input of a period was chosen.
@@ -371,6 +378,8 @@ pub struct PlantCore<B: PlantBackend> {
     /// Release of the tick being published.
     release: Release,
     tick_start_ns: u64,
+    /// The wake-up lateness of the tick being run.
+    tick_lateness_ns: u64,
     /// Record of the newest published tick (e2e is filled in when its answer arrives).
     pending: Option<CycleRecord>,
     /// The newest sample and its simulated time (periods · dt).
@@ -421,6 +430,7 @@ impl<B: PlantBackend> PlantCore<B> {
             prev_answered: false,
             release: Release::default(),
             tick_start_ns: 0,
+            tick_lateness_ns: 0,
             pending: None,
             sample: Sample {
                 t_s: 0.0,
@@ -760,6 +770,8 @@ impl<B: PlantBackend> PlantCore<B> {
                 missing_periods: self.missing_run,
                 received_ns,
                 end_to_end_ns,
+                wake_lateness_ns: (!late).then_some(self.tick_lateness_ns),
+                bus_rtt_ns: self.sample.bus_round_trip_ns,
             });
         }
         let diverged =
@@ -772,6 +784,7 @@ impl<B: PlantBackend> PlantCore<B> {
     /// the state to publish.
     pub fn tick(&mut self, rel: &Release) -> Result<Tick, BackendError> {
         self.tick_start_ns = rtdrive_rt::monotonic_now_ns();
+        self.tick_lateness_ns = rel.lateness_ns();
         if !self.started {
             return Err(BackendError::NotStarted);
         }

@@ -43,7 +43,7 @@
 //!     rec.write(&Record::State(state)).unwrap();
 //!     let cmd = WheelTorqueCommand { seq: k, answers_seq: k, t_publish_ns: t + 60_000,
 //!                                    ..Default::default() };
-//!     let timing = CycleTiming { wake_lateness_ns: 3_000, compute_ns: 8_000, state_age_ns: 40_000 };
+//!     let timing = CycleTiming { wake_lateness_ns: 3_000, compute_ns: 8_000, state_age_ns: 40_000, cycle_end_ns: 52_000 };
 //!     rec.write(&Record::Command(CommandSent::new(&cmd, timing))).unwrap();
 //! }
 //! let summary = rec.finish().unwrap();
@@ -66,8 +66,8 @@ pub mod topic;
 pub mod writer;
 
 pub use reader::{
-    merge, read_bytes, read_file, AttachmentRecord, MergeError, MergeSummary, ReadError,
-    RecordedMessage, Recording,
+    merge, read_bytes, read_file, stream_file, AttachmentRecord, MergeError, MergeSummary,
+    ReadError, RecordedMessage, Recording, StreamSummary, Streamed,
 };
 pub use schema::{
     CommandSent, ControllerStatusRecord, CycleTiming, Estimates, Event, EventKind, FrameTransform,

@@ -131,6 +131,9 @@ proto_messages! {
         14 clock_ns: u64 [uint64];
         /// `WheelTorqueCommand::incarnation`: the plant incarnation it answers.
         15 incarnation: u32 [uint32];
+        /// Cycle end − planned release, ns: what the cycle's deadline is judged on (0: the
+        /// leaving command, sent outside a cycle).
+        16 cycle_end_ns: u64 [uint64];
     }
 
     /// A setpoint as the controller received it. Topic `/rtdrive/controller/setpoint`.
@@ -349,6 +352,11 @@ proto_messages! {
         12 received_ns: u64 [uint64];
         /// Its end-to-end latency (received − the answered state's publication), ns (0: none).
         13 end_to_end_ns: u64 [uint64];
+        /// Wake-up lateness of the plant's tick (actual − planned), ns; on the tick's last
+        /// period only (absent for the earlier periods of a catch-up, and in older files).
+        14 wake_lateness_ns: Option<u64> [uint64, optional];
+        /// The bus round trip that measured the period's state, ns (a hardware bridge only).
+        15 bus_rtt_ns: Option<u64> [uint64, optional];
     }
 
     /// `foxglove.Vector3`.
@@ -528,6 +536,8 @@ pub struct CycleTiming {
     pub compute_ns: u64,
     /// Age of the state when read, ns.
     pub state_age_ns: u64,
+    /// Cycle end − planned release, ns.
+    pub cycle_end_ns: u64,
 }
 
 impl CommandSent {
@@ -546,6 +556,7 @@ impl CommandSent {
             wake_lateness_ns: timing.wake_lateness_ns,
             compute_ns: timing.compute_ns,
             state_age_ns: timing.state_age_ns,
+            cycle_end_ns: timing.cycle_end_ns,
             cycle: 0,
             clock_ns: 0,
             incarnation: command.incarnation,
@@ -573,6 +584,7 @@ impl CommandSent {
             wake_lateness_ns: self.wake_lateness_ns,
             compute_ns: self.compute_ns,
             state_age_ns: self.state_age_ns,
+            cycle_end_ns: self.cycle_end_ns,
         }
     }
 }

@@ -95,6 +95,7 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
                 wake_lateness_ns: -1234,
                 compute_ns: 5678,
                 state_age_ns: 9012,
+                cycle_end_ns: 34_567,
             },
         )),
         Record::Setpoint(SetpointRecord::new(&setpoint, t + 15)),
@@ -140,6 +141,8 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
             missing_periods: 5,
             received_ns: t + 17,
             end_to_end_ns: 41_000,
+            wake_lateness_ns: Some(u64::MAX),
+            bus_rtt_ns: None,
         }),
         Record::Reference(PosesInFrame {
             timestamp: Some(timestamp(t + 21)),
@@ -188,6 +191,7 @@ pub fn cycle(k: u64, t: u64) -> [Record; 3] {
                 wake_lateness_ns: 3_000 + (k % 17) as i64 * 100,
                 compute_ns: 8_000 + (k % 13) * 50,
                 state_age_ns: 251_000 + (k % 7) * 10,
+                cycle_end_ns: 260_000 + (k % 11) * 30,
             },
         )),
         Record::Estimates(Estimates {
