@@ -5,18 +5,21 @@
 //! recorded controller produced: the replay ([`crate::replay`]) re-runs the product's cycle on
 //! the recorded states, which reproduces those rows bit for bit (the replay checks it against
 //! the recorded commands and says so). The latency plots come from the timing recorded with
-//! every command (`controller-wake_lateness`, `controller-compute`, `controller-state_age`) and,
-//! in a merged run or a plant's file, with every plant tick (`plant-end_to_end`: state published
-//! → the command answering it received by the plant), through the same 1 µs histograms and
-//! `latency_plot::draw` as a run's `.hist` files.
+//! every command (`controller-wake_lateness`, `controller-compute`, `controller-state_age`,
+//! `controller-cycle_end`) and, in a merged run or a plant's file, with every plant tick
+//! (`plant-wake_lateness`; `plant-e2e`: state published → the command answering it received by
+//! the plant; `plant-bus_rtt`, a hardware bridge's bus round trip), through the same 1 µs
+//! histograms, names and `latency_plot::draw` as the `.hist` files of a run's `--out`. The
+//! controller's plots count the cycles that sent a command (the run's histograms also count
+//! the cycles of the offset release that found no new state and sent nothing).
 
 use crate::plot::PlotRecorder;
-use crate::replay::replay_rows;
+use crate::replay::Prepared;
 use crate::Outcome;
 use anyhow::{Context, Result};
 use clap::Args;
-use rtdrive_control::sim::{Peaks, RunSummary};
-use rtdrive_record::Record;
+use rtdrive_control::sim::{Peaks, Row, RunSummary};
+use rtdrive_record::{Record, RecordedMessage};
 use rtdrive_rt::cycle::MeasureHistogram;
 use std::path::PathBuf;
 
@@ -32,32 +35,80 @@ pub struct PlotArgs {
 
 /// `rtdrive plot`.
 pub fn run(args: &PlotArgs) -> Result<Outcome> {
-    let rec = rtdrive_record::read_file(&args.file)
-        .with_context(|| format!("cannot read {}", args.file.display()))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut rows = Vec::new();
-    let (report, scenario) = replay_rows(&rec, args.file.clone(), &[], |r| rows.push(*r))?;
+    // The latency histograms: the controller's from the timing recorded with every command,
+    // the plant's from its ticks.
+    let mut hists = [
+        ("controller-wake_lateness", MeasureHistogram::new(10_000)?),
+        ("controller-compute", MeasureHistogram::new(10_000)?),
+        ("controller-state_age", MeasureHistogram::new(10_000)?),
+        ("controller-cycle_end", MeasureHistogram::new(10_000)?),
+        ("plant-wake_lateness", MeasureHistogram::new(10_000)?),
+        ("plant-e2e", MeasureHistogram::new(10_000)?),
+        ("plant-bus_rtt", MeasureHistogram::new(10_000)?),
+    ];
+    let mut on_message = |m: &RecordedMessage| match &m.record {
+        Record::Command(c) => {
+            let values = [
+                u64::try_from(c.wake_lateness_ns).ok(),
+                (c.compute_ns > 0).then_some(c.compute_ns),
+                (c.state_age_ns != u64::MAX).then_some(c.state_age_ns),
+                (c.cycle_end_ns > 0).then_some(c.cycle_end_ns),
+            ];
+            for ((_, h), v) in hists[..4].iter_mut().zip(values) {
+                if let Some(v) = v {
+                    h.record(v, c.cycle);
+                }
+            }
+        }
+        Record::PlantTick(t) => {
+            let values = [
+                t.wake_lateness_ns,
+                (t.fresh && t.received_ns > 0).then_some(t.end_to_end_ns),
+                t.bus_rtt_ns,
+            ];
+            for ((_, h), v) in hists[4..].iter_mut().zip(values) {
+                if let Some(v) = v {
+                    h.record(v, t.tick);
+                }
+            }
+        }
+        _ => {}
+    };
+    // run.png from the rows the replayed cycle produces, taken as they come (the plot
+    // decimates): memory stays bounded however long the recording.
+    let prepared = Prepared::open(&args.file, &[])
+        .with_context(|| format!("cannot plot {}", args.file.display()))?;
+    let setup = prepared.scenario.setup.clone();
+    let mut plot = PlotRecorder::new(&setup);
+    let mut peaks = Peaks::default();
+    let mut switches = Vec::new();
+    let (mut steps, mut saturated) = (0u64, 0u64);
+    let mut last: Option<Row> = None;
+    let report = prepared
+        .run(
+            |r| {
+                steps += 1;
+                saturated += u64::from(r.saturated);
+                peaks.update(r);
+                if let Some(sw) = r.step.switch {
+                    switches.push((r.t, sw));
+                }
+                last = Some(*r);
+                plot.record(r);
+            },
+            &mut on_message,
+        )
+        .with_context(|| format!("cannot plot {}", args.file.display()))?;
     if !report.exact() {
         eprintln!(
             "warning: the replay does not reproduce the recorded commands exactly (another build?); \
              run.png shows the recomputed rows"
         );
     }
-    let setup = &scenario.setup;
-    let mut plot = PlotRecorder::new(setup);
-    let mut peaks = Peaks::default();
-    let mut switches = Vec::new();
-    for r in &rows {
-        plot.record(r);
-        peaks.update(r);
-        if let Some(sw) = r.step.switch {
-            switches.push((r.t, sw));
-        }
-    }
-    let last = rows.last();
     let summary = RunSummary {
-        steps: rows.len() as u64,
+        steps,
         final_time: last.map_or(0.0, |r| r.t),
         final_state: last.map_or(setup.initial_state, |r| r.state),
         final_error: last.map_or(f64::NAN, |r| r.step.error),
@@ -65,48 +116,18 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
         diverged_at: None,
         switches,
         peaks,
-        saturated_steps: rows.iter().filter(|r| r.saturated).count() as u64,
+        saturated_steps: saturated,
     };
     let png = args.out.join("run.png");
     let mut warnings = std::collections::BTreeSet::new();
     if let Some(w) = plot
-        .render(&png, setup, &summary)
+        .render(&png, &setup, &summary)
         .with_context(|| format!("cannot draw {}", png.display()))?
     {
         warnings.insert(w);
     }
-    println!("{}: {} rows", png.display(), rows.len());
+    println!("{}: {steps} rows", png.display());
 
-    // Latency plots from the recorded cycle timing and the plant's ticks.
-    let mut hists = [
-        ("controller-wake_lateness", MeasureHistogram::new(10_000)?),
-        ("controller-compute", MeasureHistogram::new(10_000)?),
-        ("controller-state_age", MeasureHistogram::new(10_000)?),
-        ("plant-end_to_end", MeasureHistogram::new(10_000)?),
-    ];
-    for m in rec.of(rtdrive_record::Topic::Command) {
-        let Record::Command(c) = &m.record else {
-            continue;
-        };
-        let values = [
-            u64::try_from(c.wake_lateness_ns).ok(),
-            (c.compute_ns > 0).then_some(c.compute_ns),
-            (c.state_age_ns != u64::MAX).then_some(c.state_age_ns),
-        ];
-        for ((_, h), v) in hists.iter_mut().zip(values) {
-            if let Some(v) = v {
-                h.record(v, c.cycle);
-            }
-        }
-    }
-    for m in rec.of(rtdrive_record::Topic::PlantTick) {
-        let Record::PlantTick(t) = &m.record else {
-            continue;
-        };
-        if t.fresh && t.received_ns > 0 {
-            hists[3].1.record(t.end_to_end_ns, t.tick);
-        }
-    }
     for (name, h) in &hists {
         if h.summary().count == 0 {
             continue;

@@ -19,13 +19,14 @@ use clap::Args;
 use rtdrive_config::service::Clock;
 use rtdrive_control::sim::Row;
 use rtdrive_ipc::{Setpoint, StateSample, WheelTorqueCommand};
-use rtdrive_loop::controller::{ControlCycle, CycleLog, Flow, LoopCounters, Outlets};
+use rtdrive_loop::controller::{ControlCycle, CycleLog, Event, Flow, LoopCounters, Outlets};
 use rtdrive_loop::transport::{ControllerTransport, Newest, Wake};
-use rtdrive_record::{CommandSent, Estimates, Record, Recording};
-use rtdrive_rt::{Handoff, Release};
+use rtdrive_record::{CommandSent, Estimates, Record, RecordedMessage, Streamed};
+use rtdrive_rt::{Consumer, CycleRecord, Handoff, Release};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
-use std::path::PathBuf;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::{BadConfig, Outcome};
@@ -89,6 +90,9 @@ pub struct ReplayReport {
     pub unmatched_commands: u64,
     /// Commands whose answers_seq, mode or flags differ.
     pub command_header_mismatches: u64,
+    /// States, commands or estimates found after a later cycle's (never written by the
+    /// daemons: such a file was reordered): not replayed.
+    pub out_of_order_records: u64,
     /// Per channel: `command.u0`, `command.u1`, `estimate.wheel_radius`, …
     pub channels: BTreeMap<String, Channel>,
     /// The recording was cut (a killed writer): only its complete chunks were replayed.
@@ -102,6 +106,7 @@ impl ReplayReport {
     pub fn exact(&self) -> bool {
         self.unmatched_commands == 0
             && self.command_header_mismatches == 0
+            && self.out_of_order_records == 0
             && self.channels.values().all(|c| c.differing == 0)
     }
 }
@@ -159,23 +164,6 @@ impl ControllerTransport for ReplayTransport {
     }
 }
 
-fn controller_run_info(rec: &Recording) -> BTreeMap<String, String> {
-    rec.metadata
-        .iter()
-        .find(|(n, m)| {
-            n == "rtdrive.run" && m.get("role").map(String::as_str) == Some("controller")
-        })
-        .map(|(_, m)| m.clone())
-        .unwrap_or_default()
-}
-
-fn attachment(rec: &Recording, name: &str) -> Option<String> {
-    rec.attachments
-        .iter()
-        .find(|a| a.name == name)
-        .map(|a| String::from_utf8_lossy(&a.data).into_owned())
-}
-
 fn lines(s: Option<&String>) -> Vec<String> {
     s.map(|s| {
         s.lines()
@@ -186,123 +174,306 @@ fn lines(s: Option<&String>) -> Vec<String> {
     .unwrap_or_default()
 }
 
-/// Replays `rec` with the extra scenario `overrides`.
-pub fn replay(rec: &Recording, file: PathBuf, overrides: &[String]) -> Result<ReplayReport> {
-    replay_rows(rec, file, overrides, |_| {}).map(|(r, _)| r)
+/// What the first pass over a recording collects: the run's description and the setpoints,
+/// the only inputs the controller's file may write out of cycle order (they come through the
+/// loop's event ring, drained apart from the cycle log).
+#[derive(Debug, Default)]
+struct RunDescription {
+    /// The controller's `rtdrive.run` metadata.
+    run: BTreeMap<String, String>,
+    scenario: Option<String>,
+    service: Option<String>,
+    /// Setpoints by the cycle that polled them.
+    setpoints: BTreeMap<u64, Vec<Setpoint>>,
+    setpoint_count: u64,
+    truncated: Option<String>,
 }
 
-/// [`replay`], handing every row the replayed cycle produced (the rows the live controller
-/// wrote to its CSV) to `on_row`; also returns the replayed scenario.
-pub fn replay_rows(
-    rec: &Recording,
+fn describe(file: &Path) -> Result<RunDescription> {
+    let mut d = RunDescription::default();
+    let text = |data: &[u8]| String::from_utf8_lossy(data).into_owned();
+    let summary = rtdrive_record::stream_file(file, |item| {
+        match item {
+            Streamed::Metadata(name, m)
+                if name == "rtdrive.run"
+                    && m.get("role").map(String::as_str) == Some("controller")
+                    && d.run.is_empty() =>
+            {
+                d.run = m;
+            }
+            Streamed::Attachment(a) if a.name == "scenario.toml" && d.scenario.is_none() => {
+                d.scenario = Some(text(&a.data));
+            }
+            Streamed::Attachment(a) if a.name == "service.toml" && d.service.is_none() => {
+                d.service = Some(text(&a.data));
+            }
+            Streamed::Message(RecordedMessage {
+                record: Record::Setpoint(sp),
+                ..
+            }) => {
+                d.setpoints.entry(sp.cycle).or_default().push(sp.setpoint());
+                d.setpoint_count += 1;
+            }
+            _ => {}
+        }
+        ControlFlow::Continue(())
+    })
+    .with_context(|| format!("cannot read {}", file.display()))?;
+    d.truncated = summary.truncated;
+    Ok(d)
+}
+
+/// Replays the recording `file` with the extra scenario `overrides`.
+pub fn replay(file: &Path, overrides: &[String]) -> Result<ReplayReport> {
+    Prepared::open(file, overrides)?.run(|_| {}, |_| {})
+}
+
+/// A replay ready to run: the recording's scenario (with the overrides) and service loaded.
+///
+/// The file is streamed twice, never held in memory: once here for the run's description and
+/// its setpoints, once by [`Prepared::run`] for the cycles. A cycle's state, command and
+/// estimates come from one log entry of the loop and lie together in cycle order in a
+/// controller's file and in a merged one (log times: the cycle's clock reading, then its
+/// publish time), so each cycle is replayed as soon as the next one begins.
+pub struct Prepared {
+    /// The replayed scenario.
+    pub scenario: rtdrive_config::LoadedScenario,
     file: PathBuf,
-    overrides: &[String],
-    mut on_row: impl FnMut(&Row),
-) -> Result<(ReplayReport, rtdrive_config::LoadedScenario)> {
-    let run = controller_run_info(rec);
-    if run.is_empty() {
-        bail!(BadConfig(format!(
+    overrides: Vec<String>,
+    clock: Clock,
+    timing: rtdrive_config::service::LoopTiming,
+    keep_estimates: bool,
+    described: RunDescription,
+}
+
+impl Prepared {
+    /// Reads the run's description from `file` and loads its scenario with `overrides`.
+    pub fn open(file: &Path, overrides: &[String]) -> Result<Prepared> {
+        let mut described = describe(file)?;
+        let run = std::mem::take(&mut described.run);
+        if run.is_empty() {
+            bail!(BadConfig(format!(
             "{}: no controller recording in this file (no `rtdrive.run` metadata with role = controller)",
             file.display()
         )));
-    }
-    let scenario_text = attachment(rec, "scenario.toml")
-        .ok_or_else(|| anyhow!("{}: no scenario.toml attachment", file.display()))?;
-    let mut all_overrides = lines(run.get("scenario_overrides"));
-    all_overrides.extend(overrides.iter().cloned());
-    let name = format!("{} (scenario.toml attachment)", file.display());
-    let scenario = rtdrive_config::load_str(&scenario_text, &name, &all_overrides)?;
-    let service_overrides = lines(run.get("service_overrides"));
-    let service = match attachment(rec, "service.toml") {
-        Some(text) => {
-            let dir = std::env::temp_dir().join(format!("rtdrive-replay-{}", std::process::id()));
-            std::fs::create_dir_all(&dir)?;
-            let p = dir.join("service.toml");
-            std::fs::write(&p, text)?;
-            let s = rtdrive_config::load_service(Some(&p), &service_overrides);
-            let _ = std::fs::remove_dir_all(&dir);
-            s?
         }
-        None => rtdrive_config::load_service(None, &service_overrides)?,
-    };
-    let clock = match run.get("clock").map(String::as_str) {
-        Some("lockstep") => Clock::Lockstep,
-        Some("realtime") => Clock::Realtime,
-        other => bail!("{}: unknown recorded clock {other:?}", file.display()),
-    };
-    let setup = &scenario.setup.clone();
-    let timing = service.timing(setup.rate_hz);
+        let scenario_text = described
+            .scenario
+            .take()
+            .ok_or_else(|| anyhow!("{}: no scenario.toml attachment", file.display()))?;
+        let mut all_overrides = lines(run.get("scenario_overrides"));
+        all_overrides.extend(overrides.iter().cloned());
+        let name = format!("{} (scenario.toml attachment)", file.display());
+        let scenario = rtdrive_config::load_str(&scenario_text, &name, &all_overrides)?;
+        let service_overrides = lines(run.get("service_overrides"));
+        let service = match described.service.take() {
+            Some(text) => {
+                let dir =
+                    std::env::temp_dir().join(format!("rtdrive-replay-{}", std::process::id()));
+                std::fs::create_dir_all(&dir)?;
+                let p = dir.join("service.toml");
+                std::fs::write(&p, text)?;
+                let s = rtdrive_config::load_service(Some(&p), &service_overrides);
+                let _ = std::fs::remove_dir_all(&dir);
+                s?
+            }
+            None => rtdrive_config::load_service(None, &service_overrides)?,
+        };
+        let clock = match run.get("clock").map(String::as_str) {
+            Some("lockstep") => Clock::Lockstep,
+            Some("realtime") => Clock::Realtime,
+            other => bail!("{}: unknown recorded clock {other:?}", file.display()),
+        };
+        let timing = service.timing(scenario.setup.rate_hz);
+        Ok(Prepared {
+            scenario,
+            file: file.to_path_buf(),
+            overrides: overrides.to_vec(),
+            clock,
+            timing,
+            keep_estimates: service.controller.keep_estimates_on_plant_restart,
+            described,
+        })
+    }
 
-    // The recorded cycles, in cycle order.
-    let mut cycles: BTreeMap<u64, CycleIn> = BTreeMap::new();
-    let mut report = ReplayReport {
-        file,
-        clock: clock.as_str().into(),
-        overrides: overrides.to_vec(),
-        open_loop: !overrides.is_empty(),
-        truncated: rec.truncated.clone(),
-        ..Default::default()
-    };
-    for m in &rec.messages {
-        match &m.record {
+    /// Replays the cycles, handing every row the replayed cycle produced (the rows the live
+    /// controller wrote to its CSV) to `on_row` and every message of the file to `on_message`,
+    /// in file order.
+    pub fn run(
+        self,
+        mut on_row: impl FnMut(&Row),
+        mut on_message: impl FnMut(&RecordedMessage),
+    ) -> Result<ReplayReport> {
+        let Prepared {
+            scenario,
+            file,
+            overrides,
+            clock,
+            timing,
+            keep_estimates,
+            mut described,
+        } = self;
+        let report = ReplayReport {
+            file: file.clone(),
+            clock: clock.as_str().into(),
+            open_loop: !overrides.is_empty(),
+            overrides,
+            truncated: described.truncated.take(),
+            setpoints: described.setpoint_count,
+            ended: "recording_ended".into(),
+            ..Default::default()
+        };
+        let cap = 1024;
+        let (records, records_rx) = Handoff::new(cap)?.split();
+        let (rows, rows_rx) = Handoff::new(cap)?.split();
+        let (events, events_rx) = Handoff::new(cap)?.split();
+        let (log, log_rx) = Handoff::<CycleLog>::new(cap)?.split();
+        let counters = Arc::new(LoopCounters::default());
+        let cycle = ControlCycle::for_setup(
+            &scenario.setup,
+            timing,
+            counters,
+            Outlets {
+                records,
+                rows,
+                events,
+                log,
+            },
+        )
+        .keep_estimates_on_restart(keep_estimates);
+        let mut replayer = Replayer {
+            cycle,
+            clock,
+            io: ReplayTransport::default(),
+            last_t_pub: 0,
+            report,
+            records_rx,
+            rows_rx,
+            events_rx,
+            log_rx,
+            setpoints: std::mem::take(&mut described.setpoints),
+            current: None,
+            done: false,
+        };
+        rtdrive_record::stream_file(&file, |item| {
+            let Streamed::Message(m) = item else {
+                return ControlFlow::Continue(());
+            };
+            on_message(&m);
+            let index = match &m.record {
+                Record::State(s) => s.cycle,
+                Record::Command(c) => c.cycle,
+                Record::Estimates(e) => e.cycle,
+                _ => return ControlFlow::Continue(()),
+            };
+            replayer.take(index, m.record, &mut on_row);
+            ControlFlow::Continue(())
+        })
+        .with_context(|| format!("cannot read {}", file.display()))?;
+        replayer.finish(&mut on_row);
+        Ok(replayer.report)
+    }
+}
+
+/// The replay's state between two recorded cycles.
+struct Replayer {
+    cycle: ControlCycle,
+    clock: Clock,
+    io: ReplayTransport,
+    last_t_pub: u64,
+    report: ReplayReport,
+    records_rx: Consumer<CycleRecord>,
+    rows_rx: Consumer<Row>,
+    events_rx: Consumer<Event>,
+    log_rx: Consumer<CycleLog>,
+    /// Setpoints of the cycles not replayed yet.
+    setpoints: BTreeMap<u64, Vec<Setpoint>>,
+    /// The cycle being gathered: its index and inputs.
+    current: Option<(u64, CycleIn)>,
+    /// The replayed cycle ended (end of run, mismatch): later records are not replayed.
+    done: bool,
+}
+
+impl Replayer {
+    /// One record of cycle `index`: a new index replays the cycles before it.
+    fn take(&mut self, index: u64, record: Record, on_row: &mut impl FnMut(&Row)) {
+        match &self.current {
+            Some((i, _)) if *i == index => {}
+            Some((i, _)) if *i > index => {
+                self.report.out_of_order_records += 1;
+                return;
+            }
+            _ => {
+                if let Some((i, input)) = self.current.take() {
+                    self.replay_cycle(i, input, on_row);
+                }
+                self.replay_setpoint_cycles_before(index, on_row);
+                let setpoints = self.setpoints.remove(&index).unwrap_or_default();
+                self.current = Some((
+                    index,
+                    CycleIn {
+                        setpoints,
+                        ..Default::default()
+                    },
+                ));
+            }
+        }
+        let Some((_, c)) = self.current.as_mut() else {
+            return;
+        };
+        match record {
             Record::State(s) => {
-                let c = cycles.entry(s.cycle).or_default();
                 c.state = Some(s.sample());
                 c.clock_ns = Some(s.t_recv_ns);
-                report.states += 1;
+                self.report.states += 1;
             }
             Record::Command(cmd) => {
-                let c = cycles.entry(cmd.cycle).or_default();
                 c.clock_ns = Some(cmd.clock_ns);
-                c.command = Some(cmd.clone());
-                report.recorded_commands += 1;
+                c.command = Some(cmd);
+                self.report.recorded_commands += 1;
             }
-            Record::Setpoint(sp) => {
-                cycles
-                    .entry(sp.cycle)
-                    .or_default()
-                    .setpoints
-                    .push(sp.setpoint());
-                report.setpoints += 1;
-            }
-            Record::Estimates(e) => {
-                cycles.entry(e.cycle).or_default().estimates = Some(e.clone());
-            }
+            Record::Estimates(e) => c.estimates = Some(e),
             _ => {}
         }
     }
 
-    let cap = 1024;
-    let (records, mut records_rx) = Handoff::new(cap)?.split();
-    let (rows, mut rows_rx) = Handoff::new(cap)?.split();
-    let (events, mut events_rx) = Handoff::new(cap)?.split();
-    let (log, mut log_rx) = Handoff::<CycleLog>::new(cap)?.split();
-    let counters = Arc::new(LoopCounters::default());
-    let mut cycle = ControlCycle::for_setup(
-        setup,
-        timing,
-        counters,
-        Outlets {
-            records,
-            rows,
-            events,
-            log,
-        },
-    )
-    .keep_estimates_on_restart(service.controller.keep_estimates_on_plant_restart);
-    let mut io = ReplayTransport::default();
-    let mut last_t_pub = 0;
-    report.ended = "recording_ended".into();
-    for (&index, input) in &cycles {
+    /// Cycles before `index` that only polled a setpoint (no state taken, nothing sent).
+    fn replay_setpoint_cycles_before(&mut self, index: u64, on_row: &mut impl FnMut(&Row)) {
+        while let Some(entry) = self.setpoints.first_entry() {
+            if *entry.key() >= index {
+                break;
+            }
+            let (i, setpoints) = entry.remove_entry();
+            let input = CycleIn {
+                setpoints,
+                ..Default::default()
+            };
+            self.replay_cycle(i, input, on_row);
+        }
+    }
+
+    /// The end of the file: the last cycle gathered and any setpoint cycles after it.
+    fn finish(&mut self, on_row: &mut impl FnMut(&Row)) {
+        if let Some((i, input)) = self.current.take() {
+            self.replay_cycle(i, input, on_row);
+        }
+        self.replay_setpoint_cycles_before(u64::MAX, on_row);
+    }
+
+    fn replay_cycle(&mut self, index: u64, input: CycleIn, on_row: &mut impl FnMut(&Row)) {
+        if self.done {
+            return;
+        }
+        let io = &mut self.io;
         io.setpoints.extend(input.setpoints.iter().copied());
         io.state = input.state;
         if let Some(s) = &input.state {
-            last_t_pub = s.t_pub_ns;
+            self.last_t_pub = s.t_pub_ns;
         }
         // A cycle that only polled a setpoint took no state and commanded nothing: it judged
         // the last state fresh, which a clock at that state's publish time reproduces.
-        io.clock_ns = input.clock_ns.unwrap_or(last_t_pub);
-        let flow = match clock {
+        io.clock_ns = input.clock_ns.unwrap_or(self.last_t_pub);
+        let flow = match self.clock {
             Clock::Realtime => {
                 let (planned, actual) = match &input.command {
                     Some(c) => (
@@ -318,22 +489,23 @@ pub fn replay_rows(
                     actual_ns: actual,
                     skipped: 0,
                 };
-                cycle.on_release(&mut io, release)
+                self.cycle.on_release(io, release)
             }
             Clock::Lockstep => match input.state {
                 Some(s) => {
                     io.state = None;
-                    cycle.on_sample(&mut io, &s, index)
+                    self.cycle.on_sample(io, &s, index)
                 }
                 None => Flow::Continue,
             },
         };
+        let report = &mut self.report;
         report.cycles += 1;
-        records_rx.drain(|_| {});
-        rows_rx.drain(|r| on_row(&r));
-        events_rx.drain(|_| {});
-        let mut logs = Vec::new();
-        log_rx.drain(|l| logs.push(l));
+        self.records_rx.drain(|_| {});
+        self.rows_rx.drain(|r| on_row(&r));
+        self.events_rx.drain(|_| {});
+        let mut last_log = None;
+        self.log_rx.drain(|l| last_log = Some(l));
         let recomputed = io.published.pop();
         report.recomputed_commands += u64::from(recomputed.is_some());
         io.published.clear();
@@ -349,7 +521,7 @@ pub fn replay_rows(
             (None, None) => {}
             _ => report.unmatched_commands += 1,
         }
-        if let (Some(e), Some(l)) = (&input.estimates, logs.last()) {
+        if let (Some(e), Some(l)) = (&input.estimates, last_log) {
             let pairs = [
                 ("estimate.wheel_radius", e.wheel_radius, l.estimates[0]),
                 ("estimate.axle_length", e.axle_length, l.estimates[1]),
@@ -370,22 +542,19 @@ pub fn replay_rows(
             Flow::Continue => {}
             Flow::EndOfRun => {
                 report.ended = "end_of_run".into();
-                break;
+                self.done = true;
             }
             Flow::Mismatch => {
                 report.ended = "mismatch".into();
-                break;
+                self.done = true;
             }
         }
     }
-    Ok((report, scenario))
 }
 
 /// `rtdrive replay`.
 pub fn run(args: &ReplayArgs) -> Result<Outcome> {
-    let rec = rtdrive_record::read_file(&args.file)
-        .with_context(|| format!("cannot read {}", args.file.display()))?;
-    let report = replay(&rec, args.file.clone(), &args.overrides)?;
+    let report = replay(&args.file, &args.overrides)?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -427,6 +596,12 @@ fn print(r: &ReplayReport) {
         println!(
             "{name:<24} {:>10} {:>10} {:>14e}",
             c.compared, c.differing, c.max_abs_diff
+        );
+    }
+    if r.out_of_order_records > 0 {
+        println!(
+            "{} records came after a later cycle's and were not replayed",
+            r.out_of_order_records
         );
     }
     if r.unmatched_commands > 0 || r.command_header_mismatches > 0 {

@@ -157,7 +157,9 @@ fn a_recorded_lockstep_run_has_the_daemons_counts_and_replays_bit_exact() {
         "run.png",
         "controller-compute.png",
         "controller-state_age.png",
-        "plant-end_to_end.png",
+        "controller-cycle_end.png",
+        "plant-wake_lateness.png",
+        "plant-e2e.png",
     ] {
         assert!(plots.join(f).metadata().unwrap().len() > 1000, "{f}");
     }
@@ -430,4 +432,100 @@ fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     assert!(events.iter().any(|k| k == "stale_began"), "{events:?}");
     let v = replay(&file, &[]);
     assert_bit_exact(&v, 1000);
+}
+
+/// A synthetic controller recording of `cycles` lockstep cycles (state, command, estimates
+/// each) of the demo scenario; the commands are not the law's, so the replay is not exact, but
+/// it runs every cycle.
+fn long_recording(path: &Path, cycles: u64) {
+    use rtdrive_record::{CommandSent, CycleTiming, Estimates, Recorder, RecorderOptions, RunInfo};
+    let mut info =
+        RunInfo::new("controller").attach_toml("scenario.toml", rtdrive_config::DEMO_SCENARIO);
+    info.run.insert("clock".into(), "lockstep".into());
+    let mut rec = Recorder::create(path, RecorderOptions::default(), info).unwrap();
+    let valid = StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::VALID_WHEELS;
+    for k in 1..=cycles {
+        let t = 1_000_000 * k;
+        let phase = k as f64 * 1e-3;
+        let s = StateSample {
+            seq: k,
+            t_pub_ns: t,
+            sim_time_s: phase,
+            x: phase.cos(),
+            y: phase.sin(),
+            theta: phase,
+            v: 0.1,
+            omega: 0.1,
+            flags: valid,
+            ..Default::default()
+        };
+        let mut state = rtdrive_record::StateReceived::new(&s, t + 20_000);
+        state.cycle = k;
+        rec.write(&Record::State(state)).unwrap();
+        let cmd = rtdrive_ipc::WheelTorqueCommand {
+            seq: k,
+            answers_seq: k,
+            t_publish_ns: t + 30_000,
+            u: [0.01 * phase.sin(), -0.01 * phase.cos()],
+            ..Default::default()
+        };
+        let mut sent = CommandSent::new(&cmd, CycleTiming::default());
+        sent.cycle = k;
+        rec.write(&Record::Command(sent)).unwrap();
+        let mut e = Estimates::from_status_array(t + 30_000, phase, [f64::NAN, f64::NAN, 2.0, 0.5]);
+        e.cycle = k;
+        rec.write(&Record::Estimates(e)).unwrap();
+    }
+    rec.finish().unwrap();
+}
+
+/// `rtdrive replay` on `file`: its report and its peak resident set (kB, from `wait4`).
+// The child is reaped by `wait4`, which `Child::wait` cannot do: it returns no rusage.
+#[allow(clippy::zombie_processes)]
+fn replay_peak_rss_kb(file: &Path) -> (Value, i64) {
+    let child = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args(["replay", file.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    // Read the pipes before reaping so a full pipe cannot block the child.
+    let out = {
+        use std::io::Read;
+        let mut s = String::new();
+        child.stdout.unwrap().read_to_string(&mut s).unwrap();
+        s
+    };
+    let mut status = 0;
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `pid` is our child, not reaped yet; `status` and `usage` are valid out-pointers.
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(r, pid, "wait4: {}", std::io::Error::last_os_error());
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    (v, usage.ru_maxrss)
+}
+
+/// The replay streams the file: ten times the cycles take no more memory (holding the file's
+/// messages would add ≈ 100 MB at 200 000 cycles).
+#[test]
+fn replay_memory_does_not_grow_with_the_length_of_the_recording() {
+    let dir = temp_dir("long");
+    let (short, long) = (dir.join("short.mcap"), dir.join("long.mcap"));
+    long_recording(&short, 20_000);
+    long_recording(&long, 200_000);
+    let (vs, rss_short) = replay_peak_rss_kb(&short);
+    let (vl, rss_long) = replay_peak_rss_kb(&long);
+    println!(
+        "replay peak RSS: {rss_short} kB for 20 000 cycles ({} B file), {rss_long} kB for 200 000 ({} B)",
+        short.metadata().unwrap().len(),
+        long.metadata().unwrap().len()
+    );
+    assert_eq!(vs["cycles"], 20_000, "{vs}");
+    assert_eq!(vl["cycles"], 200_000, "{vl}");
+    assert_eq!(vl["states"], 200_000, "{vl}");
+    assert!(
+        rss_long < rss_short + 16 * 1024,
+        "peak RSS {rss_short} kB → {rss_long} kB for ten times the cycles"
+    );
 }

@@ -188,31 +188,57 @@ enum Item<'a> {
     Metadata(mcap::records::Metadata),
 }
 
-/// Scans `bytes`, calling `f` for every message, attachment and metadata record of the data
-/// section. Returns `Some(reason)` if the data section is cut short.
+/// Scans the recording `src` from its start, calling `f` for every message, attachment and
+/// metadata record of the data section. Returns `Some(reason)` if the data section is cut
+/// short. Memory stays at one chunk whatever the file's size: the sans-I/O linear reader asks
+/// for the bytes it needs, and each chunk's CRC is checked before any of its records is
+/// handed out, so a chunk cut short by a killed writer yields nothing.
 fn scan<E>(
-    bytes: &[u8],
-    mut f: impl FnMut(Item<'_>) -> Result<(), E>,
+    mut src: impl std::io::Read,
+    mut f: impl FnMut(Item<'_>) -> Result<std::ops::ControlFlow<()>, E>,
     not_mcap: impl Fn(mcap::McapError) -> E,
+    io_error: impl Fn(std::io::Error) -> E,
 ) -> Result<Option<String>, E> {
     use mcap::records::Record as R;
-    let mut records = mcap::read::ChunkFlattener::new_with_options(
-        bytes,
-        mcap::read::Options::ValidateChunkCrcs.into(),
-    )
-    .map_err(&not_mcap)?;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::ops::ControlFlow;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_prevalidate_chunk_crcs(true),
+    );
     let mut schemas: HashMap<u16, RawSchema> = HashMap::new();
     let mut channels: HashMap<u16, RawChannel> = HashMap::new();
     let mut seen_header = false;
     loop {
-        let record = match records.next() {
+        let event = match reader.next_event() {
             None => return Ok(Some("file ends without a data end record".into())),
             Some(Err(e)) if !seen_header => return Err(not_mcap(e)),
             Some(Err(e)) => return Ok(Some(e.to_string())),
-            Some(Ok(r)) => r,
+            Some(Ok(e)) => e,
         };
-        match record {
-            R::Header(_) => seen_header = true,
+        let (opcode, data) = match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let buf = reader.insert(need);
+                let n = loop {
+                    match src.read(buf) {
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        other => break other.map_err(&io_error)?,
+                    }
+                };
+                reader.notify_read(n);
+                continue;
+            }
+            LinearReadEvent::Record { opcode, data } => (opcode, data),
+        };
+        let record = match mcap::parse_record(opcode, data) {
+            Ok(r) => r,
+            Err(e) if !seen_header => return Err(not_mcap(e)),
+            Err(e) => return Ok(Some(e.to_string())),
+        };
+        let flow = match record {
+            R::Header(_) => {
+                seen_header = true;
+                ControlFlow::Continue(())
+            }
             R::Schema { header, data } => {
                 schemas.insert(
                     header.id,
@@ -222,6 +248,7 @@ fn scan<E>(
                         data: data.into_owned(),
                     },
                 );
+                ControlFlow::Continue(())
             }
             R::Channel(c) => {
                 channels.insert(
@@ -233,18 +260,18 @@ fn scan<E>(
                         schema: schemas.get(&c.schema_id).cloned(),
                     },
                 );
+                ControlFlow::Continue(())
             }
-            R::Message { header, data } => {
-                // A message on an undeclared channel cannot be interpreted; MCAP writers never
-                // produce one, and a damaged file is better read past it.
-                if let Some(channel) = channels.get(&header.channel_id) {
-                    f(Item::Message {
-                        header,
-                        channel,
-                        data,
-                    })?;
-                }
-            }
+            // A message on an undeclared channel cannot be interpreted; MCAP writers never
+            // produce one, and a damaged file is better read past it.
+            R::Message { header, data } => match channels.get(&header.channel_id) {
+                Some(channel) => f(Item::Message {
+                    header,
+                    channel,
+                    data,
+                })?,
+                None => ControlFlow::Continue(()),
+            },
             R::Attachment { header, data, .. } => f(Item::Attachment(AttachmentRecord {
                 name: header.name,
                 media_type: header.media_type,
@@ -252,36 +279,73 @@ fn scan<E>(
             }))?,
             R::Metadata(m) => f(Item::Metadata(m))?,
             R::DataEnd(_) => return Ok(None),
-            _ => {}
+            _ => ControlFlow::Continue(()),
+        };
+        if flow.is_break() {
+            return Ok(None);
         }
     }
 }
 
-/// Reads the recording at `path` (see [`read_bytes`]).
-pub fn read_file(path: impl AsRef<Path>) -> Result<Recording, ReadError> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| ReadError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    read_bytes(&bytes)
+/// What [`stream_file`] hands out, in file order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Streamed {
+    /// A message of a known topic.
+    Message(RecordedMessage),
+    /// An attachment.
+    Attachment(AttachmentRecord),
+    /// A metadata record `(name, key/values)`.
+    Metadata(String, BTreeMap<String, String>),
 }
 
-/// Reads a recording into typed messages. A file cut short (a killed writer) is read up to its
-/// last complete chunk, with [`Recording::truncated`] set.
-pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
-    let mut rec = Recording::default();
+/// The totals of a [`stream_file`] read.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StreamSummary {
+    /// Messages per topic name (known or not) up to where the read ended.
+    pub counts: BTreeMap<String, u64>,
+    /// Messages on topics this crate does not know (not handed out).
+    pub unknown: u64,
+    /// `Some(why)` when the file ends before its data section does (a killed writer).
+    pub truncated: Option<String>,
+    /// The callback stopped the read early.
+    pub stopped: bool,
+}
+
+/// Reads the recording at `path` record by record, handing each to `f` in file order without
+/// holding the file or its messages in memory (one chunk at a time): what a replay or a plot of
+/// a long run needs. `f` returns [`ControlFlow::Break`](std::ops::ControlFlow::Break) to stop.
+/// A file cut short is read up to its last complete chunk, as [`read_file`] does.
+pub fn stream_file(
+    path: impl AsRef<Path>,
+    f: impl FnMut(Streamed) -> std::ops::ControlFlow<()>,
+) -> Result<StreamSummary, ReadError> {
+    let path = path.as_ref();
+    let io = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    stream(file, f, io)
+}
+
+fn stream(
+    src: impl std::io::Read,
+    mut f: impl FnMut(Streamed) -> std::ops::ControlFlow<()>,
+    io: impl Fn(std::io::Error) -> ReadError,
+) -> Result<StreamSummary, ReadError> {
+    use std::ops::ControlFlow;
+    let mut summary = StreamSummary::default();
     let mut checked: HashMap<String, Option<Topic>> = HashMap::new();
     let truncated = scan(
-        bytes,
+        src,
         |item| {
-            match item {
+            let flow = match item {
                 Item::Message {
                     header,
                     channel,
                     data,
                 } => {
-                    *rec.counts.entry(channel.topic.clone()).or_insert(0) += 1;
+                    *summary.counts.entry(channel.topic.clone()).or_insert(0) += 1;
                     let topic = match checked.get(&channel.topic) {
                         Some(t) => *t,
                         None => {
@@ -291,8 +355,8 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
                         }
                     };
                     let Some(topic) = topic else {
-                        rec.unknown += 1;
-                        return Ok(());
+                        summary.unknown += 1;
+                        return Ok(ControlFlow::Continue(()));
                     };
                     let record =
                         Record::decode(topic, &data).map_err(|source| ReadError::Decode {
@@ -300,21 +364,67 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
                             log_time_ns: header.log_time,
                             source,
                         })?;
-                    rec.messages.push(RecordedMessage {
+                    f(Streamed::Message(RecordedMessage {
                         log_time_ns: header.log_time,
                         publish_time_ns: header.publish_time,
                         sequence: header.sequence,
                         record,
-                    });
+                    }))
                 }
-                Item::Attachment(a) => rec.attachments.push(a),
-                Item::Metadata(m) => rec.metadata.push((m.name, m.metadata)),
-            }
-            Ok(())
+                Item::Attachment(a) => f(Streamed::Attachment(a)),
+                Item::Metadata(m) => f(Streamed::Metadata(m.name, m.metadata)),
+            };
+            summary.stopped |= flow.is_break();
+            Ok(flow)
         },
         ReadError::NotMcap,
+        io,
     )?;
-    rec.truncated = truncated;
+    summary.truncated = truncated;
+    Ok(summary)
+}
+
+/// Reads the recording at `path` into memory (see [`read_bytes`]; [`stream_file`] for a file
+/// too large to hold).
+pub fn read_file(path: impl AsRef<Path>) -> Result<Recording, ReadError> {
+    let path = path.as_ref();
+    let io = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    collect(file, io)
+}
+
+/// Reads a recording into typed messages. A file cut short (a killed writer) is read up to its
+/// last complete chunk, with [`Recording::truncated`] set.
+pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
+    collect(bytes, |source| ReadError::Io {
+        path: PathBuf::new(),
+        source,
+    })
+}
+
+fn collect(
+    src: impl std::io::Read,
+    io: impl Fn(std::io::Error) -> ReadError,
+) -> Result<Recording, ReadError> {
+    let mut rec = Recording::default();
+    let summary = stream(
+        src,
+        |item| {
+            match item {
+                Streamed::Message(m) => rec.messages.push(m),
+                Streamed::Attachment(a) => rec.attachments.push(a),
+                Streamed::Metadata(name, m) => rec.metadata.push((name, m)),
+            }
+            std::ops::ControlFlow::Continue(())
+        },
+        io,
+    )?;
+    rec.counts = summary.counts;
+    rec.unknown = summary.unknown;
+    rec.truncated = summary.truncated;
     Ok(rec)
 }
 
@@ -371,15 +481,16 @@ pub fn merge(
 
     for (input, path) in inputs.iter().enumerate() {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| MergeError::Input {
+        let input_error = |source| MergeError::Input {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let file = std::fs::File::open(path).map_err(input_error)?;
         // Channels of this input → index in `channels` (an identical channel of another input
         // is shared).
         let mut local: HashMap<u16, usize> = HashMap::new();
         let truncated = scan(
-            &bytes,
+            file,
             |item| {
                 match item {
                     Item::Message {
@@ -409,12 +520,13 @@ pub fn merge(
                     Item::Attachment(a) => attachments.push(a),
                     Item::Metadata(m) => metadata.push(m),
                 }
-                Ok(())
+                Ok(std::ops::ControlFlow::Continue(()))
             },
             |source| MergeError::NotMcap {
                 path: path.to_path_buf(),
                 source,
             },
+            input_error,
         )?;
         if truncated.is_some() {
             summary.truncated_inputs.push(path.to_path_buf());

@@ -402,3 +402,55 @@ fn retention_family_members_are_the_numbered_recordings_only() {
         assert!(!r.is_member(no), "{no}");
     }
 }
+
+/// The streaming read hands out exactly what the whole-file read holds, in the same order, and
+/// stops where its callback says.
+#[test]
+fn a_streamed_read_yields_what_the_whole_file_read_holds_and_stops_on_request() {
+    let dir = temp_dir("stream");
+    let path = dir.join("run.mcap");
+    let options = RecorderOptions {
+        chunk_size: 4 * 1024,
+        ..Default::default()
+    };
+    let info = RunInfo::new("test").attach_toml("scenario.toml", "rate_hz = 1000\n");
+    let mut rec = Recorder::create(&path, options, info).unwrap();
+    for k in 0..2_000 {
+        for r in cycle(k, 1_000_000 + k * 1_000_000) {
+            rec.write(&r).unwrap();
+        }
+    }
+    rec.finish().unwrap();
+
+    let whole = read_file(&path).unwrap();
+    let (mut messages, mut attachments, mut metadata) = (Vec::new(), Vec::new(), Vec::new());
+    let summary = stream_file(&path, |item| {
+        match item {
+            Streamed::Message(m) => messages.push(m),
+            Streamed::Attachment(a) => attachments.push(a),
+            Streamed::Metadata(name, m) => metadata.push((name, m)),
+        }
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(messages.len(), 6_000);
+    assert_eq!(messages, whole.messages);
+    assert_eq!(attachments, whole.attachments);
+    assert_eq!(metadata, whole.metadata);
+    assert_eq!(summary.counts, whole.counts);
+    assert!(summary.truncated.is_none() && !summary.stopped);
+
+    let mut seen = 0;
+    let stopped = stream_file(&path, |item| {
+        if matches!(item, Streamed::Message(_)) {
+            seen += 1;
+            if seen == 10 {
+                return std::ops::ControlFlow::Break(());
+            }
+        }
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(seen, 10);
+    assert!(stopped.stopped);
+}
