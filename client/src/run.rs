@@ -583,6 +583,14 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
                 t.display()
             );
         }
+        if merged.out_of_order > 0 {
+            eprintln!(
+                "warning: {} messages lay more than {} s of log time behind their file's newest; \
+                 they were merged where they were met, out of log-time order",
+                merged.out_of_order,
+                rtdrive_record::reader::MERGE_WINDOW_NS / 1_000_000_000
+            );
+        }
         eprintln!(
             "recorded {} messages into {}",
             merged.counts.values().sum::<u64>(),

@@ -159,7 +159,15 @@ pub struct MergeSummary {
     pub counts: BTreeMap<String, u64>,
     /// Inputs that were truncated (their complete chunks were merged).
     pub truncated_inputs: Vec<PathBuf>,
+    /// Messages that came [`MERGE_WINDOW_NS`] of log time or more after a later one of their
+    /// own input: written when met, so the output is not in log-time order there (the daemons
+    /// never write such files: their disorder is one drain of the recorder's rings).
+    pub out_of_order: u64,
 }
+
+/// How far back in log time a message may lie behind the newest one of its input and still be
+/// merged in order: the merge holds this much of every input in memory, not the whole file.
+pub const MERGE_WINDOW_NS: u64 = 2_000_000_000;
 
 /// A channel as found in a file.
 #[derive(Debug, Clone)]
@@ -188,101 +196,151 @@ enum Item<'a> {
     Metadata(mcap::records::Metadata),
 }
 
+/// A recording read record by record from its start: the messages, attachments and metadata
+/// of its data section, one [`Pull::next`] at a time. Memory stays at one chunk whatever the
+/// file's size: the sans-I/O linear reader asks for the bytes it needs, and each chunk's CRC is
+/// checked before any of its records is handed out, so a chunk cut short by a killed writer
+/// yields nothing.
+struct Pull<R> {
+    src: R,
+    reader: mcap::sans_io::linear_reader::LinearReader,
+    schemas: HashMap<u16, RawSchema>,
+    channels: HashMap<u16, RawChannel>,
+    seen_header: bool,
+    /// Set at the end: `Some(reason)` if the data section was cut short.
+    end: Option<Option<String>>,
+}
+
+/// Why a [`Pull`] could not go on.
+enum PullError {
+    NotMcap(mcap::McapError),
+    Io(std::io::Error),
+}
+
+impl<R: std::io::Read> Pull<R> {
+    fn new(src: R) -> Self {
+        use mcap::sans_io::linear_reader::{LinearReader, LinearReaderOptions};
+        Pull {
+            src,
+            reader: LinearReader::new_with_options(
+                LinearReaderOptions::default().with_prevalidate_chunk_crcs(true),
+            ),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            seen_header: false,
+            end: None,
+        }
+    }
+
+    /// `Some(reason)` once the read has ended early (cut short), `None` otherwise.
+    fn truncated(&self) -> Option<String> {
+        self.end.clone().flatten()
+    }
+
+    fn stop(&mut self, why: Option<String>) -> Result<Option<Item<'_>>, PullError> {
+        self.end = Some(why);
+        Ok(None)
+    }
+
+    /// The next message, attachment or metadata record; `None` at the end of the data section
+    /// (or where the file is cut short, see [`Pull::truncated`]).
+    fn next(&mut self) -> Result<Option<Item<'_>>, PullError> {
+        use mcap::records::Record as R;
+        use mcap::sans_io::linear_reader::LinearReadEvent;
+        if self.end.is_some() {
+            return Ok(None);
+        }
+        loop {
+            let event = match self.reader.next_event() {
+                None => return self.stop(Some("file ends without a data end record".into())),
+                Some(Err(e)) if !self.seen_header => return Err(PullError::NotMcap(e)),
+                Some(Err(e)) => return self.stop(Some(e.to_string())),
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                    let buf = self.reader.insert(need);
+                    let n = loop {
+                        match self.src.read(buf) {
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            other => break other.map_err(PullError::Io)?,
+                        }
+                    };
+                    self.reader.notify_read(n);
+                    continue;
+                }
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => (opcode, data),
+            };
+            let record = match mcap::parse_record(event.0, event.1) {
+                Ok(r) => r,
+                Err(e) if !self.seen_header => return Err(PullError::NotMcap(e)),
+                Err(e) => {
+                    let why = e.to_string();
+                    return self.stop(Some(why));
+                }
+            };
+            match record {
+                R::Header(_) => self.seen_header = true,
+                R::Schema { header, data } => {
+                    let schema = RawSchema {
+                        name: header.name,
+                        encoding: header.encoding,
+                        data: data.into_owned(),
+                    };
+                    self.schemas.insert(header.id, schema);
+                }
+                R::Channel(c) => {
+                    let channel = RawChannel {
+                        topic: c.topic,
+                        message_encoding: c.message_encoding,
+                        metadata: c.metadata,
+                        schema: self.schemas.get(&c.schema_id).cloned(),
+                    };
+                    self.channels.insert(c.id, channel);
+                }
+                // A message on an undeclared channel cannot be interpreted; MCAP writers never
+                // produce one, and a damaged file is better read past it.
+                R::Message { header, data } if self.channels.contains_key(&header.channel_id) => {
+                    let data = Cow::Owned(data.into_owned());
+                    let channel = &self.channels[&header.channel_id];
+                    return Ok(Some(Item::Message {
+                        header,
+                        channel,
+                        data,
+                    }));
+                }
+                R::Attachment { header, data, .. } => {
+                    return Ok(Some(Item::Attachment(AttachmentRecord {
+                        name: header.name,
+                        media_type: header.media_type,
+                        data: data.into_owned(),
+                    })))
+                }
+                R::Metadata(m) => return Ok(Some(Item::Metadata(m))),
+                R::DataEnd(_) => return self.stop(None),
+                _ => {}
+            }
+        }
+    }
+}
+
 /// Scans the recording `src` from its start, calling `f` for every message, attachment and
-/// metadata record of the data section. Returns `Some(reason)` if the data section is cut
-/// short. Memory stays at one chunk whatever the file's size: the sans-I/O linear reader asks
-/// for the bytes it needs, and each chunk's CRC is checked before any of its records is
-/// handed out, so a chunk cut short by a killed writer yields nothing.
+/// metadata record of the data section (see [`Pull`]) until `f` breaks. Returns `Some(reason)`
+/// if the data section is cut short.
 fn scan<E>(
-    mut src: impl std::io::Read,
+    src: impl std::io::Read,
     mut f: impl FnMut(Item<'_>) -> Result<std::ops::ControlFlow<()>, E>,
     not_mcap: impl Fn(mcap::McapError) -> E,
     io_error: impl Fn(std::io::Error) -> E,
 ) -> Result<Option<String>, E> {
-    use mcap::records::Record as R;
-    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    use std::ops::ControlFlow;
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_prevalidate_chunk_crcs(true),
-    );
-    let mut schemas: HashMap<u16, RawSchema> = HashMap::new();
-    let mut channels: HashMap<u16, RawChannel> = HashMap::new();
-    let mut seen_header = false;
+    let mut pull = Pull::new(src);
     loop {
-        let event = match reader.next_event() {
-            None => return Ok(Some("file ends without a data end record".into())),
-            Some(Err(e)) if !seen_header => return Err(not_mcap(e)),
-            Some(Err(e)) => return Ok(Some(e.to_string())),
-            Some(Ok(e)) => e,
-        };
-        let (opcode, data) = match event {
-            LinearReadEvent::ReadRequest(need) => {
-                let buf = reader.insert(need);
-                let n = loop {
-                    match src.read(buf) {
-                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                        other => break other.map_err(&io_error)?,
-                    }
-                };
-                reader.notify_read(n);
-                continue;
+        match pull.next() {
+            Ok(Some(item)) => {
+                if f(item)?.is_break() {
+                    return Ok(None);
+                }
             }
-            LinearReadEvent::Record { opcode, data } => (opcode, data),
-        };
-        let record = match mcap::parse_record(opcode, data) {
-            Ok(r) => r,
-            Err(e) if !seen_header => return Err(not_mcap(e)),
-            Err(e) => return Ok(Some(e.to_string())),
-        };
-        let flow = match record {
-            R::Header(_) => {
-                seen_header = true;
-                ControlFlow::Continue(())
-            }
-            R::Schema { header, data } => {
-                schemas.insert(
-                    header.id,
-                    RawSchema {
-                        name: header.name,
-                        encoding: header.encoding,
-                        data: data.into_owned(),
-                    },
-                );
-                ControlFlow::Continue(())
-            }
-            R::Channel(c) => {
-                channels.insert(
-                    c.id,
-                    RawChannel {
-                        topic: c.topic,
-                        message_encoding: c.message_encoding,
-                        metadata: c.metadata,
-                        schema: schemas.get(&c.schema_id).cloned(),
-                    },
-                );
-                ControlFlow::Continue(())
-            }
-            // A message on an undeclared channel cannot be interpreted; MCAP writers never
-            // produce one, and a damaged file is better read past it.
-            R::Message { header, data } => match channels.get(&header.channel_id) {
-                Some(channel) => f(Item::Message {
-                    header,
-                    channel,
-                    data,
-                })?,
-                None => ControlFlow::Continue(()),
-            },
-            R::Attachment { header, data, .. } => f(Item::Attachment(AttachmentRecord {
-                name: header.name,
-                media_type: header.media_type,
-                data: data.into_owned(),
-            }))?,
-            R::Metadata(m) => f(Item::Metadata(m))?,
-            R::DataEnd(_) => return Ok(None),
-            _ => ControlFlow::Continue(()),
-        };
-        if flow.is_break() {
-            return Ok(None);
+            Ok(None) => return Ok(pull.truncated()),
+            Err(PullError::NotMcap(e)) => return Err(not_mcap(e)),
+            Err(PullError::Io(e)) => return Err(io_error(e)),
         }
     }
 }
@@ -455,85 +513,71 @@ fn known_topic(channel: &RawChannel) -> Result<Option<Topic>, ReadError> {
 /// Writes one MCAP file at `output` holding every message of `inputs`, ordered by log time
 /// (ties keep the order of `inputs`, then file order), plus all their attachments and metadata.
 ///
-/// Truncated inputs contribute their complete chunks and are listed in
-/// [`MergeSummary::truncated_inputs`]. The inputs are held in memory while merging (a
-/// recording compresses to a few MB per minute, see the crate docs).
+/// The inputs are streamed side by side, not held in memory: a message is written once every
+/// input has been read [`MERGE_WINDOW_NS`] of log time past it, so memory is that window of
+/// messages however long the run. A daemon's own file is in log-time order up to one drain of
+/// its recorder (the kinds of records are written a drain at a time); a message further out of
+/// order is written where it is met and counted in [`MergeSummary::out_of_order`]. Truncated
+/// inputs contribute their complete chunks and are listed in
+/// [`MergeSummary::truncated_inputs`].
 pub fn merge(
     inputs: &[impl AsRef<Path>],
     output: impl AsRef<Path>,
     options: &RecorderOptions,
 ) -> Result<MergeSummary, MergeError> {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    /// A message waiting in the window, ordered by (log time, input, file order).
     struct Msg {
-        log_time: u64,
-        input: usize,
-        order: usize,
+        key: (u64, usize, u64),
         channel: usize,
         sequence: u32,
         publish_time: u64,
         data: Vec<u8>,
     }
-    let output = output.as_ref();
-    let mut channels: Vec<RawChannel> = Vec::new();
-    let mut messages: Vec<Msg> = Vec::new();
-    let mut attachments = Vec::new();
-    let mut metadata = Vec::new();
-    let mut summary = MergeSummary::default();
-
-    for (input, path) in inputs.iter().enumerate() {
-        let path = path.as_ref();
-        let input_error = |source| MergeError::Input {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = std::fs::File::open(path).map_err(input_error)?;
-        // Channels of this input → index in `channels` (an identical channel of another input
-        // is shared).
-        let mut local: HashMap<u16, usize> = HashMap::new();
-        let truncated = scan(
-            file,
-            |item| {
-                match item {
-                    Item::Message {
-                        header,
-                        channel,
-                        data,
-                    } => {
-                        let index = *local.entry(header.channel_id).or_insert_with(|| {
-                            channels
-                                .iter()
-                                .position(|c| same_channel(c, channel))
-                                .unwrap_or_else(|| {
-                                    channels.push(channel.clone());
-                                    channels.len() - 1
-                                })
-                        });
-                        messages.push(Msg {
-                            log_time: header.log_time,
-                            input,
-                            order: messages.len(),
-                            channel: index,
-                            sequence: header.sequence,
-                            publish_time: header.publish_time,
-                            data: data.into_owned(),
-                        });
-                    }
-                    Item::Attachment(a) => attachments.push(a),
-                    Item::Metadata(m) => metadata.push(m),
-                }
-                Ok(std::ops::ControlFlow::Continue(()))
-            },
-            |source| MergeError::NotMcap {
-                path: path.to_path_buf(),
-                source,
-            },
-            input_error,
-        )?;
-        if truncated.is_some() {
-            summary.truncated_inputs.push(path.to_path_buf());
+    impl PartialEq for Msg {
+        fn eq(&self, o: &Self) -> bool {
+            self.key == o.key
         }
     }
-    messages.sort_by_key(|m| (m.log_time, m.input, m.order));
+    impl Eq for Msg {}
+    impl PartialOrd for Msg {
+        fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    impl Ord for Msg {
+        fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+            self.key.cmp(&o.key)
+        }
+    }
+    /// One input being read.
+    struct Input<'p> {
+        path: &'p Path,
+        pull: Pull<std::fs::File>,
+        /// The newest log time read from it (`u64::MAX` once it is exhausted).
+        frontier: u64,
+        read: u64,
+        /// Its channels → index in the merged channel list.
+        local: HashMap<u16, usize>,
+    }
 
+    let output = output.as_ref();
+    let mut sources = Vec::with_capacity(inputs.len());
+    for path in inputs {
+        let path = path.as_ref();
+        let file = std::fs::File::open(path).map_err(|source| MergeError::Input {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        sources.push(Input {
+            path,
+            pull: Pull::new(file),
+            frontier: 0,
+            read: 0,
+            local: HashMap::new(),
+        });
+    }
     let file = std::fs::File::create(output).map_err(|source| MergeError::Output {
         path: output.to_path_buf(),
         source,
@@ -556,22 +600,22 @@ pub fn merge(
         .disable_seeking(true)
         .create(std::io::BufWriter::new(file))
         .map_err(mcap_err)?;
-    for a in &attachments {
-        writer
-            .attach(&mcap::Attachment {
-                log_time: 0,
-                create_time: 0,
-                name: a.name.clone(),
-                media_type: a.media_type.clone(),
-                data: Cow::Borrowed(&a.data),
-            })
-            .map_err(mcap_err)?;
-    }
-    for m in &metadata {
-        writer.write_metadata(m).map_err(mcap_err)?;
-    }
-    let mut ids: Vec<Option<u16>> = vec![None; channels.len()];
-    for m in &messages {
+
+    let mut channels: Vec<RawChannel> = Vec::new();
+    let mut ids: Vec<Option<u16>> = Vec::new();
+    let mut window: BinaryHeap<Reverse<Msg>> = BinaryHeap::new();
+    let mut summary = MergeSummary::default();
+    let mut last_written = 0u64;
+    let mut write = |m: &Msg,
+                     writer: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
+                     channels: &[RawChannel],
+                     ids: &mut Vec<Option<u16>>,
+                     summary: &mut MergeSummary|
+     -> Result<(), MergeError> {
+        if m.key.0 < last_written {
+            summary.out_of_order += 1;
+        }
+        last_written = last_written.max(m.key.0);
         let id = match ids[m.channel] {
             Some(id) => id,
             None => {
@@ -594,7 +638,7 @@ pub fn merge(
                 &mcap::records::MessageHeader {
                     channel_id: id,
                     sequence: m.sequence,
-                    log_time: m.log_time,
+                    log_time: m.key.0,
                     publish_time: m.publish_time,
                 },
                 &m.data,
@@ -604,6 +648,82 @@ pub fn merge(
             .counts
             .entry(channels[m.channel].topic.clone())
             .or_insert(0) += 1;
+        Ok(())
+    };
+
+    // Read on from the input that is furthest behind, so that every input's window moves.
+    while let Some((i, _)) = sources
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.frontier != u64::MAX)
+        .min_by_key(|(i, s)| (s.frontier, *i))
+    {
+        let src = &mut sources[i];
+        let item = src.pull.next().map_err(|e| match e {
+            PullError::NotMcap(source) => MergeError::NotMcap {
+                path: src.path.to_path_buf(),
+                source,
+            },
+            PullError::Io(source) => MergeError::Input {
+                path: src.path.to_path_buf(),
+                source,
+            },
+        })?;
+        match item {
+            None => src.frontier = u64::MAX,
+            Some(Item::Attachment(a)) => writer
+                .attach(&mcap::Attachment {
+                    log_time: 0,
+                    create_time: 0,
+                    name: a.name,
+                    media_type: a.media_type,
+                    data: Cow::Owned(a.data),
+                })
+                .map_err(mcap_err)?,
+            Some(Item::Metadata(m)) => writer.write_metadata(&m).map_err(mcap_err)?,
+            Some(Item::Message {
+                header,
+                channel,
+                data,
+            }) => {
+                let index = *src.local.entry(header.channel_id).or_insert_with(|| {
+                    channels
+                        .iter()
+                        .position(|c| same_channel(c, channel))
+                        .unwrap_or_else(|| {
+                            channels.push(channel.clone());
+                            ids.push(None);
+                            channels.len() - 1
+                        })
+                });
+                src.frontier = src.frontier.max(header.log_time);
+                src.read += 1;
+                window.push(Reverse(Msg {
+                    key: (header.log_time, i, src.read),
+                    channel: index,
+                    sequence: header.sequence,
+                    publish_time: header.publish_time,
+                    data: data.into_owned(),
+                }));
+            }
+        }
+        if sources[i].frontier == u64::MAX && sources[i].pull.truncated().is_some() {
+            summary.truncated_inputs.push(sources[i].path.to_path_buf());
+        }
+        // Every input has been read a window past these: nothing earlier can still come.
+        let horizon = sources
+            .iter()
+            .map(|s| s.frontier)
+            .min()
+            .unwrap_or(u64::MAX)
+            .saturating_sub(MERGE_WINDOW_NS);
+        while window.peek().is_some_and(|m| m.0.key.0 < horizon) {
+            let Reverse(m) = window.pop().expect("peeked");
+            write(&m, &mut writer, &channels, &mut ids, &mut summary)?;
+        }
+    }
+    while let Some(Reverse(m)) = window.pop() {
+        write(&m, &mut writer, &channels, &mut ids, &mut summary)?;
     }
     writer.finish().map_err(mcap_err)?;
     let mut inner = writer.into_inner();

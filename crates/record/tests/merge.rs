@@ -154,3 +154,43 @@ fn merging_a_file_that_is_not_mcap_fails_with_its_path() {
     assert!(err.to_string().contains("bad.mcap"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A message further behind its input's newest than the merge window is still merged, where it
+/// is met, and counted; within the window the output stays in log-time order.
+#[test]
+fn a_message_beyond_the_merge_window_is_kept_and_counted_as_out_of_order() {
+    let dir = temp_dir("window");
+    let (a, b, out) = (dir.join("a.mcap"), dir.join("b.mcap"), dir.join("out.mcap"));
+    let options = RecorderOptions::default();
+    let mut ra = Recorder::create(&a, options.clone(), RunInfo::new("controller")).unwrap();
+    let mut rb = Recorder::create(&b, options.clone(), RunInfo::new("plant")).unwrap();
+    let s = 1_000_000_000u64;
+    for k in 0..100u64 {
+        rb.write(&plant_tick(k, 10 * s + k * 100_000_000)).unwrap();
+    }
+    // Input a: 10 s … 20 s, then one record 1 s behind (inside the window), then one 5 s
+    // behind (outside it).
+    for k in 0..100u64 {
+        ra.write(&Record::ControllerEvent(Event::new(
+            EventKind::StaleBegan,
+            10 * s + k * 100_000_000 + 1,
+            0.0,
+        )))
+        .unwrap();
+    }
+    let late_inside = Event::new(EventKind::StaleEnded, 19 * s, 0.0);
+    let late_outside = Event::new(EventKind::StaleEnded, 15 * s, 0.0);
+    ra.write(&Record::ControllerEvent(late_inside)).unwrap();
+    ra.write(&Record::ControllerEvent(late_outside)).unwrap();
+    ra.finish().unwrap();
+    rb.finish().unwrap();
+
+    let summary = merge(&[&a, &b], &out, &options).unwrap();
+    assert_eq!(summary.out_of_order, 1, "{summary:?}");
+    let back = read_file(&out).unwrap();
+    assert_eq!(back.messages.len(), 202);
+    let times: Vec<u64> = back.messages.iter().map(|m| m.log_time_ns).collect();
+    let unordered = times.windows(2).filter(|w| w[0] > w[1]).count();
+    assert_eq!(unordered, 1, "only the late one is out of place");
+    assert!(times.contains(&(19 * s)) && times.contains(&(15 * s)));
+}
