@@ -80,11 +80,11 @@ fn dynamic_simulator_with_force_and_moment() {
     assert_passes("dynamic/force", PlantModel::Dynamic, 0.3, spec);
 }
 
-#[test]
-fn kinematic_simulator_with_wheel_speeds() {
-    let spec = Spec::exact(
+/// A 1 kHz spec driving forward and turning by wheel speeds.
+fn wheel_speeds_spec(periods: usize) -> Spec {
+    Spec::exact(
         Period::from_rate(1000.0),
-        300,
+        periods,
         PlantInput::WheelSpeeds {
             right: 2.0,
             left: 2.0,
@@ -93,20 +93,49 @@ fn kinematic_simulator_with_wheel_speeds() {
             right: 3.0,
             left: 1.0,
         },
-    );
+    )
+}
+
+#[test]
+fn kinematic_simulator_with_wheel_speeds() {
+    let spec = wheel_speeds_spec(300);
     assert_passes("kinematic/speeds", PlantModel::Kinematic, 1.0, spec);
 }
 
-/// The suite is not vacuous: a backend that ignores `safe_stop` or drifts at rest fails it.
-#[test]
-fn the_suite_catches_broken_backends() {
+/// The simulator with one rule of the contract broken, or bent.
+mod broken {
+    use super::*;
     use rtdrive_loop::backend::{BackendError, BackendInfo, PlantBackend, Sample, StartContext};
 
-    /// Wraps the simulator and breaks one rule.
-    struct Broken {
-        sim: SimulatorBackend,
-        ignore_safe_stop: bool,
-        creep: bool,
+    /// When `safe_stop` reaches the drive.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum Stop {
+        /// At once, as the contract says.
+        Now,
+        /// After this many periods (a bus, a braking velocity loop, an unscheduled emulator).
+        After(usize),
+        /// Never.
+        Never,
+    }
+
+    pub struct Broken {
+        pub sim: SimulatorBackend,
+        pub stop: Stop,
+        /// A zero input pushes a little.
+        pub creep: bool,
+        /// Periods until a pending `safe_stop` reaches the drive.
+        pending: Option<usize>,
+    }
+
+    impl Broken {
+        pub fn new(model: PlantModel, stop: Stop, creep: bool) -> Self {
+            Broken {
+                sim: SimulatorBackend::new(ROBOT, model, at_rest(0.0)),
+                stop,
+                creep,
+                pending: None,
+            }
+        }
     }
 
     impl PlantBackend for Broken {
@@ -120,83 +149,13 @@ fn the_suite_catches_broken_backends() {
             self.sim.start(ctx)
         }
         fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
+            self.pending = None;
             if self.creep && input.components() == [0.0, 0.0] {
                 return self.sim.apply(&PlantInput::WheelTorques {
                     right: 1e-6,
                     left: 1e-6,
                 });
             }
-            self.sim.apply(input)
-        }
-        fn advance(&mut self, period: Period) -> Result<(), BackendError> {
-            self.sim.advance(period)
-        }
-        fn sample(&mut self) -> Result<Sample, BackendError> {
-            self.sim.sample()
-        }
-        fn safe_stop(&mut self) {
-            if !self.ignore_safe_stop {
-                self.sim.safe_stop();
-            }
-        }
-    }
-
-    let spec = Spec::exact(
-        Period::from_rate(1000.0),
-        100,
-        PlantInput::WheelTorques {
-            right: 0.2,
-            left: 0.2,
-        },
-        PlantInput::WheelTorques {
-            right: 0.3,
-            left: -0.1,
-        },
-    );
-    let failing = |ignore_safe_stop: bool, creep: bool| -> Vec<&'static str> {
-        run_all(
-            || Broken {
-                sim: SimulatorBackend::new(ROBOT, PlantModel::Dynamic, at_rest(0.0)),
-                ignore_safe_stop,
-                creep,
-            },
-            &spec,
-        )
-        .into_iter()
-        .filter(|o| o.result.is_err())
-        .map(|o| o.check)
-        .collect()
-    };
-    assert_eq!(failing(true, false), vec!["safe_stop_zeroes_the_effect"]);
-    assert!(failing(false, true).contains(&"zero_input_keeps_rest"));
-}
-
-/// A speed drive whose first sample after `safe_stop` was measured before the zero goal took
-/// effect (a bus write still on the wire, an emulator the host did not schedule) passes; one
-/// still moving a period later, or never stopping, fails.
-#[test]
-fn a_speed_drive_may_stop_one_period_after_safe_stop_but_not_two() {
-    use rtdrive_loop::backend::{BackendError, BackendInfo, PlantBackend, Sample, StartContext};
-
-    /// The simulator with `safe_stop` reaching the drive `late` periods after the call.
-    struct LateStop {
-        sim: SimulatorBackend,
-        late: Option<usize>,
-        pending: Option<usize>,
-    }
-
-    impl PlantBackend for LateStop {
-        fn name(&self) -> &'static str {
-            "late-stop"
-        }
-        fn info(&self) -> BackendInfo {
-            self.sim.info()
-        }
-        fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
-            self.sim.start(ctx)
-        }
-        fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
-            self.pending = None;
             self.sim.apply(input)
         }
         fn advance(&mut self, period: Period) -> Result<(), BackendError> {
@@ -214,42 +173,62 @@ fn a_speed_drive_may_stop_one_period_after_safe_stop_but_not_two() {
             self.sim.sample()
         }
         fn safe_stop(&mut self) {
-            match self.late {
-                Some(0) => self.sim.safe_stop(),
-                Some(n) if self.pending.is_none() => self.pending = Some(n),
-                _ => {}
+            match self.stop {
+                Stop::Now => self.sim.safe_stop(),
+                Stop::After(n) if self.pending.is_none() => self.pending = Some(n),
+                Stop::After(_) | Stop::Never => {}
             }
         }
     }
 
+    /// The checks `make` fails on `spec`.
+    pub fn failing(spec: &Spec, make: impl Fn() -> Broken) -> Vec<&'static str> {
+        run_all(make, spec)
+            .into_iter()
+            .filter(|o| o.result.is_err())
+            .map(|o| o.check)
+            .collect()
+    }
+}
+
+/// The suite is not vacuous: a backend that ignores `safe_stop` or drifts at rest fails it.
+#[test]
+fn the_suite_catches_broken_backends() {
+    use broken::{failing, Broken, Stop};
     let spec = Spec::exact(
         Period::from_rate(1000.0),
         100,
-        PlantInput::WheelSpeeds {
-            right: 2.0,
-            left: 2.0,
+        PlantInput::WheelTorques {
+            right: 0.2,
+            left: 0.2,
         },
-        PlantInput::WheelSpeeds {
-            right: 3.0,
-            left: 1.0,
+        PlantInput::WheelTorques {
+            right: 0.3,
+            left: -0.1,
         },
     );
-    let failing = |late: Option<usize>| -> Vec<&'static str> {
-        run_all(
-            || LateStop {
-                sim: SimulatorBackend::new(ROBOT, PlantModel::Kinematic, at_rest(0.0)),
-                late,
-                pending: None,
-            },
-            &spec,
-        )
-        .into_iter()
-        .filter(|o| o.result.is_err())
-        .map(|o| o.check)
-        .collect()
-    };
-    assert_eq!(failing(Some(0)), Vec::<&str>::new());
-    assert_eq!(failing(Some(1)), Vec::<&str>::new());
-    assert_eq!(failing(Some(2)), vec!["safe_stop_zeroes_the_effect"]);
-    assert_eq!(failing(None), vec!["safe_stop_zeroes_the_effect"]);
+    let dynamic = |stop, creep| failing(&spec, || Broken::new(PlantModel::Dynamic, stop, creep));
+    assert_eq!(dynamic(Stop::Now, false), Vec::<&str>::new());
+    assert_eq!(
+        dynamic(Stop::Never, false),
+        vec!["safe_stop_zeroes_the_effect"]
+    );
+    assert!(dynamic(Stop::Now, true).contains(&"zero_input_keeps_rest"));
+}
+
+/// A speed drive whose first sample after `safe_stop` was measured before the zero goal took
+/// effect (a bus write still on the wire, an emulator the host did not schedule) passes; one
+/// still moving a period later, or never stopping, fails.
+#[test]
+fn a_speed_drive_may_stop_one_period_after_safe_stop_but_not_two() {
+    use broken::{failing, Broken, Stop};
+    let spec = wheel_speeds_spec(100);
+    let kinematic = |stop| failing(&spec, || Broken::new(PlantModel::Kinematic, stop, false));
+    assert_eq!(kinematic(Stop::Now), Vec::<&str>::new());
+    assert_eq!(kinematic(Stop::After(1)), Vec::<&str>::new());
+    assert_eq!(
+        kinematic(Stop::After(2)),
+        vec!["safe_stop_zeroes_the_effect"]
+    );
+    assert_eq!(kinematic(Stop::Never), vec!["safe_stop_zeroes_the_effect"]);
 }

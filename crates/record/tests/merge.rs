@@ -5,20 +5,6 @@ mod common;
 use common::*;
 use rtdrive_record::*;
 
-fn plant_tick(j: u64, t: u64) -> Record {
-    Record::PlantTick(PlantTick {
-        tick: j,
-        t_ns: t,
-        sim_time_s: j as f64 * 1e-3,
-        u0: 0.1,
-        u1: -0.1,
-        kind: 2,
-        command_seq: j.saturating_sub(1),
-        fresh: true,
-        ..Default::default()
-    })
-}
-
 #[test]
 fn merge_interleaves_both_files_by_log_time() {
     let dir = temp_dir("merge");

@@ -34,20 +34,6 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOC: Counting = Counting;
 
-fn plant_tick(j: u64, t: u64) -> Record {
-    Record::PlantTick(PlantTick {
-        tick: j,
-        t_ns: t,
-        sim_time_s: j as f64 * 1e-4,
-        u0: 0.1,
-        u1: -0.1,
-        kind: 2,
-        command_seq: j,
-        fresh: true,
-        ..Default::default()
-    })
-}
-
 /// A controller's and a plant's file of `cycles` cycles at 10 kHz.
 fn inputs(dir: &Path, cycles: u64) -> [std::path::PathBuf; 2] {
     let (c_path, p_path) = (dir.join("controller.mcap"), dir.join("plant.mcap"));

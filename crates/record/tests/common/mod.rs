@@ -212,3 +212,18 @@ pub fn assert_same(a: &Record, b: &Record) {
     assert_eq!(a.topic(), b.topic());
     assert_eq!(a.encode(), b.encode(), "{:?} vs {:?}", a, b);
 }
+
+/// The plant's tick `j` at time `t`: the fresh command answering tick `j − 1` applied.
+pub fn plant_tick(j: u64, t: u64) -> Record {
+    Record::PlantTick(PlantTick {
+        tick: j,
+        t_ns: t,
+        sim_time_s: j as f64 * 1e-3,
+        u0: 0.1,
+        u1: -0.1,
+        kind: 2,
+        command_seq: j.saturating_sub(1),
+        fresh: true,
+        ..Default::default()
+    })
+}
