@@ -375,11 +375,9 @@ pub struct PlantCore<B: PlantBackend> {
     /// Whether the newest / the previous state already got an answer (for e2e).
     answered: bool,
     prev_answered: bool,
-    /// Release of the tick being published.
+    /// Release of the tick being run, then published.
     release: Release,
     tick_start_ns: u64,
-    /// The wake-up lateness of the tick being run.
-    tick_lateness_ns: u64,
     /// Record of the newest published tick (e2e is filled in when its answer arrives).
     pending: Option<CycleRecord>,
     /// The newest sample and its simulated time (periods · dt).
@@ -430,7 +428,6 @@ impl<B: PlantBackend> PlantCore<B> {
             prev_answered: false,
             release: Release::default(),
             tick_start_ns: 0,
-            tick_lateness_ns: 0,
             pending: None,
             sample: Sample {
                 t_s: 0.0,
@@ -770,7 +767,7 @@ impl<B: PlantBackend> PlantCore<B> {
                 missing_periods: self.missing_run,
                 received_ns,
                 end_to_end_ns,
-                wake_lateness_ns: (!late).then_some(self.tick_lateness_ns),
+                wake_lateness_ns: (!late).then_some(self.release.lateness_ns()),
                 bus_rtt_ns: self.sample.bus_round_trip_ns,
             });
         }
@@ -784,10 +781,10 @@ impl<B: PlantBackend> PlantCore<B> {
     /// the state to publish.
     pub fn tick(&mut self, rel: &Release) -> Result<Tick, BackendError> {
         self.tick_start_ns = rtdrive_rt::monotonic_now_ns();
-        self.tick_lateness_ns = rel.lateness_ns();
         if !self.started {
             return Err(BackendError::NotStarted);
         }
+        self.release = *rel;
         if let Some(rec) = self.pending.take() {
             self.records.push(rec);
         }
@@ -822,7 +819,6 @@ impl<B: PlantBackend> PlantCore<B> {
         if end.is_none() {
             end = self.stop_requested;
         }
-        self.release = *rel;
         let seq = self.counters.periods;
         let mut flags = self.sample.validity.flags();
         if self.info.simulated {
