@@ -8,6 +8,7 @@ use common::{assert_bit_exact, config, daemons, replay, rtdrive, stderr, stdout}
 use rtdrive_control::PlantState;
 use rtdrive_dynamixel::emulator::{EmuStats, Emulator, EmulatorConfig, PoseFeed};
 use rtdrive_dynamixel::table;
+use rtdrive_testkit::host::retry_if_disturbed;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -282,110 +283,117 @@ fn sim_error(sets: &[String]) -> f64 {
 #[test]
 fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() {
     let _one = daemons();
-    let (_, loaded) = scenario(TRACKING);
-    let file = temp_dir("bridge4m-rec").join("run.mcap");
-    let o = run_on_emulator(EmulatorRun {
-        record: Some(&file),
-        ..EmulatorRun::new("bridge4m", TRACKING, 4_000_000)
-    });
-    let plant = &o.run["deadlines"]["plant"]["counters"];
-    println!(
-        "odometry vs truth at the end: {:.3e} m; plant counters {plant}",
-        o.odometry_error
+    retry_if_disturbed(
+        "run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque",
+        || {
+            let (_, loaded) = scenario(TRACKING);
+            let file = temp_dir("bridge4m-rec").join("run.mcap");
+            let o = run_on_emulator(EmulatorRun {
+                record: Some(&file),
+                ..EmulatorRun::new("bridge4m", TRACKING, 4_000_000)
+            });
+            let plant = &o.run["deadlines"]["plant"]["counters"];
+            println!(
+                "odometry vs truth at the end: {:.3e} m; plant counters {plant}",
+                o.odometry_error
+            );
+            assert_eq!(o.run["steps"], loaded.setup.steps);
+            // The robot moved (the reference runs 3 m in 30 s) and the bridge's odometry followed it.
+            let f = &o.run["final"];
+            let moved = (f["x"].as_f64().unwrap() - loaded.setup.initial_state.x)
+                .hypot(f["y"].as_f64().unwrap() - loaded.setup.initial_state.y);
+            assert!(moved > 0.5, "moved {moved} m: {}", o.run);
+            assert!(
+                o.odometry_error < 1e-3,
+                "odometry {} m off",
+                o.odometry_error
+            );
+            // Every period's bus transaction is in the plant's `bus_rtt` histogram, and none is shorter
+            // than its bytes take on the wire.
+            let rtt = &o.run["deadlines"]["plant"]["histograms"]["bus_rtt"];
+            let count = rtt["count"].as_u64().expect("a bus_rtt histogram");
+            // One transaction per tick (not per period: after a stall the skipped periods are counted,
+            // not measured), each complete unless its reply timed out.
+            let ticks = plant["ticks"].as_u64().unwrap();
+            assert!(
+                count <= ticks + 1 && count * 10 >= ticks * 9,
+                "{count} round trips in {ticks} ticks"
+            );
+            let wire = transaction_wire_ns(4_000_000);
+            let (min, p50) = (rtt["min"].as_u64().unwrap(), rtt["p50"].as_u64().unwrap());
+            println!("bus_rtt at 4 Mbps: {rtt}; wire time of the transaction {wire} ns");
+            assert!(
+                min >= wire,
+                "a round trip of {min} ns beats the wire's {wire} ns"
+            );
+            assert!(
+                p50 < 1_000_000,
+                "bus_rtt p50 {p50} ns is not inside the period"
+            );
+            // The recorded bridge run replays bit for bit: the controller's decisions depend only on the
+            // states it received, whatever the bus did.
+            let v = replay(&file, &[]);
+            assert_bit_exact(&v, loaded.setup.steps / 2);
+            // The recording alone draws the bus round trips, one per measured period as the plant's
+            // own histogram counts them (the start's reading is the histogram's, not a period's).
+            let plots = file.parent().unwrap().join("plots");
+            let p = rtdrive(&[
+                "plot",
+                file.to_str().unwrap(),
+                "--out",
+                plots.to_str().unwrap(),
+            ]);
+            assert!(p.status.success(), "{}", stderr(&p));
+            let drawn = stdout(&p)
+                .lines()
+                .find(|l| l.contains("plant-bus_rtt.png"))
+                .and_then(|l| l.split_whitespace().rev().nth(1)?.parse::<u64>().ok())
+                .unwrap_or_else(|| panic!("no plant-bus_rtt plot: {}", stdout(&p)));
+            assert!(
+                drawn <= count && drawn + 1 >= count,
+                "{drawn} round trips drawn, {count} in the plant's histogram"
+            );
+            for f in [
+                "plant-bus_rtt.png",
+                "plant-wake_lateness.png",
+                "controller-cycle_end.png",
+            ] {
+                assert!(plots.join(f).metadata().unwrap().len() > 1000, "{f}");
+            }
+        },
     );
-    assert_eq!(o.run["steps"], loaded.setup.steps);
-    // The robot moved (the reference runs 3 m in 30 s) and the bridge's odometry followed it.
-    let f = &o.run["final"];
-    let moved = (f["x"].as_f64().unwrap() - loaded.setup.initial_state.x)
-        .hypot(f["y"].as_f64().unwrap() - loaded.setup.initial_state.y);
-    assert!(moved > 0.5, "moved {moved} m: {}", o.run);
-    assert!(
-        o.odometry_error < 1e-3,
-        "odometry {} m off",
-        o.odometry_error
-    );
-    // Every period's bus transaction is in the plant's `bus_rtt` histogram, and none is shorter
-    // than its bytes take on the wire.
-    let rtt = &o.run["deadlines"]["plant"]["histograms"]["bus_rtt"];
-    let count = rtt["count"].as_u64().expect("a bus_rtt histogram");
-    // One transaction per tick (not per period: after a stall the skipped periods are counted,
-    // not measured), each complete unless its reply timed out.
-    let ticks = plant["ticks"].as_u64().unwrap();
-    assert!(
-        count <= ticks + 1 && count * 10 >= ticks * 9,
-        "{count} round trips in {ticks} ticks"
-    );
-    let wire = transaction_wire_ns(4_000_000);
-    let (min, p50) = (rtt["min"].as_u64().unwrap(), rtt["p50"].as_u64().unwrap());
-    println!("bus_rtt at 4 Mbps: {rtt}; wire time of the transaction {wire} ns");
-    assert!(
-        min >= wire,
-        "a round trip of {min} ns beats the wire's {wire} ns"
-    );
-    assert!(
-        p50 < 1_000_000,
-        "bus_rtt p50 {p50} ns is not inside the period"
-    );
-    // The recorded bridge run replays bit for bit: the controller's decisions depend only on the
-    // states it received, whatever the bus did.
-    let v = replay(&file, &[]);
-    assert_bit_exact(&v, loaded.setup.steps / 2);
-    // The recording alone draws the bus round trips, one per measured period as the plant's
-    // own histogram counts them (the start's reading is the histogram's, not a period's).
-    let plots = file.parent().unwrap().join("plots");
-    let p = rtdrive(&[
-        "plot",
-        file.to_str().unwrap(),
-        "--out",
-        plots.to_str().unwrap(),
-    ]);
-    assert!(p.status.success(), "{}", stderr(&p));
-    let drawn = stdout(&p)
-        .lines()
-        .find(|l| l.contains("plant-bus_rtt.png"))
-        .and_then(|l| l.split_whitespace().rev().nth(1)?.parse::<u64>().ok())
-        .unwrap_or_else(|| panic!("no plant-bus_rtt plot: {}", stdout(&p)));
-    assert!(
-        drawn <= count && drawn + 1 >= count,
-        "{drawn} round trips drawn, {count} in the plant's histogram"
-    );
-    for f in [
-        "plant-bus_rtt.png",
-        "plant-wake_lateness.png",
-        "controller-cycle_end.png",
-    ] {
-        assert!(plots.join(f).metadata().unwrap().len() > 1000, "{f}");
-    }
 }
 
 #[test]
 fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_1_mbps_at_500_hz_matches_the_simulator() {
     let _one = daemons();
     // At 1 kHz one period's 92 bytes need 1.84 Mbps (a slower bus is refused at start): 1 Mbps
-    // runs the same scenario at 500 Hz.
+    // runs the same scenario at 500 Hz. Each run is its own attempt on a disturbed host.
     for (baud, rate) in [(4_000_000u32, 1000), (4_500_000, 1000), (1_000_000, 500)] {
-        let sets = [format!("rate_hz={rate}")];
-        let sim = sim_error(&sets);
         let name = format!("track{baud}");
-        let o = run_on_emulator(EmulatorRun {
-            sets: &sets,
-            ..EmulatorRun::new(&name, TRACKING, baud)
+        retry_if_disturbed(&name, || {
+            let sets = [format!("rate_hz={rate}")];
+            let sim = sim_error(&sets);
+            let o = run_on_emulator(EmulatorRun {
+                sets: &sets,
+                ..EmulatorRun::new(&name, TRACKING, baud)
+            });
+            let c = &o.run["deadlines"]["controller"]["counters"];
+            let error = tracking_error(&o);
+            let [d50, d90, d99] = o.dead_time_ns.map(|d| d as f64 / 1e3);
+            println!(
+                "{baud} baud, {rate} Hz: true final tracking error {error:.3e} m (sim {sim:.3e} \
+                 m), saturated {}, emulator Current-Limit clamps {}, host stalls {}, dead time \
+                 p50 {d50:.1} / p90 {d90:.1} / p99 {d99:.1} µs",
+                c["saturated"], o.emu.current_limited, o.emu.host_stalls
+            );
+            assert_eq!(c["saturated"], 0, "{baud}: {}", o.run);
+            assert_eq!(o.emu.current_limited, 0, "{baud}");
+            assert!(
+                error <= 2.0 * sim,
+                "{baud}: true error {error} > 2 × sim {sim}"
+            );
         });
-        let c = &o.run["deadlines"]["controller"]["counters"];
-        let error = tracking_error(&o);
-        let [d50, d90, d99] = o.dead_time_ns.map(|d| d as f64 / 1e3);
-        println!(
-            "{baud} baud, {rate} Hz: true final tracking error {error:.3e} m (sim {sim:.3e} m), \
-             saturated {}, emulator Current-Limit clamps {}, host stalls {}, dead time p50 \
-             {d50:.1} / p90 {d90:.1} / p99 {d99:.1} µs",
-            c["saturated"], o.emu.current_limited, o.emu.host_stalls
-        );
-        assert_eq!(c["saturated"], 0, "{baud}: {}", o.run);
-        assert_eq!(o.emu.current_limited, 0, "{baud}");
-        assert!(
-            error <= 2.0 * sim,
-            "{baud}: true error {error} > 2 × sim {sim}"
-        );
     }
 }
 
@@ -397,22 +405,27 @@ fn goal_distance(p: &PlantState) -> f64 {
 #[test]
 fn an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_radius_misses() {
     let _one = daemons();
-    let (_, loaded) = scenario(REGULATION);
-    let est = &loaded.scenario.estimate;
-    let (r_true, r_nominal) = (loaded.setup.robot.wheel_radius, est.wheel_radius.unwrap());
-    // The bridge's odometry uses the nominal radius: 10 % off the emulator's truth.
-    assert!(((r_nominal - r_true) / r_true - 0.1).abs() < 1e-9);
-    let rho0 = goal_distance(&loaded.setup.initial_state);
-    let odometry = run_on_emulator(EmulatorRun::new("reg-odometry", REGULATION, 4_000_000));
-    let fed = run_on_emulator(EmulatorRun {
-        pose_feed: true,
-        ..EmulatorRun::new("reg-pose", REGULATION, 4_000_000)
-    });
-    let (miss, reach) = (goal_distance(&odometry.truth), goal_distance(&fed.truth));
-    let external =
-        |o: &Outcome| o.run["deadlines"]["plant"]["counters"]["external_pose_states"].clone();
-    let saturated = |o: &Outcome| o.run["deadlines"]["controller"]["counters"]["saturated"].clone();
-    println!(
+    retry_if_disturbed(
+        "an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_radius_misses",
+        || {
+            let (_, loaded) = scenario(REGULATION);
+            let est = &loaded.scenario.estimate;
+            let (r_true, r_nominal) = (loaded.setup.robot.wheel_radius, est.wheel_radius.unwrap());
+            // The bridge's odometry uses the nominal radius: 10 % off the emulator's truth.
+            assert!(((r_nominal - r_true) / r_true - 0.1).abs() < 1e-9);
+            let rho0 = goal_distance(&loaded.setup.initial_state);
+            let odometry = run_on_emulator(EmulatorRun::new("reg-odometry", REGULATION, 4_000_000));
+            let fed = run_on_emulator(EmulatorRun {
+                pose_feed: true,
+                ..EmulatorRun::new("reg-pose", REGULATION, 4_000_000)
+            });
+            let (miss, reach) = (goal_distance(&odometry.truth), goal_distance(&fed.truth));
+            let external = |o: &Outcome| {
+                o.run["deadlines"]["plant"]["counters"]["external_pose_states"].clone()
+            };
+            let saturated =
+                |o: &Outcome| o.run["deadlines"]["controller"]["counters"]["saturated"].clone();
+            println!(
         "start {rho0:.4} m from the goal; true final distance on odometry alone {miss:.3e} m \
          (published {:.3e} m, heading {:.4} rad), with the external pose {reach:.3e} m (heading \
          {:.4} rad); external-pose states {} / {}; saturated {} / {}",
@@ -428,19 +441,21 @@ fn an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_ra
         saturated(&odometry),
         saturated(&fed),
     );
-    for o in [&odometry, &fed] {
-        assert_eq!(o.emu.current_limited, 0, "{:?}", o.emu);
-    }
-    // Odometry alone: the controller brings its *believed* pose to the goal, the robot stops
-    // short by about the radius error's share of the way (1 − 1/1.1 of ρ0).
-    assert!(
-        miss > 0.04 * rho0,
-        "odometry alone ended {miss} m from the goal"
-    );
-    // With the external pose the truth converges.
-    assert!(
-        reach < 0.1 * miss,
-        "with the external pose {reach} m against {miss} m"
+            for o in [&odometry, &fed] {
+                assert_eq!(o.emu.current_limited, 0, "{:?}", o.emu);
+            }
+            // Odometry alone: the controller brings its *believed* pose to the goal, the robot stops
+            // short by about the radius error's share of the way (1 − 1/1.1 of ρ0).
+            assert!(
+                miss > 0.04 * rho0,
+                "odometry alone ended {miss} m from the goal"
+            );
+            // With the external pose the truth converges.
+            assert!(
+                reach < 0.1 * miss,
+                "with the external pose {reach} m against {miss} m"
+            );
+        },
     );
 }
 
@@ -459,6 +474,7 @@ fn first_state(file: &Path) -> rtdrive_record::StateReceived {
 #[test]
 fn a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_at_start_pose() {
     let _d = daemons();
+    retry_if_disturbed("a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_at_start_pose", || {
     let (_, loaded) = scenario(TRACKING);
     let s0 = loaded.setup.initial_state;
     let baud = 4_000_000;
@@ -512,4 +528,5 @@ fn a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_
     );
     assert!(off < 5e-3, "{off} m");
     assert!((s.theta - truth.theta).abs() < 0.02);
+    });
 }

@@ -51,55 +51,60 @@ fn bridge_child() {
 
 #[test]
 fn bridge_killed_mid_motion_stops_within_the_bus_watchdog() {
-    let emu = Emulator::spawn(EmulatorConfig::new(ROBOT)).unwrap();
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "bridge_child", "--ignored", "--nocapture"])
-        .env(ENV, emu.path())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    assert!(
-        lines.any(|l| l.is_ok_and(|l| l.contains("DXL_CHILD_MOVING"))),
-        "the child did not start"
-    );
-    let t = Instant::now();
-    while emu.wheel_speeds()[0] < 2.9 && t.elapsed() < Duration::from_secs(10) {
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    std::thread::sleep(Duration::from_millis(200));
-    let w = emu.wheel_speeds();
-    assert!(
-        w[0] > 2.9 && w[1] > 2.9,
-        "not moving before the kill: {w:?}"
-    );
-    let killed = Instant::now();
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
-    let mut stopped = None;
-    while killed.elapsed() < Duration::from_secs(3) {
-        let w = emu.wheel_speeds();
-        if w[0].abs() < 1e-3 && w[1].abs() < 1e-3 {
-            stopped = Some(killed.elapsed());
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let stopped = stopped.expect("wheels still turning 3 s after the kill");
-    println!("wheels stopped {stopped:?} after SIGKILL (watchdog {WATCHDOG_MS} ms)");
-    for s in 0..2 {
-        assert_eq!(
-            emu.register(s, table::BUS_WATCHDOG),
-            table::WATCHDOG_TRIPPED as u32
-        );
-    }
-    // Generous margin for the VM; the lower bound shows it was the watchdog that stopped them.
-    assert!(
-        stopped < Duration::from_millis(WATCHDOG_MS as u64 + 400),
-        "{stopped:?}"
-    );
-    assert!(
-        stopped > Duration::from_millis(WATCHDOG_MS as u64 / 2),
-        "{stopped:?}"
+    rtdrive_testkit::host::retry_if_disturbed(
+        "bridge_killed_mid_motion_stops_within_the_bus_watchdog",
+        || {
+            let emu = Emulator::spawn(EmulatorConfig::new(ROBOT)).unwrap();
+            let mut child = Command::new(std::env::current_exe().unwrap())
+                .args(["--exact", "bridge_child", "--ignored", "--nocapture"])
+                .env(ENV, emu.path())
+                .stdout(Stdio::piped())
+                .spawn()
+                .unwrap();
+            let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+            assert!(
+                lines.any(|l| l.is_ok_and(|l| l.contains("DXL_CHILD_MOVING"))),
+                "the child did not start"
+            );
+            let t = Instant::now();
+            while emu.wheel_speeds()[0] < 2.9 && t.elapsed() < Duration::from_secs(10) {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+            let w = emu.wheel_speeds();
+            assert!(
+                w[0] > 2.9 && w[1] > 2.9,
+                "not moving before the kill: {w:?}"
+            );
+            let killed = Instant::now();
+            child.kill().unwrap(); // SIGKILL
+            child.wait().unwrap();
+            let mut stopped = None;
+            while killed.elapsed() < Duration::from_secs(3) {
+                let w = emu.wheel_speeds();
+                if w[0].abs() < 1e-3 && w[1].abs() < 1e-3 {
+                    stopped = Some(killed.elapsed());
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let stopped = stopped.expect("wheels still turning 3 s after the kill");
+            println!("wheels stopped {stopped:?} after SIGKILL (watchdog {WATCHDOG_MS} ms)");
+            for s in 0..2 {
+                assert_eq!(
+                    emu.register(s, table::BUS_WATCHDOG),
+                    table::WATCHDOG_TRIPPED as u32
+                );
+            }
+            // Generous margin for the VM; the lower bound shows it was the watchdog that stopped them.
+            assert!(
+                stopped < Duration::from_millis(WATCHDOG_MS as u64 + 400),
+                "{stopped:?}"
+            );
+            assert!(
+                stopped > Duration::from_millis(WATCHDOG_MS as u64 / 2),
+                "{stopped:?}"
+            );
+        },
     );
 }

@@ -17,6 +17,8 @@
 //!   makes, so a test of one package runs the same optimised daemons as the others;
 //! * [`paste_estimate_table`] — a calibration's `[estimate]` table pasted into a scenario;
 //! * [`Rng`] — the seeded generator of the property and fuzz tests;
+//! * [`host::retry_if_disturbed`] — a wall-clock emulator test repeated, at most twice, only when
+//!   an independent probe shows the host stopped running the test meanwhile;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
 //!   daemons report their loops' allocations too).
 //!
@@ -32,6 +34,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
+pub mod host;
 pub mod systemd;
 
 use rtdrive_ipc::IpcConfig;
