@@ -336,6 +336,7 @@ impl Recorder {
             });
         }
         report.main_thread_cpu_s = rtdrive_rt::thread_cpu_s();
+        let recording_error = report.recording.as_ref().and_then(|r| r.error.clone());
         if let Some(dir) = out {
             // The small report next: with little room left it is what must get out.
             let json = serde_json::to_vec_pretty(&report)?;
@@ -356,6 +357,9 @@ impl Recorder {
         }
         if let Some(e) = &self.csv_error {
             anyhow::bail!("the run's CSV is incomplete: {e}");
+        }
+        if let Some(e) = recording_error {
+            anyhow::bail!("the recording is incomplete: {e}");
         }
         if let Some(e) = calibration_error {
             anyhow::bail!("the calibration was not written: {e}");

@@ -77,3 +77,89 @@ fn has_hgrm(dir: &std::path::Path) -> bool {
         .filter_map(Result::ok)
         .any(|e| e.file_name().to_string_lossy().ends_with(".hgrm"))
 }
+
+/// The recording meets a full disk mid-run (a small tmpfs that another writer fills; root only,
+/// as CI runs): said when it happens, the loop goes on, and once there is room again the report
+/// gets out, names the error, and the exit code is 1.
+#[test]
+fn a_recording_that_fills_the_disk_is_logged_when_it_happens_and_the_exit_code_says_so() {
+    use rtdrive_testkit::tmpfs::{fill, Tmpfs};
+    let base = std::env::temp_dir().join(format!("rtdrive-fullrec-{}", std::process::id()));
+    let disk = match Tmpfs::mount(&base, 4 << 20) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("not run: could not mount a tmpfs for the full disk ({e}); needs root");
+            return;
+        }
+    };
+    let out = disk.dir().to_path_buf();
+    let rec = out.join("controller.mcap");
+    let mut rig = common::Rig::start_with(
+        "fullrec",
+        &[],
+        &[
+            "--out",
+            out.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let step = |rig: &mut common::Rig, what: &str| {
+        assert!(
+            rig.child.try_wait().unwrap().is_none(),
+            "the controller ended early:\n{}",
+            rig.stderr()
+        );
+        assert!(Instant::now() < deadline, "{what}:\n{}", rig.stderr());
+        rig.publish_state();
+        std::thread::sleep(Duration::from_millis(1));
+        rig.commands().len()
+    };
+    while std::fs::metadata(&rec).map_or(0, |m| m.len()) < 4096 {
+        step(&mut rig, "no recording");
+    }
+    let filler = out.join("filler");
+    let filled = fill(&filler);
+    while !rig.stderr().contains("error: recording stopped:") {
+        step(&mut rig, "no full-disk error logged during the run");
+    }
+    assert!(
+        rig.stderr().contains("No space left on device"),
+        "{}",
+        rig.stderr()
+    );
+    // The loop goes on: commands still answer states.
+    let mut answered = 0;
+    for _ in 0..300 {
+        answered += step(&mut rig, "the loop stopped");
+    }
+    assert!(answered > 0, "no command after the recording stopped");
+    std::fs::remove_file(&filler).unwrap();
+    rig.signal(libc::SIGTERM);
+    let status = loop {
+        if let Some(s) = rig.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the controller did not stop");
+        rig.publish_state();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap())
+            .unwrap();
+    let error = report["recording"]["error"].as_str().unwrap_or_default();
+    assert!(error.contains("No space left"), "{}", report["recording"]);
+    assert!(has_hgrm(&out));
+    let temps: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(temps.is_empty(), "temporary files left: {temps:?}");
+    eprintln!(
+        "outputs: filler {filled} bytes; {answered} commands after the recording stopped; {error}"
+    );
+}

@@ -340,13 +340,17 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         o.finish();
     }
     monitor.poll();
+    // An incomplete recording (a full disk during the run) is an incomplete output: exit 1.
+    let mut recording_incomplete = false;
     if let Some(r) = monitor.finish_recording() {
         if let Some(e) = &r.error {
             log(format_args!("error: the recording is incomplete: {e}"));
+            recording_incomplete = true;
         }
     }
 
-    let failed = outcome.error.is_some() || outcome.end == Some(EndReason::Failed);
+    let failed =
+        outcome.error.is_some() || outcome.end == Some(EndReason::Failed) || recording_incomplete;
     if let Some(e) = &outcome.error {
         log(format_args!("error: {e}"));
     }

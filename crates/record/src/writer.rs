@@ -203,6 +203,19 @@ impl RunInfo {
     }
 }
 
+/// An MCAP error as an operator needs to read it: `McapError::Io` says only "I/O error from
+/// writing", so the I/O error inside it (a full disk: "No space left on device") is spelled out.
+struct McapCause<'a>(&'a mcap::McapError);
+
+impl std::fmt::Display for McapCause<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            mcap::McapError::Io(e) => write!(f, "{e}"),
+            other => write!(f, "{other}"),
+        }
+    }
+}
+
 /// Opening a recording failed.
 #[derive(Debug, thiserror::Error)]
 pub enum CreateError {
@@ -215,7 +228,7 @@ pub enum CreateError {
         source: std::io::Error,
     },
     /// The MCAP writer failed while writing the header, attachments or metadata.
-    #[error("cannot start recording {path}: {source}")]
+    #[error("cannot start recording {path}: {}", McapCause(source))]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -232,7 +245,7 @@ pub enum CreateError {
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
     /// The MCAP writer failed (usually an I/O error: disk full).
-    #[error("cannot write {topic} to {path}: {source}")]
+    #[error("cannot write {topic} to {path}: {}", McapCause(source))]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -264,7 +277,7 @@ pub enum RotateError {
 #[derive(Debug, thiserror::Error)]
 pub enum FinishError {
     /// The MCAP writer failed.
-    #[error("cannot finish recording {path}: {source}")]
+    #[error("cannot finish recording {path}: {}", McapCause(source))]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -611,7 +624,7 @@ impl Recorder {
         if let Err(source) = file.writer.flush() {
             let err = WriteError::Mcap {
                 path: file.path.clone(),
-                topic: "",
+                topic: "the open chunk",
                 source,
             };
             self.file = None;
@@ -664,7 +677,7 @@ impl Recorder {
         };
         file.writer.flush().map_err(|source| WriteError::Mcap {
             path: file.path.clone(),
-            topic: "",
+            topic: "the open chunk",
             source,
         })
     }
@@ -743,5 +756,32 @@ mod tests {
             .unwrap();
         assert!(matches!(err, CreateError::Options(_)), "{err}");
         assert!(!path.exists());
+    }
+
+    #[test]
+    fn a_full_disk_reads_as_one_in_every_recording_error() {
+        let full = || mcap::McapError::Io(std::io::Error::from_raw_os_error(libc::ENOSPC));
+        let path = PathBuf::from("/data/run.mcap");
+        for text in [
+            WriteError::Mcap {
+                path: path.clone(),
+                topic: "the open chunk",
+                source: full(),
+            }
+            .to_string(),
+            CreateError::Mcap {
+                path: path.clone(),
+                source: full(),
+            }
+            .to_string(),
+            FinishError::Mcap {
+                path: path.clone(),
+                source: full(),
+            }
+            .to_string(),
+        ] {
+            assert!(text.contains("/data/run.mcap"), "{text}");
+            assert!(text.contains("No space left on device"), "{text}");
+        }
     }
 }

@@ -17,6 +17,7 @@
 //!   makes, so a test of one package runs the same optimised daemons as the others;
 //! * [`paste_estimate_table`] — a calibration's `[estimate]` table pasted into a scenario;
 //! * [`Rng`] — the seeded generator of the property and fuzz tests;
+//! * [`tmpfs::Tmpfs`] — a small disk a test can fill mid-run (root only);
 //! * [`host::retry_if_disturbed`] — a wall-clock emulator test repeated, at most twice, only when
 //!   an independent probe shows the host stopped running the test meanwhile;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
@@ -36,6 +37,7 @@ use std::sync::OnceLock;
 
 pub mod host;
 pub mod systemd;
+pub mod tmpfs;
 
 use rtdrive_ipc::IpcConfig;
 
