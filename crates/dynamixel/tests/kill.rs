@@ -49,18 +49,32 @@ fn bridge_child() {
     }
 }
 
+/// The bridge child, killed if an attempt fails before it kills it: a repeated attempt must not
+/// meet the last one's bridge.
+struct KilledOnDrop(std::process::Child);
+
+impl Drop for KilledOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[test]
 fn bridge_killed_mid_motion_stops_within_the_bus_watchdog() {
     rtdrive_testkit::host::retry_if_disturbed(
         "bridge_killed_mid_motion_stops_within_the_bus_watchdog",
         || {
             let emu = Emulator::spawn(EmulatorConfig::new(ROBOT)).unwrap();
-            let mut child = Command::new(std::env::current_exe().unwrap())
-                .args(["--exact", "bridge_child", "--ignored", "--nocapture"])
-                .env(ENV, emu.path())
-                .stdout(Stdio::piped())
-                .spawn()
-                .unwrap();
+            let mut child = KilledOnDrop(
+                Command::new(std::env::current_exe().unwrap())
+                    .args(["--exact", "bridge_child", "--ignored", "--nocapture"])
+                    .env(ENV, emu.path())
+                    .stdout(Stdio::piped())
+                    .spawn()
+                    .unwrap(),
+            );
+            let child = &mut child.0;
             let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
             assert!(
                 lines.any(|l| l.is_ok_and(|l| l.contains("DXL_CHILD_MOVING"))),

@@ -157,7 +157,9 @@ impl Drop for HostWatch {
 
 /// Runs `attempt` under a [`HostWatch`], and again (up to [`ATTEMPTS`] in all) when it panicked
 /// while the host was [disturbed](HostReport::disturbed). Every attempt's host report is
-/// printed; a panic on an undisturbed host, or in the last attempt, is the test's.
+/// printed; a repeat, and the outcome of a repeated test, go to stderr directly, past the test
+/// harness's capture, so a passing test's repeats are in the log too. A panic on an undisturbed
+/// host, or in the last attempt, is the test's.
 pub fn retry_if_disturbed<T>(name: &str, mut attempt: impl FnMut() -> T) -> T {
     for n in 1..=ATTEMPTS {
         let watch = HostWatch::start();
@@ -165,13 +167,18 @@ pub fn retry_if_disturbed<T>(name: &str, mut attempt: impl FnMut() -> T) -> T {
         let host = watch.finish();
         match outcome {
             Ok(value) => {
-                println!("{name}: attempt {n} passed; host: {host}");
+                let line = format!("{name}: attempt {n} passed; host: {host}");
+                if n == 1 {
+                    println!("{line}");
+                } else {
+                    uncaptured(&line);
+                }
                 return value;
             }
             Err(panic) if host.disturbed() && n < ATTEMPTS => {
                 drop(panic);
                 let (waited, quiet) = wait_for_quiet();
-                println!(
+                uncaptured(&format!(
                     "{name}: attempt {n} failed while the host was disturbed ({host}); repeating \
                      after {:.1} s{}",
                     waited.as_secs_f64(),
@@ -180,15 +187,21 @@ pub fn retry_if_disturbed<T>(name: &str, mut attempt: impl FnMut() -> T) -> T {
                     } else {
                         ", the host still disturbed"
                     }
-                );
+                ));
             }
             Err(panic) => {
-                println!("{name}: attempt {n} failed; host: {host}");
+                uncaptured(&format!("{name}: attempt {n} failed; host: {host}"));
                 resume_unwind(panic);
             }
         }
     }
     unreachable!("the last attempt returns or panics")
+}
+
+/// A line on stderr that the test harness does not capture.
+fn uncaptured(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "host: {line}");
 }
 
 /// Waits until the host was undisturbed for [`QUIET_STRETCH`], or [`QUIET_WAIT_MAX`] passed:
