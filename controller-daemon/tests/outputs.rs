@@ -35,20 +35,7 @@ fn a_full_disk_is_logged_while_the_loop_runs_and_the_report_is_still_written() {
         rig.commands();
         std::thread::sleep(Duration::from_millis(1));
     }
-    rig.signal(libc::SIGTERM);
-    let status = loop {
-        if let Some(s) = rig.child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the controller did not stop");
-        rig.publish_state();
-        std::thread::sleep(Duration::from_millis(1));
-    };
-    // An incomplete output is a runtime failure (exit 1), reported, never hidden.
-    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap())
-            .unwrap();
+    let report = stopped_incomplete(&mut rig, deadline, &out);
     assert!(
         report["csv_error"]
             .as_str()
@@ -61,14 +48,39 @@ fn a_full_disk_is_logged_while_the_loop_runs_and_the_report_is_still_written() {
         has_hgrm(&out),
         "the histograms were written after the report"
     );
-    let temps: Vec<_> = std::fs::read_dir(&out)
+    let temps = temporary_files(&out);
+    assert!(temps.is_empty(), "temporary files left: {temps:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// SIGTERM, the exit awaited (states kept coming), and `controller.json`: an incomplete output
+/// is a runtime failure (exit 1), reported, never hidden.
+fn stopped_incomplete(
+    rig: &mut common::Rig,
+    deadline: Instant,
+    out: &std::path::Path,
+) -> serde_json::Value {
+    rig.signal(libc::SIGTERM);
+    let status = loop {
+        if let Some(s) = rig.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the controller did not stop");
+        rig.publish_state();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
+    serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap()).unwrap()
+}
+
+/// The `.tmp` files in `dir`.
+fn temporary_files(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_dir(dir)
         .unwrap()
         .filter_map(Result::ok)
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".tmp"))
-        .collect();
-    assert!(temps.is_empty(), "temporary files left: {temps:?}");
-    let _ = std::fs::remove_dir_all(&out);
+        .collect()
 }
 
 fn has_hgrm(dir: &std::path::Path) -> bool {
@@ -136,28 +148,11 @@ fn a_recording_that_fills_the_disk_is_logged_when_it_happens_and_the_exit_code_s
     }
     assert!(answered > 0, "no command after the recording stopped");
     std::fs::remove_file(&filler).unwrap();
-    rig.signal(libc::SIGTERM);
-    let status = loop {
-        if let Some(s) = rig.child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "the controller did not stop");
-        rig.publish_state();
-        std::thread::sleep(Duration::from_millis(1));
-    };
-    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap())
-            .unwrap();
+    let report = stopped_incomplete(&mut rig, deadline, &out);
     let error = report["recording"]["error"].as_str().unwrap_or_default();
     assert!(error.contains("No space left"), "{}", report["recording"]);
     assert!(has_hgrm(&out));
-    let temps: Vec<_> = std::fs::read_dir(&out)
-        .unwrap()
-        .filter_map(Result::ok)
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".tmp"))
-        .collect();
+    let temps = temporary_files(&out);
     assert!(temps.is_empty(), "temporary files left: {temps:?}");
     eprintln!(
         "outputs: filler {filled} bytes; {answered} commands after the recording stopped; {error}"
