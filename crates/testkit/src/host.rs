@@ -231,7 +231,7 @@ mod tests {
         let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
         let mut calls = 0;
         let r = catch_unwind(AssertUnwindSafe(|| {
-            retry_if_disturbed("undisturbed", || {
+            retry_if_disturbed("self-test, a defect on a quiet host", || {
                 calls += 1;
                 panic!("a defect");
             })
@@ -244,7 +244,7 @@ mod tests {
     fn an_attempt_during_which_the_process_was_not_run_is_repeated() {
         let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
         let mut calls = 0;
-        let value = retry_if_disturbed("stalled", || {
+        let value = retry_if_disturbed("self-test, an attempt stopped for 100 ms", || {
             calls += 1;
             if calls == 1 {
                 stop_this_process_for_100_ms();
