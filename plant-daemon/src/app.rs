@@ -341,16 +341,14 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     }
     monitor.poll();
     // An incomplete recording (a full disk during the run) is an incomplete output: exit 1.
-    let mut recording_incomplete = false;
-    if let Some(r) = monitor.finish_recording() {
-        if let Some(e) = &r.error {
-            log(format_args!("error: the recording is incomplete: {e}"));
-            recording_incomplete = true;
-        }
+    let recording_error = monitor.finish_recording().and_then(|r| r.error);
+    if let Some(e) = &recording_error {
+        log(format_args!("error: the recording is incomplete: {e}"));
     }
 
-    let failed =
-        outcome.error.is_some() || outcome.end == Some(EndReason::Failed) || recording_incomplete;
+    let failed = outcome.error.is_some()
+        || outcome.end == Some(EndReason::Failed)
+        || recording_error.is_some();
     if let Some(e) = &outcome.error {
         log(format_args!("error: {e}"));
     }
