@@ -1120,7 +1120,18 @@ fn a_stopped_plant_gets_zero_commands_on_stale_state_and_law_commands_after_sigc
             _ => None,
         })
         .collect();
-    let stale_from = stopped_at + timing.max_state_age_ns + timing.period_ns;
+    // The stop counts from the last state taken before SIGCONT, not from the test's clock
+    // reading before SIGSTOP: a test thread preempted between the two would let fresh states in.
+    let last_state_before_stop = rec
+        .of(Topic::State)
+        .filter_map(|m| match &m.record {
+            Record::State(s) if s.t_pub_ns < continued_at => Some(s.t_pub_ns),
+            _ => None,
+        })
+        .max()
+        .expect("states before the stop");
+    assert!(last_state_before_stop >= stopped_at - timing.period_ns);
+    let stale_from = last_state_before_stop + timing.max_state_age_ns + timing.period_ns;
     let during: Vec<&&CommandSent> = sent
         .iter()
         .filter(|c| c.clock_ns > stale_from && c.clock_ns < continued_at)

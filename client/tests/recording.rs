@@ -6,7 +6,9 @@
 mod common;
 
 use common::{assert_bit_exact, bin_dir, config, daemons, replay, rtdrive, stderr};
-use rtdrive_ipc::{open_node, IpcConfig, StatePublisher, StateSample};
+use rtdrive_ipc::{
+    open_node, ControllerStatus, IpcConfig, StatePublisher, StateSample, StatusSubscriber,
+};
 use rtdrive_record::{read_file, Record, Topic};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -363,8 +365,20 @@ fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     let tx = StatePublisher::create(&node, &ipc).unwrap();
     let scenario = rtdrive_config::load_with_overrides(&cfg, &[] as &[&str]).unwrap();
     let init = scenario.setup.initial_state;
-    // Let the controller subscribe.
-    std::thread::sleep(Duration::from_millis(1500));
+    // The controller's loop runs (its state subscriber exists) once its status counts cycles.
+    let mut status = StatusSubscriber::<ControllerStatus>::create(&node, &ipc).unwrap();
+    let waiting = Instant::now();
+    loop {
+        let latest: Option<ControllerStatus> = status.take_latest().unwrap();
+        if latest.is_some_and(|s| s.cycles > 0) {
+            break;
+        }
+        assert!(
+            waiting.elapsed() < Duration::from_secs(20),
+            "no controller loop"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let flags = StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::SIMULATED;
     let period = 1e-3;
     let now = || rtdrive_rt::monotonic_now_ns();

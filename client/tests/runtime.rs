@@ -450,11 +450,18 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
     let ipc = ipc(&inst);
     let node = open_node(&ipc, &node_name(Role::Bench, &ipc.instance_name().unwrap())).unwrap();
     let mut commands = CommandSubscriber::create(&node, &ipc).unwrap();
-    std::thread::sleep(Duration::from_millis(100));
-    let before = commands
-        .take_latest()
-        .unwrap()
-        .expect("commands while the plant runs");
+    // A law command while the plant runs (a command of one late state may be the stale zero:
+    // the newest of those seen within 5 s).
+    let mut before = None;
+    let looking = std::time::Instant::now();
+    while looking.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+        before = commands.take_latest().unwrap().or(before);
+        if before.is_some_and(|c| !c.has(WheelTorqueCommand::STALE_INPUT)) {
+            break;
+        }
+    }
+    let before = before.expect("commands while the plant runs");
     assert!(!before.has(WheelTorqueCommand::STALE_INPUT), "{before:?}");
     let stale_before = s["controller"]["stale"].as_u64().unwrap();
 

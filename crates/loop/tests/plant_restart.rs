@@ -45,8 +45,8 @@ fn feed(c: &mut ControlCycle, q: &mut Queue, states: impl IntoIterator<Item = St
 fn a_restarted_plant_is_controlled_from_its_first_sample() {
     let setup = setup_of("dynamic-adaptive");
     let (mut c, counters, mut rx) = cycle_of("dynamic-adaptive");
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     c.release_on_state(now);
     feed(
         &mut c,
@@ -80,7 +80,7 @@ fn a_restarted_plant_is_controlled_from_its_first_sample() {
 
     // Kept: the restart step adapted from the estimates the first run had reached.
     let (mut fresh, _, _) = cycle_of("dynamic-adaptive");
-    let mut fq = Queue::default();
+    let mut fq = Queue::at(now);
     fresh.release_on_state(now);
     feed(&mut fresh, &mut fq, [sim_state(&setup, 0, B, now)]);
     assert_ne!(c.controller().estimates(), fresh.controller().estimates());
@@ -115,8 +115,8 @@ fn without_keeping_estimates_a_restart_runs_the_law_as_from_the_start() {
     let setup = setup_of("dynamic-adaptive");
     let (c, _, _) = cycle_of("dynamic-adaptive");
     let mut c = c.keep_estimates_on_restart(false);
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     c.release_on_state(now);
     feed(
         &mut c,
@@ -130,7 +130,7 @@ fn without_keeping_estimates_a_restart_runs_the_law_as_from_the_start() {
     );
 
     let (mut fresh, _, _) = cycle_of("dynamic-adaptive");
-    let mut fq = Queue::default();
+    let mut fq = Queue::at(now);
     fresh.release_on_state(now);
     feed(
         &mut fresh,
@@ -160,7 +160,7 @@ fn the_reference_clock_starts_again_with_the_new_plant() {
     // The reference the law sees at the first sample of `states`' last incarnation.
     let last_reference = |states: Vec<StateSample>| {
         let (mut c, _, mut rx) = cycle_of("tracking-bounded-torque");
-        let mut q = Queue::default();
+        let mut q = Queue::at(now);
         c.release_on_state(now);
         feed(&mut c, &mut q, states);
         let mut last = None;

@@ -15,8 +15,8 @@ use rtdrive_rt::monotonic_now_ns;
 #[test]
 fn the_newest_of_queued_states_is_acted_on_once_and_the_rest_counted() {
     let (mut c, counters) = cycle();
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     c.release_on_state(now);
     for seq in 1..=3 {
         q.states.push_back(state(seq, now));
@@ -47,9 +47,10 @@ fn the_newest_of_queued_states_is_acted_on_once_and_the_rest_counted() {
 #[test]
 fn no_state_by_tick_plus_max_age_takes_the_stale_path_once_per_period() {
     let (mut c, counters) = cycle();
-    let mut q = Queue::default();
+    let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     // A state published 10 periods ago: its stale deadline has long passed.
-    let old = monotonic_now_ns() - 10 * P;
+    let old = now - 10 * P;
     c.release_on_state(old);
     q.states.push_back(state(1, old));
     // Acted on (and found stale by its age).
@@ -60,7 +61,6 @@ fn no_state_by_tick_plus_max_age_takes_the_stale_path_once_per_period() {
     assert_eq!(c.on_state_event(&mut q), Some(Flow::Continue));
     let k = counters.snapshot();
     assert_eq!((k.stale, k.steps), (2, 0));
-    let now = monotonic_now_ns();
     assert!(c.next_state_deadline() > now && c.next_state_deadline() <= now + P);
     assert_eq!(c.on_state_event(&mut q), None, "not due yet");
     assert!(q
@@ -72,8 +72,8 @@ fn no_state_by_tick_plus_max_age_takes_the_stale_path_once_per_period() {
 #[test]
 fn run_on_state_waits_to_the_stale_deadline_and_ends_on_end_of_run() {
     let (mut c, counters) = cycle();
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     q.states.push_back(state(1, now));
     let mut end = state(2, now);
     end.flags |= StateSample::END_OF_RUN;
@@ -83,15 +83,22 @@ fn run_on_state_waits_to_the_stale_deadline_and_ends_on_end_of_run() {
     let ended = rtdrive_loop::controller::run_on_state(&mut c, &mut q, &shutdown);
     assert_eq!(ended, rtdrive_loop::controller::Ended::EndOfRun);
     assert_eq!(counters.snapshot().skipped_states, 1);
+    // The run reads the real clock for its first deadline, at one instant since `now`.
+    let after = monotonic_now_ns();
     assert_eq!(q.waits.len(), 1);
-    assert_eq!(q.waits[0], now / P * P + P + 2 * P);
+    let deadline = |t: u64| t / P * P + P + 2 * P;
+    assert!(
+        (deadline(now)..=deadline(after)).contains(&q.waits[0]) && q.waits[0].is_multiple_of(P),
+        "{} is the tick after the run's start + max_state_age",
+        q.waits[0]
+    );
 }
 
 #[test]
 fn a_leaving_controller_publishes_the_safe_output_flagged_leaving_last() {
     let (mut c, counters) = cycle();
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     c.release_on_state(now);
     q.states.push_back(state(7, now));
     assert_eq!(c.on_state_event(&mut q), Some(Flow::Continue));

@@ -28,8 +28,8 @@ fn with_workspace(scenario: &str) -> rtdrive_control::Setup {
 #[test]
 fn a_state_outside_the_workspace_is_invalid_and_answered_with_the_safe_output() {
     let (mut c, counters, _rx) = cycle_for(&with_workspace("tracking-bounded-torque"));
-    let mut q = Queue::default();
     let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
     c.release_on_state(now);
     let at = |seq: u64, x: f64, v: f64| StateSample {
         x,
@@ -70,7 +70,7 @@ fn goals_and_references_outside_the_workspace_are_refused() {
     let now = monotonic_now_ns();
     let apply = |setup: &rtdrive_control::Setup, sp: Setpoint| {
         let (mut c, counters, _rx) = cycle_for(setup);
-        let mut q = Queue::default();
+        let mut q = Queue::at(now);
         c.release_on_state(now);
         q.setpoints.push_back(sp);
         q.states.push_back(StateSample {

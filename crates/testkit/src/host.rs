@@ -160,7 +160,17 @@ impl Drop for HostWatch {
 /// printed; a repeat, and the outcome of a repeated test, go to stderr directly, past the test
 /// harness's capture, so a passing test's repeats are in the log too. A panic on an undisturbed
 /// host, or in the last attempt, is the test's.
-pub fn retry_if_disturbed<T>(name: &str, mut attempt: impl FnMut() -> T) -> T {
+pub fn retry_if_disturbed<T>(name: &str, attempt: impl FnMut() -> T) -> T {
+    retry_when(name, HostReport::disturbed, attempt)
+}
+
+/// [`retry_if_disturbed`] with the judgement of a host report given (its self-tests judge a
+/// host undisturbed whatever it did: a steal tick in a 1 ms attempt reads as 50 %).
+fn retry_when<T>(
+    name: &str,
+    disturbed: impl Fn(&HostReport) -> bool,
+    mut attempt: impl FnMut() -> T,
+) -> T {
     for n in 1..=ATTEMPTS {
         let watch = HostWatch::start();
         let outcome = catch_unwind(AssertUnwindSafe(&mut attempt));
@@ -175,7 +185,7 @@ pub fn retry_if_disturbed<T>(name: &str, mut attempt: impl FnMut() -> T) -> T {
                 }
                 return value;
             }
-            Err(panic) if host.disturbed() && n < ATTEMPTS => {
+            Err(panic) if disturbed(&host) && n < ATTEMPTS => {
                 drop(panic);
                 let (waited, quiet) = wait_for_quiet();
                 uncaptured(&format!(
@@ -231,10 +241,14 @@ mod tests {
         let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
         let mut calls = 0;
         let r = catch_unwind(AssertUnwindSafe(|| {
-            retry_if_disturbed("self-test, a defect on a quiet host", || {
-                calls += 1;
-                panic!("a defect");
-            })
+            retry_when(
+                "self-test, a defect on a quiet host",
+                |_| false,
+                || {
+                    calls += 1;
+                    panic!("a defect");
+                },
+            )
         }));
         assert!(r.is_err());
         assert_eq!(calls, 1);

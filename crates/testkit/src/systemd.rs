@@ -152,10 +152,13 @@ impl FakeSystemd {
             before as u64 + 1 >= expected && expected >= 3,
             "{before} pets before the stall, {expected} due: {messages:?}"
         );
-        // While the loop alone is stalled: none (the first 250 ms may see one already due).
+        // While the loop alone is stalled: none. A pet the loop earned before the stall may come
+        // up to a pet interval and a notifier poll late, and is stamped when this test polls:
+        // the first WATCHDOG_USEC (two pet intervals) are left out, 1.1 s are checked.
+        let grace = Duration::from_micros(WATCHDOG_USEC);
         let during = pets
             .iter()
-            .filter(|t| **t > played.stalled_at + Duration::from_millis(250) && **t < stall_end)
+            .filter(|t| **t > played.stalled_at + grace && **t < stall_end)
             .count();
         assert_eq!(during, 0, "pets while the loop was stalled: {messages:?}");
         let after = pets

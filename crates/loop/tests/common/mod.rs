@@ -19,6 +19,19 @@ pub struct Queue {
     pub setpoints: VecDeque<Setpoint>,
     pub commands: Vec<WheelTorqueCommand>,
     pub waits: Vec<u64>,
+    /// The instant the cycle judges states' ages by; `None`: the real clock.
+    pub clock_ns: Option<u64>,
+}
+
+impl Queue {
+    /// A queue whose clock stands at `now_ns`: states stamped `now_ns` stay fresh however long
+    /// the test takes (a preempted test must not see them go stale 2 ms later).
+    pub fn at(now_ns: u64) -> Queue {
+        Queue {
+            clock_ns: Some(now_ns),
+            ..Queue::default()
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, thiserror::Error)]
@@ -53,6 +66,9 @@ impl ControllerTransport for Queue {
         } else {
             Wake::Ready
         })
+    }
+    fn clock_ns(&mut self) -> u64 {
+        self.clock_ns.unwrap_or_else(rtdrive_rt::monotonic_now_ns)
     }
 }
 
