@@ -85,15 +85,23 @@ fn socket_loop_cycles_never_allocate() {
     for (what, ctl_ep, plant_ep) in pairs(&dir) {
         let (published_all, done) = (AtomicBool::new(false), AtomicBool::new(false));
         let (published_all, done) = (&published_all, &done);
+        let counters = Arc::new(LoopCounters::default());
         std::thread::scope(|s| {
             // The plant, on its own thread (the counters are per thread): publishes a state,
-            // waits for its answer, and pauses once so that the controller's state goes stale.
-            // Then it stops reading, so the controller's sends overflow its queue.
+            // waits for its answer, and pauses once until the controller's state went stale
+            // (however late this machine runs the controller's thread). Then it stops reading,
+            // so the controller's sends overflow its queue.
+            let seen = Arc::clone(&counters);
             s.spawn(move || {
                 let mut plant = PlantLink::open(&plant_ep, true, true).unwrap();
                 for seq in 1..=STATES {
                     if seq == STATES / 2 {
-                        std::thread::sleep(std::time::Duration::from_millis(5));
+                        let pausing = std::time::Instant::now();
+                        while seen.stale.load(Ordering::Relaxed) == 0
+                            && pausing.elapsed() < std::time::Duration::from_secs(5)
+                        {
+                            std::thread::sleep(std::time::Duration::from_millis(1));
+                        }
                     }
                     plant
                         .publish_state(&sample(seq, monotonic_now_ns()))
@@ -116,7 +124,6 @@ fn socket_loop_cycles_never_allocate() {
             let _release_plant = SetOnDrop(done);
             let mut ctl = ControllerLink::open(&ctl_ep, true, true).unwrap();
             let (outlets, mut rx) = Outlets::with_capacity(1 << 12).unwrap();
-            let counters = Arc::new(LoopCounters::default());
             let mut cycle = ControlCycle::for_setup(&setup, timing, Arc::clone(&counters), outlets);
             let mut drain = || rx.discard();
             let (mut allocations, mut k) = (0, 0u64);
