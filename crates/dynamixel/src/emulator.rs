@@ -29,7 +29,9 @@
 //!   emulator alike, does not trip the emulated watchdog, where a real servo's would trip.
 //! * **Timing:** each reply is written when it would have fully arrived on a real bus: request
 //!   wire time (queued behind any request still on the wire) + Return Delay Time (9, 2 µs units) + reply wire time (10 bits per byte at the
-//!   configured baud) + a configurable USB adapter latency.
+//!   configured baud) + a configurable USB adapter latency. The bus thread runs `SCHED_FIFO`
+//!   [`BUS_THREAD_PRIORITY`] where the process may ([`EmuStats::bus_thread_realtime`]), so the
+//!   host's other load delays it no more than it would delay a servo's own processor.
 //!
 //! Servo 0 is the **right** wheel (default ID 1, mounted so positive = forward) and servo 1 the
 //! **left** wheel (default ID 2, mounted mirrored: positive = backward), the usual layout of two
@@ -199,6 +201,24 @@ pub struct EmuStats {
     pub host_stall_max_ns: u64,
     /// Bytes lost while deaf ([`Faults::deaf_at_s`]).
     pub deaf_bytes: u64,
+    /// The bus thread runs `SCHED_FIFO` at [`BUS_THREAD_PRIORITY`] (the process may set it).
+    pub bus_thread_realtime: bool,
+}
+
+/// The bus thread's `SCHED_FIFO` priority, below the daemons' (80): a servo has its own
+/// processor, which the host's other load never delays. With two CPU-bound `nice 19` loops
+/// beside them, 3 of the 4 bridge-on-emulator tests of `client/tests/dynamixel.rs` ended in a
+/// Bus Watchdog trip while the bus thread ran as a normal thread, none in two runs at this one.
+pub const BUS_THREAD_PRIORITY: i32 = 60;
+
+/// Raises the calling thread to `SCHED_FIFO` [`BUS_THREAD_PRIORITY`]; `false` where the process
+/// may not (no `CAP_SYS_NICE`, no `RLIMIT_RTPRIO`): the emulator then runs as it is.
+fn bus_thread_realtime() -> bool {
+    let param = libc::sched_param {
+        sched_priority: BUS_THREAD_PRIORITY,
+    };
+    // SAFETY: sched_setscheduler(2) on this thread with a valid parameter.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
 }
 
 /// A gap in the bus thread's own loop (which wakes at least every millisecond) longer than this
@@ -876,6 +896,12 @@ fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper
     // When the last request would have finished arriving on a real bus: packets written back
     // to back (a Sync Write then a Sync Read) queue behind each other on the wire.
     let mut wire_end_ns = 0u64;
+    let realtime = bus_thread_realtime();
+    world
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .stats
+        .bus_thread_realtime = realtime;
     let mut bus = BusThread {
         world,
         last_held_ns: monotonic_ns(),
