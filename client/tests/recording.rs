@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{assert_bit_exact, bin_dir, config, daemons, replay, rtdrive, stderr};
+use common::{assert_bit_exact, bin_dir, config, daemons, poll, replay, rtdrive, stderr};
 use rtdrive_ipc::{
     open_node, ControllerStatus, IpcConfig, StatePublisher, StateSample, StatusSubscriber,
 };
@@ -367,18 +367,10 @@ fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     let init = scenario.setup.initial_state;
     // The controller's loop runs (its state subscriber exists) once its status counts cycles.
     let mut status = StatusSubscriber::<ControllerStatus>::create(&node, &ipc).unwrap();
-    let waiting = Instant::now();
-    loop {
-        let latest: Option<ControllerStatus> = status.take_latest().unwrap();
-        if latest.is_some_and(|s| s.cycles > 0) {
-            break;
-        }
-        assert!(
-            waiting.elapsed() < Duration::from_secs(20),
-            "no controller loop"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    poll(Duration::from_millis(20), || {
+        status.take_latest().unwrap().filter(|s| s.cycles > 0)
+    })
+    .expect("the controller's loop runs");
     let flags = StateSample::VALID_POSE | StateSample::VALID_VELOCITY | StateSample::SIMULATED;
     let period = 1e-3;
     let now = || rtdrive_rt::monotonic_now_ns();

@@ -11,7 +11,7 @@
 mod common;
 
 use common::{
-    bin_dir, config, daemons, instance, ipc, ipc_args, rtdrive, signal, spawn_daemon,
+    bin_dir, config, daemons, instance, ipc, ipc_args, poll, rtdrive, signal, spawn_daemon,
     spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit, wait_status, with_ipc,
 };
 use rtdrive_ipc::{node_name, open_node, CommandSubscriber, Role, WheelTorqueCommand};
@@ -450,18 +450,14 @@ fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
     let ipc = ipc(&inst);
     let node = open_node(&ipc, &node_name(Role::Bench, &ipc.instance_name().unwrap())).unwrap();
     let mut commands = CommandSubscriber::create(&node, &ipc).unwrap();
-    // A law command while the plant runs (a command of one late state may be the stale zero:
-    // the newest of those seen within 5 s).
-    let mut before = None;
-    let looking = std::time::Instant::now();
-    while looking.elapsed() < Duration::from_secs(5) {
-        std::thread::sleep(Duration::from_millis(20));
-        before = commands.take_latest().unwrap().or(before);
-        if before.is_some_and(|c| !c.has(WheelTorqueCommand::STALE_INPUT)) {
-            break;
-        }
-    }
-    let before = before.expect("commands while the plant runs");
+    // A law command while the plant runs (a command of one late state may be the stale zero).
+    let before = poll(Duration::from_millis(20), || {
+        commands
+            .take_latest()
+            .unwrap()
+            .filter(|c| !c.has(WheelTorqueCommand::STALE_INPUT))
+    })
+    .expect("law commands while the plant runs");
     assert!(!before.has(WheelTorqueCommand::STALE_INPUT), "{before:?}");
     let stale_before = s["controller"]["stale"].as_u64().unwrap();
 

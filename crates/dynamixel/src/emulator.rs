@@ -211,14 +211,15 @@ pub struct EmuStats {
 /// Bus Watchdog trip while the bus thread ran as a normal thread, none in two runs at this one.
 pub const BUS_THREAD_PRIORITY: i32 = 60;
 
-/// Raises the calling thread to `SCHED_FIFO` [`BUS_THREAD_PRIORITY`]; `false` where the process
-/// may not (no `CAP_SYS_NICE`, no `RLIMIT_RTPRIO`): the emulator then runs as it is.
-fn bus_thread_realtime() -> bool {
+/// Raises `thread` to `SCHED_FIFO` [`BUS_THREAD_PRIORITY`]; `false` where the process may not
+/// (no `CAP_SYS_NICE`, no `RLIMIT_RTPRIO`): the emulator then runs as it is.
+fn make_realtime(thread: &std::thread::JoinHandle<()>) -> bool {
+    use std::os::unix::thread::JoinHandleExt;
     let param = libc::sched_param {
         sched_priority: BUS_THREAD_PRIORITY,
     };
-    // SAFETY: sched_setscheduler(2) on this thread with a valid parameter.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+    // SAFETY: pthread_setschedparam(3) on a thread that is not joined yet, a valid parameter.
+    unsafe { libc::pthread_setschedparam(thread.as_pthread_t(), libc::SCHED_FIFO, &param) == 0 }
 }
 
 /// A gap in the bus thread's own loop (which wakes at least every millisecond) longer than this
@@ -606,6 +607,12 @@ impl Emulator {
                 .spawn(move || run(world, stop, port, keeper))
                 .map_err(SpawnError::Thread)?
         };
+        let realtime = make_realtime(&thread);
+        world
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .stats
+            .bus_thread_realtime = realtime;
         Ok(Emulator {
             world,
             stop,
@@ -896,12 +903,6 @@ fn run(world: Arc<Mutex<World>>, stop: Arc<AtomicBool>, port: SerialPort, keeper
     // When the last request would have finished arriving on a real bus: packets written back
     // to back (a Sync Write then a Sync Read) queue behind each other on the wire.
     let mut wire_end_ns = 0u64;
-    let realtime = bus_thread_realtime();
-    world
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .stats
-        .bus_thread_realtime = realtime;
     let mut bus = BusThread {
         world,
         last_held_ns: monotonic_ns(),

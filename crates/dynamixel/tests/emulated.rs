@@ -655,10 +655,6 @@ fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_start
 #[test]
 fn the_bus_thread_runs_realtime_where_the_process_may() {
     let emu = emulator(Faults::default());
-    let since = std::time::Instant::now();
-    while !emu.stats().bus_thread_realtime && since.elapsed() < std::time::Duration::from_secs(2) {
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
     // SAFETY: geteuid(2) has no preconditions.
     if unsafe { libc::geteuid() } == 0 {
         assert!(emu.stats().bus_thread_realtime, "{:?}", emu.stats());
