@@ -7,7 +7,7 @@
 //! | --- | --- | --- | --- |
 //! | `timer` | 1 | cyclictest's loop: absolute `clock_nanosleep` at the controller's release times, records wake-up lateness only | `timer.json`, `timer-wake_lateness.*` |
 //! | `plant` | 0 | the plant side of the loop: ticks on the grid, advances the real `Unicycle`, publishes the state, waits for the answer until the next tick | `plant.json`, `plant-{wake_lateness,e2e}.*` |
-//! | `controller` | 1 | the controller side: `--release on_state` (default) blocks in `ppoll` on its socket until the state arrives (`run_on_state`); `--release offset` wakes on its own timer a release offset after the tick and reads the newest state without blocking (`run_realtime`); then runs the real `Controller` and the torque limits, publishes the command | `controller.json`, `controller-{wake_lateness,compute,state_age,cycle_end}.*` |
+//! | `controller` | 1 | the controller side: `--release on_state` (default) polls for the state in a bounded window around each expected tick and blocks in `ppoll` on its socket otherwise (`run_on_state`; `--release on_state_block` only blocks, and so does the plant role for its commands); `--release offset` wakes on its own timer a release offset after the tick and reads the newest state without blocking (`run_realtime`); then runs the real `Controller` and the torque limits, publishes the command | `controller.json`, `controller-{wake_lateness,compute,state_age,cycle_end}.*` |
 //! | `pinger` | 0 | sends a state, waits for the command answering it, records round trip and one-way (= round trip / 2) | `pinger.json`, `pinger-{oneway,round_trip}.*` |
 //! | `ponger` | 1 | answers every state with a command | `ponger.json` |
 //!
@@ -40,7 +40,6 @@ use rtdrive_loop::backend::{Period, SimulatorBackend};
 use rtdrive_loop::controller::{ControlCycle, Ended, LoopCounters, Outlets};
 use rtdrive_loop::plant::{CoreConfig, PlantCore, SharedStatus};
 use rtdrive_loop::plant_loop::PlantLoop;
-use rtdrive_loop::timing::RealtimeTiming;
 use rtdrive_rt::cycle::{CycleHistograms, Measure, MeasureHistogram};
 use rtdrive_rt::{CycleRecord, Handoff, Producer, RtSettings, Ticker};
 use thiserror::Error;
@@ -113,6 +112,11 @@ pub enum ReleaseArg {
     /// [`run_realtime`](rtdrive_loop::controller::run_realtime).
     #[value(name = "offset")]
     Offset,
+    /// `on_state` without the poll windows (`[controller] state_poll_us = 0`, `[plant]
+    /// command_poll_us = 0`): both sides block on every wait, so each state and each command
+    /// costs a wake-up of a sleeping thread; the experiment that isolates what the windows save.
+    #[value(name = "on_state_block")]
+    OnStateBlock,
 }
 
 impl ReleaseArg {
@@ -121,6 +125,34 @@ impl ReleaseArg {
         match self {
             ReleaseArg::OnState => "on_state",
             ReleaseArg::Offset => "offset",
+            ReleaseArg::OnStateBlock => "on_state_block",
+        }
+    }
+
+    /// The service file's settings of this mode, `key=value` (`--service-set`).
+    pub fn service_sets(self) -> Vec<String> {
+        match self {
+            ReleaseArg::OnState => vec!["controller.release=on_state".into()],
+            ReleaseArg::Offset => vec!["controller.release=offset".into()],
+            ReleaseArg::OnStateBlock => vec![
+                "controller.release=on_state".into(),
+                "controller.state_poll_us=0".into(),
+                "plant.command_poll_us=0".into(),
+            ],
+        }
+    }
+
+    /// `service` with this mode's settings.
+    pub fn apply(self, service: &mut ServiceConfig) {
+        service.controller.release = match self {
+            ReleaseArg::Offset => rtdrive_config::service::ReleaseMode::Offset,
+            ReleaseArg::OnState | ReleaseArg::OnStateBlock => {
+                rtdrive_config::service::ReleaseMode::OnState
+            }
+        };
+        if self == ReleaseArg::OnStateBlock {
+            service.controller.state_poll_us = Some(0.0);
+            service.plant.command_poll_us = Some(0.0);
         }
     }
 }
@@ -459,7 +491,8 @@ fn loop_process(a: &PeerArgs, side: LoopSide) -> Result<(), PeerError> {
         format!("duration_s={}", a.duration),
     ];
     let setup = rtdrive_config::load_with_overrides(&scenario, &overrides)?.setup;
-    let service = ServiceConfig::default();
+    let mut service = ServiceConfig::default();
+    a.release.apply(&mut service);
     let endpoint = a.endpoint()?;
     let settings = a.rt_settings();
     let start = a.start_ns;
@@ -544,7 +577,7 @@ fn controller_rt(
 ) -> Result<LoopOutcome, PeerError> {
     // The offset-released controller never blocks on its input; the state-released one waits
     // on it (an iceoryx2 link then needs its listener).
-    let mut link = ControllerLink::open(endpoint, release == ReleaseArg::OnState, true)?;
+    let mut link = ControllerLink::open(endpoint, release != ReleaseArg::Offset, true)?;
     let timing = service.timing(setup.rate_hz);
     let counters = Arc::new(LoopCounters::default());
     // Rows and events are the recorder's business; the bench drops them (the rings never block).
@@ -571,7 +604,7 @@ fn controller_rt(
             rtdrive_loop::controller::run_realtime(&mut cycle, &mut link, &timing, give_up)
                 .map_err(setup_err)?
         }
-        ReleaseArg::OnState => {
+        ReleaseArg::OnState | ReleaseArg::OnStateBlock => {
             rtdrive_loop::controller::run_on_state(&mut cycle, &mut link, give_up)
         }
     };
@@ -619,7 +652,7 @@ fn plant_rt(
     // Tick 0 two periods after the common start, as the product's plant starts its grid.
     sleep_until(start.saturating_sub(2 * period.ns));
     let never = AtomicBool::new(false);
-    let ended = plant.run_realtime(&never, RealtimeTiming::for_period(period.ns));
+    let ended = plant.run_realtime(&never, service.plant_timing(setup.rate_hz));
     drop(report);
     let ended_by = match ended {
         Ok(end) => end.as_str().to_string(),

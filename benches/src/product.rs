@@ -7,7 +7,7 @@
 //!
 //! ```text
 //! rtdrive run SCENARIO --clock realtime --json --out DIR --set duration_s=D --set rate_hz=R \
-//!     --instance benchPIDnN --service-set controller.release=on_state|offset
+//!     --instance benchPIDnN --service-set controller.release=on_state|offset [--service-set …]
 //! ```
 //!
 //! and reads `DIR/controller.json` and `DIR/plant.json` with their `.hgrm`/`.hist` files
@@ -84,8 +84,9 @@ impl Launcher {
     }
 
     /// The command lines for one stage (on iceoryx2 instance `instance`, so the benchmark
-    /// never meets a robot's running daemons), with the controller released by `release`
-    /// (`on_state` or `offset`: the service key `controller.release`).
+    /// never meets a robot's running daemons), with the release mode's service settings
+    /// `release` (`key=value` each, passed as `--service-set`: `controller.release=…` and
+    /// the poll windows).
     pub fn commands(
         &self,
         scenario: &Path,
@@ -93,18 +94,19 @@ impl Launcher {
         duration_s: f64,
         dir: &Path,
         instance: &str,
-        release: &str,
+        release: &[String],
     ) -> Vec<(PathBuf, Vec<String>)> {
-        let sets = [
+        let mut sets = vec![
             "--set".to_string(),
             format!("duration_s={duration_s}"),
             "--set".to_string(),
             format!("rate_hz={rate_hz}"),
             "--instance".to_string(),
             instance.to_string(),
-            "--service-set".to_string(),
-            format!("controller.release={release}"),
         ];
+        for kv in release {
+            sets.extend(["--service-set".to_string(), kv.clone()]);
+        }
         match self {
             Launcher::Client(p) => {
                 let mut a = vec![
@@ -176,7 +178,7 @@ fn stop(child: &mut Child) {
 }
 
 /// Runs one product stage into `dir` on iceoryx2 instance `instance`, the controller released
-/// by `release`, and reads its files.
+/// by the service settings `release` ([`Launcher::commands`]), and reads its files.
 pub fn run(
     launcher: &Launcher,
     scenario: &Path,
@@ -184,7 +186,7 @@ pub fn run(
     duration_s: f64,
     dir: &Path,
     instance: &str,
-    release: &str,
+    release: &[String],
 ) -> ProductRun {
     let mut r = ProductRun::default();
     if let Err(e) = std::fs::create_dir_all(dir) {
@@ -261,7 +263,7 @@ mod tests {
             10.0,
             Path::new("/o"),
             "b1",
-            "offset",
+            &["controller.release=offset".to_string()],
         );
         assert_eq!(c.len(), 1);
         assert_eq!(
@@ -280,13 +282,17 @@ mod tests {
             1.5,
             Path::new("/o"),
             "b1",
-            "on_state",
+            &crate::peer::ReleaseArg::OnStateBlock.service_sets(),
         );
         assert_eq!(c.len(), 2);
         assert!(c[1]
             .1
             .join(" ")
             .starts_with("--scenario s.toml --clock realtime"));
+        assert!(c[1].1.join(" ").ends_with(
+            "--service-set controller.release=on_state --service-set controller.state_poll_us=0 \
+             --service-set plant.command_poll_us=0"
+        ));
         assert!(Launcher::find(Some(std::path::Path::new("/nonexistent"))).is_err());
     }
 }

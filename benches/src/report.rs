@@ -147,6 +147,11 @@ pub struct Ratios {
     pub e2e_p50_on_state_of_period: Option<f64>,
     /// The same at p99.
     pub e2e_p99_on_state_of_period: Option<f64>,
+    /// Product end-to-end p50, released by the state with its poll windows ÷ without them
+    /// (`on_state_block`: every wait blocks); present when that mode ran.
+    pub e2e_p50_on_state_vs_block: Option<f64>,
+    /// The same at p99.
+    pub e2e_p99_on_state_vs_block: Option<f64>,
 }
 
 impl Ratios {
@@ -249,6 +254,14 @@ impl Ratios {
             ),
             e2e_p50_on_state_of_period: ratio(st("product", "e2e", "p50"), Some(period_ns)),
             e2e_p99_on_state_of_period: ratio(st("product", "e2e", "p99"), Some(period_ns)),
+            e2e_p50_on_state_vs_block: ratio(
+                st("product", "e2e", "p50"),
+                st("product-block", "e2e", "p50"),
+            ),
+            e2e_p99_on_state_vs_block: ratio(
+                st("product", "e2e", "p99"),
+                st("product-block", "e2e", "p99"),
+            ),
         }
     }
 
@@ -313,6 +326,14 @@ impl Ratios {
             (
                 "product e2e p99, on_state / period",
                 self.e2e_p99_on_state_of_period,
+            ),
+            (
+                "product e2e p50, on_state / on_state without poll windows",
+                self.e2e_p50_on_state_vs_block,
+            ),
+            (
+                "product e2e p99, on_state / on_state without poll windows",
+                self.e2e_p99_on_state_vs_block,
             ),
         ]
     }

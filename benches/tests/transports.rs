@@ -27,7 +27,6 @@ use rtdrive_loop::controller::{
 };
 use rtdrive_loop::plant::{CoreConfig, Counters, EndReason, PlantCore, SharedStatus};
 use rtdrive_loop::plant_loop::PlantLoop;
-use rtdrive_loop::timing::RealtimeTiming;
 use rtdrive_rt::cycle::CycleHistograms;
 use rtdrive_rt::Handoff;
 
@@ -118,7 +117,7 @@ fn run_pair(setup: &Setup, controller: &Endpoint, plant: &Endpoint, clock: Clock
             let end = match clock {
                 Clock::Lockstep => plant.run_lockstep(&never, Duration::from_secs(10)),
                 Clock::OnState | Clock::Offset => {
-                    plant.run_realtime(&never, RealtimeTiming::for_period(cfg.period.ns))
+                    plant.run_realtime(&never, service.plant_timing(setup.rate_hz))
                 }
             }
             .expect("plant loop");

@@ -79,6 +79,10 @@ pub struct ControllerCounters {
     pub receive_errors: u64,
     pub setpoints: u64,
     pub commands: u64,
+    /// State poll windows entered, those that took the state, and the time spent in them (ns).
+    pub state_polls: u64,
+    pub state_poll_hits: u64,
+    pub state_poll_ns: u64,
 }
 
 /// Counters derived from the cycle records (`rtdrive_rt::cycle::CycleCounters`).
@@ -104,6 +108,10 @@ pub struct TimingJson {
     pub release_offset_ns: u64,
     pub max_state_age_ns: u64,
     pub deadline_ns: u64,
+    /// `on_state`: the state poll window, from this long before each expected tick …
+    pub state_poll_lead_ns: u64,
+    /// … to this long after it (0: no window).
+    pub state_poll_ns: u64,
 }
 
 /// The scenario outcome as the controller saw it.
@@ -161,6 +169,10 @@ pub struct PlantCounters {
     pub watchdog_periods_zeroed: u64,
     /// States whose pose came from `rtdrive/<instance>/pose` (a hardware bridge).
     pub external_pose_states: u64,
+    /// Command poll windows entered, those that took the command, and the time spent (ns).
+    pub command_polls: u64,
+    pub command_poll_hits: u64,
+    pub command_poll_ns: u64,
 }
 
 /// The plant's final state.

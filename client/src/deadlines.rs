@@ -130,6 +130,10 @@ pub struct ControllerCountersView {
     /// Periods the timer skipped after a stall (no release, so no cycle).
     pub skipped_periods: u64,
     pub dropped_records: u64,
+    /// State poll windows entered, those that took the state, time spent in them (ns).
+    pub state_polls: u64,
+    pub state_poll_hits: u64,
+    pub state_poll_ns: u64,
 }
 
 /// One daemon's part of the report.
@@ -239,6 +243,9 @@ impl Deadlines {
                     saturated: k.saturated,
                     skipped_periods: c.records.skipped_periods,
                     dropped_records: c.records.dropped_records,
+                    state_polls: k.state_polls,
+                    state_poll_hits: k.state_poll_hits,
+                    state_poll_ns: k.state_poll_ns,
                 },
                 rt: RtView::new(c.cpu, c.rt.as_ref()),
             },
@@ -335,6 +342,32 @@ impl Deadlines {
             }
             None => writeln!(out, "plant:      no report (plant.json missing)")?,
         }
+        // What the poll windows did and cost (docs/runtime.md, "Poll windows"), as a share of
+        // the run's periods.
+        let run_ns = (self.period_ns * k.cycles).max(1) as f64;
+        let share = |ns: u64| 100.0 * ns as f64 / run_ns;
+        let mut polls = Vec::new();
+        if k.state_polls > 0 {
+            polls.push(format!(
+                "controller took {} of {} states in its window ({:.1} % of its core)",
+                k.state_poll_hits,
+                k.state_polls,
+                share(k.state_poll_ns)
+            ));
+        }
+        if let Some(c) = self.plant.as_ref().map(|p| &p.counters) {
+            if c.command_polls > 0 {
+                polls.push(format!(
+                    "plant took {} of {} commands in its window ({:.1} % of its core)",
+                    c.command_poll_hits,
+                    c.command_polls,
+                    share(c.command_poll_ns)
+                ));
+            }
+        }
+        if !polls.is_empty() {
+            writeln!(out, "poll windows: {}", polls.join("; "))?;
+        }
         writeln!(out, "real-time settings:")?;
         let mut parts = vec![("controller", &self.controller.rt)];
         if let Some(p) = &self.plant {
@@ -411,6 +444,7 @@ mod tests {
                 release_offset_ns: 250_000,
                 max_state_age_ns: 2_000_000,
                 deadline_ns: 1_000_000,
+                ..Default::default()
             },
             cpu: Some(1),
             rt: Some(rt),
@@ -422,6 +456,9 @@ mod tests {
                 invalid: 0,
                 no_new_sample: 6,
                 waiting_for_plant: 2,
+                state_polls: 15000,
+                state_poll_hits: 14000,
+                state_poll_ns: 200_000_000,
                 ..Default::default()
             },
             histograms: [
@@ -448,6 +485,9 @@ mod tests {
                 watchdog_trips: 0,
                 watchdog_periods_zeroed: 0,
                 external_pose_states: 0,
+                command_polls: 20000,
+                command_poll_hits: 19000,
+                command_poll_ns: 100_000_000,
             },
             histograms: [
                 ("e2e".to_string(), h(19993, 20_000)),
@@ -478,6 +518,7 @@ latency (us)                    count      min      p50      p90      p99    p99
   plant e2e                     19993     20.0     40.0     60.0     80.0    100.0    120.0    140.0
 controller: 20000 cycles, 19990 law steps, 0 misses, 1 stale, 0 invalid, 6 without a new sample, 2 before the plant started, 0 periods skipped, 0 saturated, 0 records dropped (pid 42, ended by end_of_run)
 plant:      20001 ticks, 0 skipped, 19990 commands applied, 3 late commands, 10 missing commands, 0 watchdog trips (0 periods zeroed) (pid 43)
+poll windows: controller took 14000 of 15000 states in its window (1.0 % of its core); plant took 19000 of 20000 commands in its window (0.5 % of its core)
 real-time settings:
   controller cpu_affinity     applied: pinned to CPU 1
   controller cpu_dma_latency  FAILED: No such file or directory

@@ -85,6 +85,12 @@ pub struct LoopTimingJson {
     pub release_offset_ns: u64,
     pub max_state_age_ns: u64,
     pub deadline_ns: u64,
+    /// `on_state`: the state poll window, from this long before each expected tick …
+    #[serde(default)]
+    pub state_poll_lead_ns: u64,
+    /// … to this long after it (0: no window).
+    #[serde(default)]
+    pub state_poll_ns: u64,
 }
 
 impl LoopTimingJson {
@@ -96,6 +102,8 @@ impl LoopTimingJson {
             release_offset_ns: t.release_offset_ns,
             max_state_age_ns: t.max_state_age_ns,
             deadline_ns: t.deadline_ns,
+            state_poll_lead_ns: t.state_poll_lead_ns,
+            state_poll_ns: t.state_poll_ns,
         }
     }
 }

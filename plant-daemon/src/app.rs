@@ -244,6 +244,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         let ipc = service.ipc.clone();
         let shutdown = Arc::clone(&shutdown);
         let lockstep_timeout = Duration::from_millis(plant.lockstep_timeout_ms);
+        let realtime_timing = service.plant_timing(cfg.scenario.setup.rate_hz);
         std::thread::Builder::new()
             .name("plant-loop".into())
             .stack_size(LOOP_STACK_BYTES)
@@ -259,6 +260,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
                     shared,
                     shutdown: &shutdown,
                     lockstep_timeout,
+                    realtime_timing,
                     ready: ready_tx,
                     go: go_rx,
                 });
@@ -521,6 +523,7 @@ struct LoopThread<'a, M> {
     shared: Arc<SharedStatus>,
     shutdown: &'a AtomicBool,
     lockstep_timeout: Duration,
+    realtime_timing: RealtimeTiming,
     ready: mpsc::SyncSender<RtReport>,
     go: mpsc::Receiver<Go>,
 }
@@ -573,8 +576,7 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     let t0 = monotonic_now_ns();
     let alloc_before = rtdrive_rt::rt_alloc::thread_stats();
     let result: Result<EndReason, LoopError> = if t.core_cfg.realtime {
-        let timing = RealtimeTiming::for_period(t.core_cfg.period.ns);
-        plant.run_realtime(t.shutdown, timing)
+        plant.run_realtime(t.shutdown, t.realtime_timing)
     } else {
         plant.run_lockstep(t.shutdown, t.lockstep_timeout)
     };

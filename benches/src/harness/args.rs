@@ -105,7 +105,8 @@ pub struct BenchArgs {
     pub round_s: Option<f64>,
 
     /// What releases the controller of the product and of the socket loops (`on_state`,
-    /// `offset`): each mode is a contender of its own.
+    /// `offset`, and `on_state_block`: on_state without the poll windows, the experiment
+    /// that shows what they save): each mode is a contender of its own.
     #[arg(
         long,
         value_delimiter = ',',

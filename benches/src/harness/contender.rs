@@ -33,6 +33,7 @@ impl Contender {
         let suffix = |m: ReleaseArg| match m {
             ReleaseArg::OnState => "",
             ReleaseArg::Offset => "-offset",
+            ReleaseArg::OnStateBlock => "-block",
         };
         match self {
             Contender::Timer => "timer".into(),

@@ -12,7 +12,8 @@
 //!    installed (else "cyclictest not installed");
 //! 3. **product** — `rtdrive run … --clock realtime --service-set controller.release=MODE`: the
 //!    real daemons over iceoryx2, once per release mode (`--release-modes`, default
-//!    `on_state,offset`; stage ids `product`, `product-offset`);
+//!    `on_state,offset`; stage ids `product`, `product-offset`; `on_state_block`, id
+//!    `product-block`, also turns both poll windows off);
 //! 4. **loop over UDS / UDP** (and iceoryx2 through the bench peers with
 //!    `--transports uds,udp,iceoryx2`) — the product's loop code, law, plant, payloads and
 //!    wake-up strategy over another transport, the controller role with `--release MODE`

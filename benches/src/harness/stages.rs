@@ -152,7 +152,7 @@ pub(super) fn product_stage(
         dur,
         &dir,
         &instance,
-        release.name(),
+        &release.service_sets(),
     );
     st.commands = run.commands.clone();
     loop_rows(ctx, &mut st, run.controller.as_ref(), run.plant.as_ref());
@@ -244,6 +244,9 @@ pub(super) fn loop_stage(
     };
     let mut ctl_args = extra("controller", CONTROLLER_CPU);
     ctl_args.extend(["--release".into(), release.name().into()]);
+    // The plant side takes the mode's poll window too.
+    let mut plant_args = extra("plant", PLANT_CPU);
+    plant_args.extend(["--release".into(), release.name().into()]);
     let specs = [
         PeerSpec {
             name: "controller",
@@ -251,7 +254,7 @@ pub(super) fn loop_stage(
         },
         PeerSpec {
             name: "plant",
-            args: with(extra("plant", PLANT_CPU), plant_ep),
+            args: with(plant_args, plant_ep),
         },
     ];
     let (mut problems, commands) = run_processes(

@@ -48,6 +48,13 @@ pub struct ControllerSettings {
     pub max_state_age_us: Option<f64>,
     /// A cycle ending later than this after its planned release is a miss, µs (default: one period).
     pub deadline_us: Option<f64>,
+    /// `on_state` mode: after each expected plant tick, look for the state without blocking
+    /// for this long before blocking on the state event, µs; 0: block only (default:
+    /// `min(100, period / 4)`). `docs/runtime.md`, "Poll windows".
+    pub state_poll_us: Option<f64>,
+    /// `on_state` mode: start that poll this long before the expected tick, µs (default:
+    /// `min(20, period / 10)`).
+    pub state_poll_lead_us: Option<f64>,
     /// `ControllerStatus` publishing rate, Hz.
     pub status_hz: f64,
     /// Capacity of the RT → non-RT record rings, records.
@@ -70,6 +77,8 @@ impl Default for ControllerSettings {
             release_offset_us: None,
             max_state_age_us: None,
             deadline_us: None,
+            state_poll_us: None,
+            state_poll_lead_us: None,
             status_hz: 5.0,
             handoff_capacity: 16384,
             keep_estimates_on_plant_restart: true,
@@ -315,6 +324,10 @@ pub struct PlantSettings {
     pub lockstep_timeout_ms: u64,
     /// `PlantStatus` publishing rate, Hz.
     pub status_hz: f64,
+    /// Realtime clock: after publishing a state, look for the command answering it without
+    /// blocking for this long before blocking on the command event, µs; 0: block only
+    /// (default: `min(50, period / 4)`). `docs/runtime.md`, "Poll windows".
+    pub command_poll_us: Option<f64>,
     /// `[plant.dynamixel]`, used when `backend = "dynamixel"`.
     pub dynamixel: Option<DynamixelSettings>,
 }
@@ -332,6 +345,7 @@ impl Default for PlantSettings {
             watchdog_periods: 3,
             lockstep_timeout_ms: 2000,
             status_hz: 5.0,
+            command_poll_us: None,
             dynamixel: None,
         }
     }
@@ -516,6 +530,33 @@ impl ServiceConfig {
     /// `release = "offset"`, the release offset plus [`CYCLE_BUDGET_NS`] must end before the next
     /// tick minus the plant's listen guard (`docs/runtime.md`, the plant's on-time rule).
     pub fn validate_timing(&self, rate_hz: f64) -> Result<(), (String, String)> {
+        let p = rtdrive_loop::timing::period_ns(rate_hz);
+        // A poll window is a bounded share of the period, never a spin through it.
+        let c = &self.controller;
+        for (v, key, max) in [
+            (c.state_poll_us, "controller.state_poll_us", p / 2),
+            (c.state_poll_lead_us, "controller.state_poll_lead_us", p / 4),
+            (self.plant.command_poll_us, "plant.command_poll_us", p / 2),
+        ] {
+            if let Some(x) = v {
+                let max_us = max as f64 / 1e3;
+                if !(x.is_finite() && (0.0..=max_us).contains(&x)) {
+                    return Err((
+                        key.into(),
+                        format!(
+                            "must be in [0, {max_us}] µs at {rate_hz} Hz (0 = block only; at \
+                             most {} of the period {} µs), got {x}",
+                            if key.ends_with("lead_us") {
+                                "a quarter"
+                            } else {
+                                "half"
+                            },
+                            p as f64 / 1e3
+                        ),
+                    ));
+                }
+            }
+        }
         if self.controller.release != ReleaseMode::Offset {
             return Ok(());
         }
@@ -542,11 +583,28 @@ impl ServiceConfig {
     pub fn timing(&self, rate_hz: f64) -> LoopTiming {
         let us = |v: Option<f64>| v.map(|x| (x * 1e3).round() as u64);
         let c = &self.controller;
-        LoopTiming::at_rate(
+        let t = LoopTiming::at_rate(
             rate_hz,
             us(c.release_offset_us),
             us(c.max_state_age_us),
             us(c.deadline_us),
+        );
+        let (lead, window) = rtdrive_loop::timing::default_state_poll(t.period_ns);
+        t.with_state_poll(
+            us(c.state_poll_lead_us).unwrap_or(lead),
+            us(c.state_poll_us).unwrap_or(window),
         )
+    }
+
+    /// The plant's realtime listen timing at `rate_hz`: the default guard and `[plant]
+    /// command_poll_us`.
+    pub fn plant_timing(&self, rate_hz: f64) -> rtdrive_loop::timing::RealtimeTiming {
+        let p = rtdrive_loop::timing::period_ns(rate_hz);
+        let window = self
+            .plant
+            .command_poll_us
+            .map(|x| (x * 1e3).round() as u64)
+            .unwrap_or_else(|| rtdrive_loop::timing::default_command_poll(p));
+        rtdrive_loop::timing::RealtimeTiming::for_period(p).with_command_poll(window)
     }
 }

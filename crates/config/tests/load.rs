@@ -471,6 +471,64 @@ fn a_release_offset_that_cannot_meet_the_plants_tick_is_rejected() {
 }
 
 #[test]
+fn poll_windows_default_to_a_bounded_share_of_the_period_and_longer_ones_are_rejected() {
+    let path = config_dir().join("service.toml");
+    let with = |sets: &[&str]| rtdrive_config::load_service(Some(&path), sets).unwrap();
+    // Defaults: lead min(20 µs, period / 10), window min(100 µs, period / 4); plant
+    // min(50 µs, period / 4).
+    let d = with(&[]);
+    let t = d.timing(1000.0);
+    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (20_000, 100_000));
+    assert_eq!(d.plant_timing(1000.0).command_poll_ns, 50_000);
+    let t = d.timing(10_000.0);
+    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (10_000, 25_000));
+    assert_eq!(d.plant_timing(10_000.0).command_poll_ns, 25_000);
+    assert!(d.validate_timing(10_000.0).is_ok());
+    // 0 turns a window off (and its lead with it).
+    let off = with(&["controller.state_poll_us=0", "plant.command_poll_us=0"]);
+    let t = off.timing(1000.0);
+    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (0, 0));
+    assert_eq!(off.plant_timing(1000.0).command_poll_ns, 0);
+    assert!(off.validate_timing(1000.0).is_ok());
+    // At most half a period for a window, a quarter for the lead; the error names the key
+    // and the range at that rate.
+    for (set, key, range) in [
+        (
+            "controller.state_poll_us=501",
+            "controller.state_poll_us",
+            "[0, 500]",
+        ),
+        (
+            "controller.state_poll_lead_us=251",
+            "controller.state_poll_lead_us",
+            "[0, 250]",
+        ),
+        (
+            "plant.command_poll_us=-1",
+            "plant.command_poll_us",
+            "[0, 500]",
+        ),
+    ] {
+        let (k, problem) = with(&[set]).validate_timing(1000.0).unwrap_err();
+        assert_eq!(k, key);
+        assert!(
+            problem.contains(range) && problem.contains("1000 Hz"),
+            "{problem}"
+        );
+    }
+    assert!(with(&["controller.state_poll_us=500"])
+        .validate_timing(1000.0)
+        .is_ok());
+    let (k, _) = with(&["controller.state_poll_us=100"])
+        .validate_timing(10_000.0)
+        .unwrap_err();
+    assert_eq!(
+        k, "controller.state_poll_us",
+        "100 µs is more than half of 10 kHz's period"
+    );
+}
+
+#[test]
 fn a_scenario_without_the_limits_its_law_commands_is_refused_naming_the_key() {
     // Tracking commands force and moment: both limits are required.
     let path = demo_with("no-tau-v.toml", "tau_v_max = 100.0\n", "");

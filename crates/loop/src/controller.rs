@@ -65,6 +65,12 @@ pub struct LoopCounters {
     pub commands: AtomicU64,
     /// Samples of a new plant incarnation after the first (plant restarts seen).
     pub plant_restarts: AtomicU64,
+    /// State poll windows entered (state-released cycle with a poll window).
+    pub state_polls: AtomicU64,
+    /// Poll windows that ended with a state taken (the others ended in a blocking wait).
+    pub state_poll_hits: AtomicU64,
+    /// Time spent polling, over all windows, ns: the CPU the windows cost.
+    pub state_poll_ns: AtomicU64,
 }
 
 impl LoopCounters {
@@ -92,6 +98,9 @@ impl LoopCounters {
             last_setpoint_seq: g(&self.last_setpoint_seq),
             commands: g(&self.commands),
             plant_restarts: g(&self.plant_restarts),
+            state_polls: g(&self.state_polls),
+            state_poll_hits: g(&self.state_poll_hits),
+            state_poll_ns: g(&self.state_poll_ns),
         }
     }
 }
@@ -117,6 +126,12 @@ pub struct CounterSnapshot {
     pub commands: u64,
     #[serde(default)]
     pub plant_restarts: u64,
+    #[serde(default)]
+    pub state_polls: u64,
+    #[serde(default)]
+    pub state_poll_hits: u64,
+    #[serde(default)]
+    pub state_poll_ns: u64,
 }
 
 /// Something the non-RT thread should log. Small and `Copy`: the RT thread never formats.
@@ -333,6 +348,10 @@ pub struct ControlCycle {
     last_t_pub_ns: u64,
     /// State-released cycle: when to take the stale path if no new state has arrived.
     stale_at_ns: u64,
+    /// State-released cycle: the poll window around the next expected state, `[from, until)`
+    /// (empty: block only).
+    poll_from_ns: u64,
+    poll_until_ns: u64,
     /// State-released cycle: cycles run so far (the records' index).
     event_index: u64,
     /// Plant time of the newest sample.
@@ -405,6 +424,8 @@ impl ControlCycle {
             last_seq: None,
             last_t_pub_ns: 0,
             stale_at_ns: 0,
+            poll_from_ns: 0,
+            poll_until_ns: 0,
             event_index: 0,
             last_sim_time_s: 0.0,
             stale: false,
@@ -499,12 +520,14 @@ impl ControlCycle {
                 self.stale_at_ns = tick
                     .saturating_add(p)
                     .saturating_add(self.timing.max_state_age_ns);
+                self.plan_poll(tick.saturating_add(p));
                 tick
             }
             _ if now >= self.stale_at_ns => {
                 let due = self.stale_at_ns;
                 // One stale cycle per period; after a stall, the next one a period from now.
                 self.stale_at_ns = (due + p).max(tick_of(now, p) + p);
+                self.plan_poll(tick_of(now, p) + p);
                 due
             }
             _ => return None,
@@ -551,6 +574,33 @@ impl ControlCycle {
     /// tick after the last state's, plus `max_state_age`.
     pub fn next_state_deadline(&self) -> u64 {
         self.stale_at_ns
+    }
+
+    /// The poll window around the plant tick `next_tick_ns`, where the next state is expected.
+    fn plan_poll(&mut self, next_tick_ns: u64) {
+        if self.timing.state_poll_ns == 0 {
+            return;
+        }
+        self.poll_from_ns = next_tick_ns.saturating_sub(self.timing.state_poll_lead_ns);
+        self.poll_until_ns = next_tick_ns
+            .saturating_add(self.timing.state_poll_ns)
+            .min(self.stale_at_ns);
+    }
+
+    /// How the state-released run waits at `now_ns`: inside the poll window it looks for the
+    /// state without blocking; before the window it blocks until the window opens (or a state
+    /// arrives); after it, until the stale deadline (or a state arrives). Before the plant's
+    /// first state, and with no window configured, it only blocks.
+    pub fn state_wait(&self, now_ns: u64) -> StateWait {
+        if now_ns < self.poll_from_ns {
+            StateWait::BlockUntil(self.poll_from_ns.min(self.stale_at_ns))
+        } else if now_ns < self.poll_until_ns {
+            StateWait::Poll {
+                until_ns: self.poll_until_ns,
+            }
+        } else {
+            StateWait::BlockUntil(self.stale_at_ns)
+        }
     }
 
     /// Switches the cycle to release by state ([`run_on_state`] does it): misses are then
@@ -1056,28 +1106,76 @@ pub fn run_realtime<T: ControllerTransport>(
     }
 }
 
-/// The realtime run released by the state: blocks on the state event until a state arrives or
-/// the stale deadline passes ([`ControlCycle::on_state_event`]), until the run ends. Nothing
-/// spins: every wait is a blocking [`ControllerTransport::wait_for_state_until`] to an absolute
-/// deadline. `shutdown` is checked after every wake (at least once per period).
+/// How the state-released run waits next ([`ControlCycle::state_wait`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateWait {
+    /// Inside the poll window: look for the state without blocking, until `until_ns`.
+    Poll { until_ns: u64 },
+    /// Block on the state event until a state may be pending or this absolute time.
+    BlockUntil(u64),
+}
+
+/// The realtime run released by the state, until the run ends: one
+/// [`ControlCycle::on_state_event`] after every wake of a blocking
+/// [`ControllerTransport::wait_for_state_until`] to an absolute deadline, and, inside the poll
+/// window around each expected plant tick (`state_poll_lead`, `state_poll`; none by default in
+/// [`LoopTiming::at_rate`]), after every look at the state queue without blocking
+/// ([`ControlCycle::state_wait`]).
+///
+/// The window is bounded: it closes at an absolute time at most `state_poll_lead +
+/// state_poll` after it opened, whatever arrives, and the run blocks again until the next one,
+/// so polling costs at most that share of each period (counted in `state_poll_ns`) and never
+/// the throttling an unbounded spin under `SCHED_FIFO` earns. Why: `docs/runtime.md`, "Poll
+/// windows". `shutdown` is checked after every wake and every look (at least once per period).
 pub fn run_on_state<T: ControllerTransport>(
     cycle: &mut ControlCycle,
     io: &mut T,
     shutdown: &AtomicBool,
 ) -> Ended {
     cycle.release_on_state(monotonic_now_ns());
+    // When the current poll window was entered, while in it.
+    let mut polling_since: Option<u64> = None;
     loop {
         if shutdown.load(Ordering::Relaxed) {
             return Ended::Signal;
         }
-        let deadline = cycle.next_state_deadline();
-        if io.wait_for_state_until(deadline).is_err() {
-            LoopCounters::bump(&cycle.counters.receive_errors);
-            // A transport that cannot wait must not turn this loop into a spin.
-            let left = deadline.saturating_sub(monotonic_now_ns());
-            std::thread::sleep(std::time::Duration::from_nanos(left));
+        let now = monotonic_now_ns();
+        match cycle.state_wait(now) {
+            StateWait::Poll { .. } => {
+                if polling_since.is_none() {
+                    polling_since = Some(now);
+                    LoopCounters::bump(&cycle.counters.state_polls);
+                }
+                core::hint::spin_loop();
+            }
+            StateWait::BlockUntil(deadline) => {
+                if let Some(since) = polling_since.take() {
+                    cycle
+                        .counters
+                        .state_poll_ns
+                        .fetch_add(now - since, Ordering::Relaxed);
+                }
+                if io.wait_for_state_until(deadline).is_err() {
+                    LoopCounters::bump(&cycle.counters.receive_errors);
+                    // A transport that cannot wait must not turn this loop into a spin.
+                    let left = deadline.saturating_sub(monotonic_now_ns());
+                    std::thread::sleep(std::time::Duration::from_nanos(left));
+                }
+            }
         }
-        if let Some(end) = cycle.on_state_event(io).and_then(Ended::of) {
+        let flow = cycle.on_state_event(io);
+        if flow.is_some() {
+            if let Some(since) = polling_since.take() {
+                LoopCounters::bump(&cycle.counters.state_poll_hits);
+                // Up to the look that found the state (the cycle itself is not polling).
+                let spent = now.saturating_sub(since);
+                cycle
+                    .counters
+                    .state_poll_ns
+                    .fetch_add(spent, Ordering::Relaxed);
+            }
+        }
+        if let Some(end) = flow.and_then(Ended::of) {
             return end;
         }
     }

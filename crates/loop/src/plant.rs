@@ -147,6 +147,13 @@ pub struct Counters {
     /// States published with an external pose ([`StateSample::POSE_EXTERNAL`]: a hardware
     /// bridge fed by `rtdrive/<instance>/pose`; always 0 for a simulator).
     pub external_pose_states: u64,
+    /// Command poll windows entered (realtime clock with a command poll window).
+    pub command_polls: u64,
+    /// Poll windows that ended with the command answering the state (the others ended in the
+    /// blocking listen).
+    pub command_poll_hits: u64,
+    /// Time spent polling, over all windows, ns: the CPU the windows cost.
+    pub command_poll_ns: u64,
 }
 
 /// How a run ended.
@@ -522,6 +529,18 @@ impl<B: PlantBackend> PlantCore<B> {
     /// Whether a fresh command for the coming period is in hand.
     pub fn has_fresh(&self) -> bool {
         self.fresh.is_some()
+    }
+
+    /// Whether a command answering the newest state published has arrived (on time or late).
+    pub fn latest_answered(&self) -> bool {
+        self.answered
+    }
+
+    /// The loop polled for a command for `spent_ns`; `hit`: the state was answered in it.
+    pub fn command_polled(&mut self, hit: bool, spent_ns: u64) {
+        self.counters.command_polls += 1;
+        self.counters.command_poll_hits += u64::from(hit);
+        self.counters.command_poll_ns += spent_ns;
     }
 
     /// Lockstep: the command for the newest state did not come in time; the coming period gets

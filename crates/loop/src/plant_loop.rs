@@ -14,11 +14,13 @@
 //!
 //! * [`PlantLoop::realtime_cycle`] / [`run_realtime`](PlantLoop::run_realtime) — ticks on the
 //!   absolute grid `k · period_ns` through [`Ticker`], tick 0 at the first grid point at least
-//!   two periods ahead. Between ticks it blocks in
+//!   two periods ahead. After the publish it drains the command subscriber without blocking
+//!   for at most [`RealtimeTiming::command_poll_ns`] until the answering command is in (the
+//!   bounded poll window of `docs/runtime.md`); then it blocks in
 //!   [`PlantTransport::wait_for_command_until`] and drains on every wake, so each command is
 //!   timestamped on arrival; the window closes at the absolute time `guard_ns` before the next
 //!   tick, and the ticker's `clock_nanosleep` sleeps the rest (see [`RealtimeTiming::for_period`]
-//!   for the guard). Nothing spins. (The iceoryx2 transport waits with a `ppoll` on the
+//!   for the guard). Nothing spins past the poll window. (The iceoryx2 transport waits with a `ppoll` on the
 //!   listener's socket: iceoryx2's own `wait_timeout` rounds to the kernel's jiffy, 4 ms at
 //!   `CONFIG_HZ=250`.)
 //! * [`PlantLoop::lockstep_cycle`] / [`run_lockstep`](PlantLoop::run_lockstep) — no timers:
@@ -59,12 +61,28 @@ pub enum LoopError<E: TransportError> {
 pub struct PlantLoop<B: PlantBackend, T: PlantTransport> {
     core: PlantCore<B>,
     transport: T,
+    /// Command poll windows in a row that ended without the command.
+    empty_polls: u32,
+    /// Ticks since the last command poll window.
+    ticks_since_poll: u32,
 }
+
+/// After this many command poll windows in a row end without the command (a controller that
+/// answers later than the window: released by an offset, or stalled), the plant polls only
+/// every [`PROBE_EVERY`]th tick until a window takes the command again.
+pub const BACK_OFF_AFTER: u32 = 8;
+/// See [`BACK_OFF_AFTER`].
+pub const PROBE_EVERY: u32 = 8;
 
 impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
     /// A loop over a started `core`.
     pub fn new(core: PlantCore<B>, transport: T) -> Self {
-        PlantLoop { core, transport }
+        PlantLoop {
+            core,
+            transport,
+            empty_polls: 0,
+            ticks_since_poll: 0,
+        }
     }
 
     /// The core.
@@ -174,8 +192,46 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
         }
         let next = clock.ticker.next_release_ns();
         let close = next.saturating_sub(clock.timing.guard_ns);
+        if clock.timing.command_poll_ns > 0 {
+            self.ticks_since_poll = self.ticks_since_poll.saturating_add(1);
+            if self.empty_polls < BACK_OFF_AFTER || self.ticks_since_poll >= PROBE_EVERY {
+                self.ticks_since_poll = 0;
+                let hit = self.poll_command(clock.timing.command_poll_ns, close, next)?;
+                self.empty_polls = if hit {
+                    0
+                } else {
+                    self.empty_polls.saturating_add(1)
+                };
+            }
+        }
         self.listen_until(close, next, shutdown)?;
         Ok(None)
+    }
+
+    /// Looks for the command answering the state just published, without blocking, until it
+    /// arrives or `window_ns` has passed (at the latest at `close`, where the listen window
+    /// ends); then the blocking listen takes over. `deadline` is the next tick. Bounded by the
+    /// window, so it costs at most the window per period. Returns whether the command came.
+    fn poll_command(
+        &mut self,
+        window_ns: u64,
+        close: u64,
+        deadline: u64,
+    ) -> Result<bool, LoopError<T::Error>> {
+        let since = monotonic_now_ns();
+        let until = since.saturating_add(window_ns).min(close);
+        let mut now = since;
+        while now < until {
+            self.drain_commands(deadline)?;
+            if self.core.latest_answered() {
+                self.core.command_polled(true, now - since);
+                return Ok(true);
+            }
+            core::hint::spin_loop();
+            now = monotonic_now_ns();
+        }
+        self.core.command_polled(false, now - since);
+        Ok(false)
     }
 
     /// The real-time run (see the [module docs](self)): [`start_realtime`](Self::start_realtime),

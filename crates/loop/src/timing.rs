@@ -68,11 +68,19 @@ pub struct LoopTiming {
     pub max_state_age_ns: u64,
     /// A cycle that ends later than this after its release is a miss.
     pub deadline_ns: u64,
+    /// State-released controller: how long before each expected plant tick it stops
+    /// blocking and starts polling for the state (see [`state_poll_ns`](Self::state_poll_ns)).
+    pub state_poll_lead_ns: u64,
+    /// State-released controller: how long after each expected plant tick it keeps polling
+    /// for the state before it blocks on the state event again; 0: it only blocks.
+    pub state_poll_ns: u64,
 }
 
 impl LoopTiming {
     /// The defaults at `rate_hz`: release a quarter period after the tick, states stale after
-    /// two periods, a deadline of one period. `None` takes the default for that field.
+    /// two periods, a deadline of one period, no poll window (block only; the service file's
+    /// defaults add one: [`with_state_poll`](Self::with_state_poll)). `None` takes the default
+    /// for that field.
     pub fn at_rate(
         rate_hz: f64,
         release_offset_ns: Option<u64>,
@@ -85,8 +93,31 @@ impl LoopTiming {
             release_offset_ns: release_offset_ns.unwrap_or(period_ns / 4),
             max_state_age_ns: max_state_age_ns.unwrap_or(2 * period_ns),
             deadline_ns: deadline_ns.unwrap_or(period_ns),
+            state_poll_lead_ns: 0,
+            state_poll_ns: 0,
         }
     }
+
+    /// The same timing with a state poll window from `lead_ns` before each expected plant tick
+    /// to `window_ns` after it (`window_ns` 0: none).
+    pub fn with_state_poll(mut self, lead_ns: u64, window_ns: u64) -> Self {
+        self.state_poll_lead_ns = if window_ns == 0 { 0 } else { lead_ns };
+        self.state_poll_ns = window_ns;
+        self
+    }
+}
+
+/// The default state poll window at `period_ns`: from `min(20 µs, period / 10)` before the
+/// expected tick to `min(100 µs, period / 4)` after it. Why a window at all and why these
+/// bounds: `docs/runtime.md`, "Poll windows".
+pub fn default_state_poll(period_ns: u64) -> (u64, u64) {
+    ((period_ns / 10).min(20_000), (period_ns / 4).min(100_000))
+}
+
+/// The default command poll window of the plant at `period_ns`: `min(50 µs, period / 4)` after
+/// each state's publish.
+pub fn default_command_poll(period_ns: u64) -> u64 {
+    (period_ns / 4).min(50_000)
 }
 
 /// Timing of the plant's real-time listen window.
@@ -94,6 +125,9 @@ impl LoopTiming {
 pub struct RealtimeTiming {
     /// The listen window closes this long before each tick (the ticker sleeps the rest).
     pub guard_ns: u64,
+    /// After publishing a state, poll for the command answering it this long before blocking
+    /// on the command event; 0: block only.
+    pub command_poll_ns: u64,
 }
 
 impl RealtimeTiming {
@@ -122,7 +156,14 @@ impl RealtimeTiming {
     pub fn for_period(period_ns: u64) -> Self {
         RealtimeTiming {
             guard_ns: (period_ns / 10).min(Self::MAX_GUARD_NS),
+            command_poll_ns: 0,
         }
+    }
+
+    /// The same timing with a command poll window of `window_ns` after each publish.
+    pub fn with_command_poll(mut self, window_ns: u64) -> Self {
+        self.command_poll_ns = window_ns;
+        self
     }
 }
 
@@ -186,8 +227,15 @@ mod tests {
                 release_offset_ns: 250_000,
                 max_state_age_ns: 2_000_000,
                 deadline_ns: 1_000_000,
+                state_poll_lead_ns: 0,
+                state_poll_ns: 0,
             }
         );
+        assert_eq!(default_state_poll(1_000_000), (20_000, 100_000));
+        assert_eq!(default_state_poll(100_000), (10_000, 25_000));
+        assert_eq!(default_command_poll(1_000_000), 50_000);
+        assert_eq!(default_command_poll(100_000), 25_000);
+        assert_eq!(t.with_state_poll(5, 0).state_poll_lead_ns, 0);
         assert_eq!(first_release(2_500_000, &t), 3_250_000);
     }
 }

@@ -11,7 +11,9 @@
 //!
 //! Every operation but the two waits returns at once. A wait blocks until input may be pending
 //! or an absolute `CLOCK_MONOTONIC` deadline passes — never by spinning: under `SCHED_FIFO`
-//! a spinning thread is throttled by the kernel (~50 ms lost per second).
+//! a spinning thread is throttled by the kernel (~50 ms lost per second). The loops' bounded
+//! poll windows (`docs/runtime.md`, "Poll windows") call the non-blocking operations in a
+//! loop instead of waiting, for a few tens of µs a period, never through a wait.
 //!
 //! # Why
 //!

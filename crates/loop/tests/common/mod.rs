@@ -104,6 +104,16 @@ pub fn cycle_for(
     (c, counters, rx)
 }
 
+/// The tracking scenario's cycle at 1 kHz with `timing`; the receivers are leaked.
+pub fn cycle_timed(timing: LoopTiming) -> (ControlCycle, Arc<LoopCounters>) {
+    let (outlets, rx) = Outlets::with_capacity(1024).unwrap();
+    std::mem::forget(rx);
+    let counters = Arc::new(LoopCounters::default());
+    let setup = setup_of("tracking-bounded-torque");
+    let c = ControlCycle::for_setup(&setup, timing, Arc::clone(&counters), outlets);
+    (c, counters)
+}
+
 /// The tracking scenario's cycle; the receivers are leaked (the rings never block a full
 /// producer anyway).
 pub fn cycle() -> (ControlCycle, Arc<LoopCounters>) {
