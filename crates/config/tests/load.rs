@@ -356,7 +356,7 @@ fn loop_delay_is_read_from_the_loop_table_and_checked_against_its_range() {
 }
 
 #[test]
-fn the_dynamixel_service_file_loads_and_bad_values_name_their_key() {
+fn the_dynamixel_service_file_loads_without_the_tick_window_and_bad_values_name_their_key() {
     use rtdrive_config::service::BackendKind;
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/robot-dynamixel.toml");
@@ -364,6 +364,12 @@ fn the_dynamixel_service_file_loads_and_bad_values_name_their_key() {
     assert_eq!(s.plant.backend, BackendKind::Dynamixel);
     let d = s.plant.dynamixel.as_ref().unwrap();
     assert_eq!((d.baud, d.right_id, d.left_id), (4_000_000, 1, 2));
+    // The bridge publishes after its bus transaction, not at the tick: no controller window
+    // there, the plant's stays (docs/runtime.md, "Poll windows"); the rest as service.toml.
+    let t = s.timing(1000.0);
+    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (0, 0));
+    assert_eq!(s.plant_timing(1000.0).command_poll_ns, 50_000);
+    assert_eq!(s.controller.rt.cpu, Some(1));
     for (set, key) in [
         ("plant.dynamixel.baud=12345", "plant.dynamixel.baud"),
         ("plant.dynamixel.left_id=1", "plant.dynamixel.left_id"),
