@@ -53,7 +53,7 @@ pub struct ControllerSettings {
     /// `min(100, period / 4)`). `docs/runtime.md`, "Poll windows".
     pub state_poll_us: Option<f64>,
     /// `on_state` mode: start that poll this long before the expected tick, µs (default:
-    /// `min(20, period / 10)`).
+    /// `min(40, period / 10)`).
     pub state_poll_lead_us: Option<f64>,
     /// `ControllerStatus` publishing rate, Hz.
     pub status_hz: f64,

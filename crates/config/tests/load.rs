@@ -480,11 +480,11 @@ fn a_release_offset_that_cannot_meet_the_plants_tick_is_rejected() {
 fn poll_windows_default_to_a_bounded_share_of_the_period_and_longer_ones_are_rejected() {
     let path = config_dir().join("service.toml");
     let with = |sets: &[&str]| rtdrive_config::load_service(Some(&path), sets).unwrap();
-    // Defaults: lead min(20 µs, period / 10), window min(100 µs, period / 4); plant
+    // Defaults: lead min(40 µs, period / 10), window min(100 µs, period / 4); plant
     // min(50 µs, period / 4).
     let d = with(&[]);
     let t = d.timing(1000.0);
-    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (20_000, 100_000));
+    assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (40_000, 100_000));
     assert_eq!(d.plant_timing(1000.0).command_poll_ns, 50_000);
     let t = d.timing(10_000.0);
     assert_eq!((t.state_poll_lead_ns, t.state_poll_ns), (10_000, 25_000));

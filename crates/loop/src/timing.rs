@@ -107,11 +107,12 @@ impl LoopTiming {
     }
 }
 
-/// The default state poll window at `period_ns`: from `min(20 µs, period / 10)` before the
-/// expected tick to `min(100 µs, period / 4)` after it. Why a window at all and why these
-/// bounds: `docs/runtime.md`, "Poll windows".
+/// The default state poll window at `period_ns`: from `min(40 µs, period / 10)` before the
+/// expected tick to `min(100 µs, period / 4)` after it. The lead covers the controller's own
+/// timer wake-up tail (p99 ≈ 40 µs at 1 kHz on the reference VM), so the window is open before
+/// the state comes. Why a window at all and why these bounds: `docs/runtime.md`, "Poll windows".
 pub fn default_state_poll(period_ns: u64) -> (u64, u64) {
-    ((period_ns / 10).min(20_000), (period_ns / 4).min(100_000))
+    ((period_ns / 10).min(40_000), (period_ns / 4).min(100_000))
 }
 
 /// The default command poll window of the plant at `period_ns`: `min(50 µs, period / 4)` after
@@ -231,7 +232,8 @@ mod tests {
                 state_poll_ns: 0,
             }
         );
-        assert_eq!(default_state_poll(1_000_000), (20_000, 100_000));
+        assert_eq!(default_state_poll(1_000_000), (40_000, 100_000));
+        assert_eq!(default_state_poll(200_000), (20_000, 50_000));
         assert_eq!(default_state_poll(100_000), (10_000, 25_000));
         assert_eq!(default_command_poll(1_000_000), 50_000);
         assert_eq!(default_command_poll(100_000), 25_000);
