@@ -141,20 +141,6 @@ impl ReleaseArg {
             ],
         }
     }
-
-    /// `service` with this mode's settings.
-    pub fn apply(self, service: &mut ServiceConfig) {
-        service.controller.release = match self {
-            ReleaseArg::Offset => rtdrive_config::service::ReleaseMode::Offset,
-            ReleaseArg::OnState | ReleaseArg::OnStateBlock => {
-                rtdrive_config::service::ReleaseMode::OnState
-            }
-        };
-        if self == ReleaseArg::OnStateBlock {
-            service.controller.state_poll_us = Some(0.0);
-            service.plant.command_poll_us = Some(0.0);
-        }
-    }
 }
 
 /// Command line of `rtdrive-bench-peer` (started by the harness, not by people).
@@ -491,8 +477,9 @@ fn loop_process(a: &PeerArgs, side: LoopSide) -> Result<(), PeerError> {
         format!("duration_s={}", a.duration),
     ];
     let setup = rtdrive_config::load_with_overrides(&scenario, &overrides)?.setup;
-    let mut service = ServiceConfig::default();
-    a.release.apply(&mut service);
+    // The built-in service defaults with the mode's settings, as the product's daemons get
+    // them from `--service-set`.
+    let service = rtdrive_config::load_service(None, &a.release.service_sets())?;
     let endpoint = a.endpoint()?;
     let settings = a.rt_settings();
     let start = a.start_ns;

@@ -533,24 +533,29 @@ impl ServiceConfig {
         let p = rtdrive_loop::timing::period_ns(rate_hz);
         // A poll window is a bounded share of the period, never a spin through it.
         let c = &self.controller;
-        for (v, key, max) in [
-            (c.state_poll_us, "controller.state_poll_us", p / 2),
-            (c.state_poll_lead_us, "controller.state_poll_lead_us", p / 4),
-            (self.plant.command_poll_us, "plant.command_poll_us", p / 2),
+        for (v, key, share, divisor) in [
+            (c.state_poll_us, "controller.state_poll_us", "half", 2),
+            (
+                c.state_poll_lead_us,
+                "controller.state_poll_lead_us",
+                "a quarter",
+                4,
+            ),
+            (
+                self.plant.command_poll_us,
+                "plant.command_poll_us",
+                "half",
+                2,
+            ),
         ] {
             if let Some(x) = v {
-                let max_us = max as f64 / 1e3;
+                let max_us = (p / divisor) as f64 / 1e3;
                 if !(x.is_finite() && (0.0..=max_us).contains(&x)) {
                     return Err((
                         key.into(),
                         format!(
                             "must be in [0, {max_us}] µs at {rate_hz} Hz (0 = block only; at \
-                             most {} of the period {} µs), got {x}",
-                            if key.ends_with("lead_us") {
-                                "a quarter"
-                            } else {
-                                "half"
-                            },
+                             most {share} of the period {} µs), got {x}",
                             p as f64 / 1e3
                         ),
                     ));
@@ -581,18 +586,17 @@ impl ServiceConfig {
     }
 
     pub fn timing(&self, rate_hz: f64) -> LoopTiming {
-        let us = |v: Option<f64>| v.map(|x| (x * 1e3).round() as u64);
         let c = &self.controller;
         let t = LoopTiming::at_rate(
             rate_hz,
-            us(c.release_offset_us),
-            us(c.max_state_age_us),
-            us(c.deadline_us),
+            us_to_ns(c.release_offset_us),
+            us_to_ns(c.max_state_age_us),
+            us_to_ns(c.deadline_us),
         );
         let (lead, window) = rtdrive_loop::timing::default_state_poll(t.period_ns);
         t.with_state_poll(
-            us(c.state_poll_lead_us).unwrap_or(lead),
-            us(c.state_poll_us).unwrap_or(window),
+            us_to_ns(c.state_poll_lead_us).unwrap_or(lead),
+            us_to_ns(c.state_poll_us).unwrap_or(window),
         )
     }
 
@@ -600,11 +604,13 @@ impl ServiceConfig {
     /// command_poll_us`.
     pub fn plant_timing(&self, rate_hz: f64) -> rtdrive_loop::timing::RealtimeTiming {
         let p = rtdrive_loop::timing::period_ns(rate_hz);
-        let window = self
-            .plant
-            .command_poll_us
-            .map(|x| (x * 1e3).round() as u64)
+        let window = us_to_ns(self.plant.command_poll_us)
             .unwrap_or_else(|| rtdrive_loop::timing::default_command_poll(p));
         rtdrive_loop::timing::RealtimeTiming::for_period(p).with_command_poll(window)
     }
+}
+
+/// A service file's µs value in ns, rounded (`None` stays `None`: the default applies).
+fn us_to_ns(us: Option<f64>) -> Option<u64> {
+    us.map(|x| (x * 1e3).round() as u64)
 }

@@ -78,6 +78,15 @@ impl LoopCounters {
         c.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// A state poll window closed after `spent_ns` of polling; `hit`: it took the state (the
+    /// plant's counterpart: `PlantCore::command_polled`).
+    fn state_poll_ended(&self, spent_ns: u64, hit: bool) {
+        if hit {
+            Self::bump(&self.state_poll_hits);
+        }
+        self.state_poll_ns.fetch_add(spent_ns, Ordering::Relaxed);
+    }
+
     /// A plain snapshot.
     pub fn snapshot(&self) -> CounterSnapshot {
         let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
@@ -1150,10 +1159,7 @@ pub fn run_on_state<T: ControllerTransport>(
             }
             StateWait::BlockUntil(deadline) => {
                 if let Some(since) = polling_since.take() {
-                    cycle
-                        .counters
-                        .state_poll_ns
-                        .fetch_add(now - since, Ordering::Relaxed);
+                    cycle.counters.state_poll_ended(now - since, false);
                 }
                 if io.wait_for_state_until(deadline).is_err() {
                     LoopCounters::bump(&cycle.counters.receive_errors);
@@ -1166,13 +1172,10 @@ pub fn run_on_state<T: ControllerTransport>(
         let flow = cycle.on_state_event(io);
         if flow.is_some() {
             if let Some(since) = polling_since.take() {
-                LoopCounters::bump(&cycle.counters.state_poll_hits);
                 // Up to the look that found the state (the cycle itself is not polling).
-                let spent = now.saturating_sub(since);
                 cycle
                     .counters
-                    .state_poll_ns
-                    .fetch_add(spent, Ordering::Relaxed);
+                    .state_poll_ended(now.saturating_sub(since), true);
             }
         }
         if let Some(end) = flow.and_then(Ended::of) {
