@@ -603,7 +603,6 @@ fn controller_rt(
             ended_by: match ended {
                 Ended::EndOfRun => "end_of_run",
                 Ended::Signal => "deadline",
-                Ended::Mismatch => "mismatch",
             }
             .into(),
         },

@@ -131,7 +131,14 @@ impl Launcher {
                     dir.display().to_string(),
                 ];
                 a.extend(sets);
-                vec![(controller.clone(), a.clone()), (plant.clone(), a)]
+                // Started directly, the controller would start held (a service does): the
+                // benchmark measures the law's loop, as `rtdrive run` starts it.
+                let mut c = a.clone();
+                c.extend([
+                    "--service-set".to_string(),
+                    "controller.start=\"active\"".to_string(),
+                ]);
+                vec![(controller.clone(), c), (plant.clone(), a)]
             }
         }
     }

@@ -150,6 +150,20 @@ pub struct ControllerReport {
     pub ended_by: String,
     /// The final estimates as written to `estimates.toml` (adaptive laws).
     pub calibration: Option<rtdrive_config::calibration::CalibrationReport>,
+    /// The operating states of the run (`docs/runtime.md`, "Operating states").
+    pub operating: OperatingJson,
+}
+
+/// `operating` in `controller.json`: how the run started and ended.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(default)]
+pub struct OperatingJson {
+    pub start: String,
+    pub start_reason: String,
+    pub end: String,
+    pub end_cause: String,
+    pub end_reason: String,
+    pub transitions_total: u64,
 }
 
 /// The plant's counters.

@@ -141,6 +141,8 @@ pub struct ControllerCountersView {
 pub struct ControllerPart {
     pub pid: u32,
     pub ended_by: String,
+    /// The operating states: started, ended, changes.
+    pub operating: crate::daemon_report::OperatingJson,
     /// Latencies in ns.
     pub histograms: Histograms,
     pub counters: ControllerCountersView,
@@ -231,6 +233,7 @@ impl Deadlines {
             controller: ControllerPart {
                 pid: c.pid,
                 ended_by: c.ended_by.clone(),
+                operating: c.operating.clone(),
                 histograms: ordered(&c.histograms, CONTROLLER_ORDER),
                 counters: ControllerCountersView {
                     cycles: k.cycles,
@@ -341,6 +344,24 @@ impl Deadlines {
                 )?;
             }
             None => writeln!(out, "plant:      no report (plant.json missing)")?,
+        }
+        let o = &self.controller.operating;
+        if !o.start.is_empty() {
+            let fault = if o.end == "fault" {
+                format!(" {}", o.end_cause)
+            } else {
+                String::new()
+            };
+            writeln!(
+                out,
+                "operating state: started {} ({}), ended {}{fault} ({}), {} change{}",
+                o.start,
+                o.start_reason,
+                o.end,
+                o.end_reason,
+                o.transitions_total,
+                if o.transitions_total == 1 { "" } else { "s" }
+            )?;
         }
         // What the poll windows did and cost (docs/runtime.md, "Poll windows"), as a share of
         // the run's periods.

@@ -8,16 +8,16 @@
 //! same `root_path` and `prefix` as the daemons (the same service file, or the same
 //! `--service-set ipc.…`).
 //!
-//! `goal` and `stop` publish a `Setpoint`; the controller polls the setpoint service every cycle
-//! and applies it between two steps. After publishing, the client waits for the controller's next
-//! status, which proves the controller has cycled (and so read the setpoint) since.
+//! `goal`, `stop`, `resume` and `reset` publish a `Setpoint`; the controller polls the setpoint
+//! service every cycle and applies it between two steps. After publishing, the client waits for
+//! the controller's next status, which proves the controller has cycled (and so read the
+//! setpoint) since, and for the operating state the command asks for (`docs/runtime.md`,
+//! "Operating states"): a goal only changes the target, and only `resume` lets the robot move.
 //!
 //! `goal X Y THETA` moves the goal of a regulation law. A tracking law has no goal but a
 //! reference; for it `goal X Y THETA` sends a reference that stands still at that pose (v = ω = 0),
 //! and `goal --reference X0 Y0 THETA0 V OMEGA` sends any reference, whose t = 0 is the plant's
-//! current time. Which family runs is told by the controller's reported mode (approach/track:
-//! tracking; regulate: regulation — also what a tracking controller reports before its first
-//! step, so use `--reference` then).
+//! current time. Which family runs is told by the controller's reported law.
 
 use crate::live::{self, Monitor, StatusLine};
 use crate::report::num;
@@ -25,7 +25,8 @@ use crate::BadConfig;
 use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use rtdrive_ipc::{
-    ControlMode, ControllerStatus, IpcConfig, Liveness, PlantStatus, Role, Setpoint, SetpointKind,
+    ControlMode, ControllerStatus, FaultCause, IpcConfig, Liveness, OperatingState, PlantStatus,
+    Role, Setpoint, SetpointKind,
 };
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -99,19 +100,47 @@ pub struct GoalArgs {
     pub reference: Option<Vec<f64>>,
 }
 
-/// Stop a running instance: safe stop, then end both daemons.
+/// Stop a running instance: hold the robot, then end both daemons.
 ///
-/// Sends a `Stop` setpoint (the controller commands zero until another setpoint arrives), then
-/// SIGTERM to the instance's controller and plant, which write their reports and exit. With
-/// `--hold` the daemons keep running, holding the robot at rest.
+/// Sends a `Stop` setpoint (the instance goes `stopping`, then `held` once the robot is at
+/// rest), then SIGTERM to the instance's controller and plant, which write their reports and
+/// exit. With `--hold` the daemons keep running and the instance stays held: no motion until
+/// `rtdrive resume`, also across a restart of the controller.
 #[derive(Debug, Args)]
 #[command(after_long_help = crate::EXIT_CODES_HELP)]
 pub struct StopArgs {
     #[command(flatten)]
     pub attach: Attach,
-    /// Only command the safe stop; leave the daemons running.
+    /// Only hold the robot; leave the daemons running (held until `rtdrive resume`).
     #[arg(long)]
     pub hold: bool,
+}
+
+/// Let a held instance move again: `held` (or `stopping`) → `active`.
+///
+/// The operator's go: the law runs again toward the current goal or reference, from where the
+/// robot is. Refused (exit 1) while a fault is latched: `rtdrive reset` first.
+#[derive(Debug, Args)]
+#[command(after_long_help = crate::EXIT_CODES_HELP)]
+pub struct ResumeArgs {
+    #[command(flatten)]
+    pub attach: Attach,
+}
+
+/// Clear a latched fault whose cause is gone: `fault` → `held`.
+///
+/// The plant brings its drives back (a servo with a hardware error is rebooted, a tripped Bus
+/// Watchdog cleared) and holds the robot; nothing moves until `rtdrive resume`. Exit 1 when the
+/// cause is still present. `--pose X Y THETA` first gives the plant the robot's pose (a refused
+/// odometry resume: `odometry_refused`), as an external localisation would.
+#[derive(Debug, Args)]
+#[command(after_long_help = crate::EXIT_CODES_HELP)]
+pub struct ResetArgs {
+    #[command(flatten)]
+    pub attach: Attach,
+    /// The robot's pose: X Y THETA (m, rad), published on the instance's pose service first.
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "THETA"], allow_negative_numbers = true)]
+    pub pose: Option<Vec<f64>>,
 }
 
 /// The running daemons of an instance.
@@ -214,7 +243,38 @@ fn mode_name(m: u32) -> &'static str {
         Ok(ControlMode::Approach) => "approach",
         Ok(ControlMode::Track) => "track",
         Ok(ControlMode::SafeStop) => "safe stop",
+        Ok(ControlMode::Hold) => "hold",
         Err(_) => "unknown",
+    }
+}
+
+/// The operating state's name of a status (`held`, `active`, `stopping`, `fault`).
+fn state_name(c: &ControllerStatus) -> &'static str {
+    c.operating().map_or("unknown", OperatingState::as_str)
+}
+
+/// The latched fault's name of a status, if any.
+fn fault_name(c: &ControllerStatus) -> Option<&'static str> {
+    match (c.operating(), c.fault()) {
+        (Ok(OperatingState::Fault), Ok(f)) => Some(f.as_str()),
+        (Ok(OperatingState::Fault), Err(_)) => Some(FaultCause::DriveFault.as_str()),
+        _ => None,
+    }
+}
+
+/// What to do next from a status's operating state, for the operator.
+fn next_step(c: &ControllerStatus) -> String {
+    match c.operating() {
+        Ok(OperatingState::Held) => "held: no motion until `rtdrive resume`".into(),
+        Ok(OperatingState::Stopping) => {
+            "stopping: the robot is brought to rest, then held until `rtdrive resume`".into()
+        }
+        Ok(OperatingState::Active) => "active: the law drives the robot".into(),
+        Ok(OperatingState::Fault) => format!(
+            "FAULT {}: no motion until the cause is gone and `rtdrive reset`, then `rtdrive resume`",
+            fault_name(c).unwrap_or("drive_fault")
+        ),
+        Err(_) => "in an unknown operating state".into(),
     }
 }
 
@@ -301,6 +361,10 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
             "rate_hz": c.rate_hz, "wake_p50_ns": c.wake_p50_ns, "wake_p99_ns": c.wake_p99_ns,
             "wake_max_ns": c.wake_max_ns, "compute_p99_ns": c.compute_p99_ns,
             "mode": mode_name(c.mode),
+            "operating_state": state_name(c),
+            "fault_cause": fault_name(c),
+            "state_reason": c.reason().map_or("unknown", rtdrive_ipc::StateReason::as_str),
+            "output_failed": c.flags & ControllerStatus::OUTPUT_FAILED != 0,
         })
     });
     let p = m.plant.as_ref().map(|p| {
@@ -309,10 +373,14 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
             "late_commands": p.late_commands, "commands": p.commands,
             "e2e_p50_ns": p.e2e_p50_ns, "e2e_p99_ns": p.e2e_p99_ns, "e2e_max_ns": p.e2e_max_ns,
             "sim_time_s": p.sim_time_s, "tick_rate_hz": m.plant_tick_rate(),
+            "fault_cause": p.fault().map(FaultCause::as_str),
+            "torque_off": p.flags & PlantStatus::TORQUE_OFF != 0,
+            "output_failed": p.flags & PlantStatus::OUTPUT_FAILED != 0,
         })
     });
     serde_json::json!({
         "instance": found.ipc.instance,
+        "operating_state": m.controller.as_ref().map(state_name),
         "controller_pids": found.controller,
         "plant_pids": found.plant,
         "controller": c,
@@ -328,6 +396,17 @@ fn status_text(
     m: &Monitor,
 ) -> String {
     let mut s = format!("instance {}: {}\n", found.ipc.instance, found.describe());
+    s += &format!(
+        "operating state: {} ({}){}\n",
+        next_step(c),
+        c.reason()
+            .map_or("unknown", rtdrive_ipc::StateReason::as_str),
+        if c.flags & ControllerStatus::OUTPUT_FAILED != 0 {
+            "; an output (recording, run.csv) failed and is incomplete"
+        } else {
+            ""
+        }
+    );
     s += &format!(
         "controller: mode {}, t = {} s, error {}, {:.1} Hz\n",
         mode_name(c.mode),
@@ -371,6 +450,17 @@ fn status_text(
                 us(p.e2e_p99_ns),
                 us(p.e2e_max_ns)
             );
+            if let Some(f) = p.fault() {
+                s += &format!(
+                    "  FAULT {} latched{}\n",
+                    f.as_str(),
+                    if p.flags & PlantStatus::TORQUE_OFF != 0 {
+                        ", torque off (stop category 0: without a brake the robot coasts)"
+                    } else {
+                        ""
+                    }
+                );
+            }
         }
         None => s += "plant: no status (not running?)\n",
     }
@@ -489,16 +579,13 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
     check_goal_range(a)?;
     let found = find_controller(&a.attach)?;
     let mut m = gather(&found)?;
-    let mode = m
-        .controller
-        .and_then(|c| ControlMode::try_from(c.mode).ok());
-    let tracking = matches!(mode, Some(ControlMode::Approach | ControlMode::Track));
+    // `ControllerStatus::law` 4: the tracking law.
+    let tracking = m.controller.is_some_and(|c| c.law == 4);
     let (sp, what) = match (&a.reference, a.pose.as_slice()) {
         (Some(r), _) => (
             Setpoint {
-                kind: SetpointKind::Reference as u32,
                 reference: [r[0], r[1], r[2], r[3], r[4]],
-                ..Default::default()
+                ..Setpoint::new(SetpointKind::Reference)
             },
             format!(
                 "reference x0 = {}, y0 = {}, theta0 = {}, v = {}, omega = {} (from now on)",
@@ -511,9 +598,8 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
         ),
         (None, &[x, y, theta]) if tracking => (
             Setpoint {
-                kind: SetpointKind::Reference as u32,
                 reference: [x, y, theta, 0.0, 0.0],
-                ..Default::default()
+                ..Setpoint::new(SetpointKind::Reference)
             },
             format!(
                 "a reference standing at ({}, {}, {}) (the controller runs a tracking law)",
@@ -524,9 +610,8 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
         ),
         (None, &[x, y, theta]) => (
             Setpoint {
-                kind: SetpointKind::Goal as u32,
                 goal: [x, y, theta],
-                ..Default::default()
+                ..Setpoint::new(SetpointKind::Goal)
             },
             format!("goal ({}, {}, {})", num(x), num(y), num(theta)),
         ),
@@ -560,7 +645,129 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
             "warning: the controller published no status since; it may not have read the setpoint"
         );
     }
+    if let Some(c) = m.controller {
+        if c.operating() != Ok(OperatingState::Active) {
+            println!("the instance is {}; the goal is kept for it", next_step(&c));
+        }
+    }
     Ok(crate::Outcome::Success)
+}
+
+/// Waits up to `timeout` for a controller status that `done` accepts; the last one seen.
+fn wait_status(
+    m: &mut Monitor,
+    timeout: Duration,
+    done: impl Fn(&ControllerStatus) -> bool,
+) -> Option<ControllerStatus> {
+    let until = Instant::now() + timeout;
+    loop {
+        m.poll();
+        if m.controller.as_ref().is_some_and(&done) || Instant::now() >= until {
+            return m.controller;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+pub fn resume(a: &ResumeArgs) -> Result<crate::Outcome> {
+    let found = find_controller(&a.attach)?;
+    let mut m = gather(&found)?;
+    let rejected_before = m.controller.map_or(0, |c| c.setpoints_rejected);
+    deliver(&mut m, &Setpoint::new(SetpointKind::Resume))?;
+    let c = wait_status(&mut m, STATUS_TIMEOUT, |c| {
+        c.operating() == Ok(OperatingState::Active) || c.setpoints_rejected > rejected_before
+    });
+    match c {
+        Some(c) if c.operating() == Ok(OperatingState::Active) => {
+            println!("instance {}: {}", found.ipc.instance, next_step(&c));
+            Ok(crate::Outcome::Success)
+        }
+        Some(c) => {
+            eprintln!(
+                "error: instance {} did not resume: {}",
+                found.ipc.instance,
+                next_step(&c)
+            );
+            Ok(crate::Outcome::Failed)
+        }
+        None => bail!("no controller status after the resume"),
+    }
+}
+
+/// How long `reset` waits for the fault to clear: the controller's reset window (a second) and
+/// the plant's bring-up of its drives.
+const RESET_TIMEOUT: Duration = Duration::from_secs(5);
+
+pub fn reset(a: &ResetArgs) -> Result<crate::Outcome> {
+    if let Some(p) = &a.pose {
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(BadConfig("reset --pose: every number must be finite".into()).into());
+        }
+    }
+    let found = find_controller(&a.attach)?;
+    let mut m = gather(&found)?;
+    let Some(before) = m.controller else {
+        bail!("no controller status");
+    };
+    let mut sp = Setpoint::new(SetpointKind::Reset);
+    if let Some(p) = &a.pose {
+        let pose = [p[0], p[1], p[2]];
+        // The plant takes the newest fresh pose; a few samples over 50 ms reach a subscriber
+        // that connects lazily.
+        for _ in 0..5 {
+            m.publish_pose(pose)
+                .map_err(|e| anyhow!("cannot publish the pose: {e}"))?;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        println!(
+            "published the pose ({}, {}, {}) on rtdrive/{}/pose",
+            num(pose[0]),
+            num(pose[1]),
+            num(pose[2]),
+            found.ipc.instance
+        );
+        sp.pose = pose;
+        sp.flags |= Setpoint::HAS_POSE;
+    }
+    if before.operating() != Ok(OperatingState::Fault) {
+        deliver(&mut m, &sp)?;
+        println!(
+            "instance {}: no fault to reset; {}",
+            found.ipc.instance,
+            next_step(&before)
+        );
+        return Ok(crate::Outcome::Success);
+    }
+    deliver(&mut m, &sp)?;
+    let c = wait_status(&mut m, RESET_TIMEOUT, |c| {
+        c.operating() != Ok(OperatingState::Fault)
+    });
+    match c {
+        Some(c) if c.operating() != Ok(OperatingState::Fault) => {
+            println!(
+                "instance {}: fault {} cleared; {}",
+                found.ipc.instance,
+                fault_name(&before).unwrap_or("drive_fault"),
+                next_step(&c)
+            );
+            Ok(crate::Outcome::Success)
+        }
+        Some(c) => {
+            let plant = m
+                .plant
+                .and_then(|p| p.fault())
+                .map(|f| format!(" (the plant still reports {})", f.as_str()))
+                .unwrap_or_default();
+            eprintln!(
+                "error: instance {}: reset refused: fault {} is still present{plant}; see the \
+                 daemons' logs",
+                found.ipc.instance,
+                fault_name(&c).unwrap_or("drive_fault")
+            );
+            Ok(crate::Outcome::Failed)
+        }
+        None => bail!("no controller status after the reset"),
+    }
 }
 
 pub fn stop(a: &StopArgs) -> Result<crate::Outcome> {
@@ -577,18 +784,16 @@ pub fn stop(a: &StopArgs) -> Result<crate::Outcome> {
     if !found.controller.is_empty() {
         let mut m = Monitor::open(ipc).map_err(|e| anyhow!("ipc: {e}"))?;
         m.wait_for_controller(None, STATUS_TIMEOUT, || false);
-        let sp = Setpoint {
-            kind: SetpointKind::Stop as u32,
-            ..Default::default()
-        };
-        let delivered = deliver(&mut m, &sp)?;
+        let delivered = deliver(&mut m, &Setpoint::new(SetpointKind::Stop))?;
+        let state = wait_status(&mut m, Duration::from_millis(500), |c| {
+            c.operating() != Ok(OperatingState::Active)
+        });
         println!(
-            "sent stop to instance {}: the controller commands the safe (zero) output{}",
+            "sent stop to instance {}{}",
             ipc.instance,
-            if delivered {
-                ""
-            } else {
-                " (not confirmed: no status since)"
+            match (delivered, state) {
+                (true, Some(c)) => format!(": {}", next_step(&c)),
+                _ => " (not confirmed: no status since)".into(),
             }
         );
     } else {
@@ -596,7 +801,8 @@ pub fn stop(a: &StopArgs) -> Result<crate::Outcome> {
     }
     if a.hold {
         println!(
-            "--hold: the daemons keep running ({}); `rtdrive goal` resumes, `rtdrive stop` ends them",
+            "--hold: the daemons keep running ({}); `rtdrive resume` lets the robot move again, \
+             `rtdrive stop` ends them",
             found.describe()
         );
         return Ok(crate::Outcome::Success);

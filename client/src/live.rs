@@ -10,8 +10,8 @@
 use crate::report::num;
 use rtdrive_control::scenario::EstimateKey;
 use rtdrive_ipc::{
-    node_name, open_node, ControllerStatus, IpcConfig, IpcNode, PlantStatus, Role, Setpoint,
-    SetpointPublisher, StatusSubscriber,
+    node_name, open_node, ControllerStatus, FaultCause, IpcConfig, IpcNode, OperatingState,
+    PlantStatus, PosePublisher, PoseSample, Role, Setpoint, SetpointPublisher, StatusSubscriber,
 };
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -26,6 +26,8 @@ pub struct Monitor {
     pub previous_plant: Option<PlantStatus>,
     setpoint_tx: Option<SetpointPublisher>,
     setpoint_seq: u64,
+    pose_tx: Option<PosePublisher>,
+    pose_seq: u64,
     ipc: IpcConfig,
     // Declared last: ports drop before their node.
     _node: IpcNode,
@@ -49,6 +51,8 @@ impl Monitor {
             previous_plant: None,
             setpoint_tx: None,
             setpoint_seq: 0,
+            pose_tx: None,
+            pose_seq: 0,
             ipc: ipc.clone(),
             _node: node,
         })
@@ -86,6 +90,31 @@ impl Monitor {
         match &self.setpoint_tx {
             Some(tx) => tx.publish(&sp).map_err(|e| e.to_string()),
             None => Err("no setpoint publisher".into()),
+        }
+    }
+
+    /// Publishes `pose` (`[x, y, theta]`, measured now) on the instance's pose service, as an
+    /// external localisation would: a hardware bridge takes it as its pose.
+    pub fn publish_pose(&mut self, pose: [f64; 3]) -> Result<(), String> {
+        if self.pose_tx.is_none() {
+            let tx = PosePublisher::builder(&self._node, &self.ipc)
+                .create()
+                .map_err(|e| e.to_string())?;
+            self.pose_tx = Some(tx);
+        }
+        self.pose_seq += 1;
+        let sample = PoseSample {
+            seq: self.pose_seq,
+            t_measured_ns: rtdrive_rt::monotonic_now_ns(),
+            x: pose[0],
+            y: pose[1],
+            theta: pose[2],
+            flags: PoseSample::VALID,
+            ..Default::default()
+        };
+        match &self.pose_tx {
+            Some(tx) => tx.publish(&sample).map_err(|e| e.to_string()),
+            None => Err("no pose publisher".into()),
         }
     }
 
@@ -154,6 +183,7 @@ pub fn status_text(
     let mut parts = Vec::new();
     match c {
         Some(c) => {
+            parts.push(operating_text(c));
             let t = match duration_s {
                 Some(d) => format!("t {:.2}/{} s", c.sim_time_s, num(d)),
                 None => format!("t {:.2} s", c.sim_time_s),
@@ -186,6 +216,24 @@ pub fn status_text(
         None => parts.push("waiting for the plant".into()),
     }
     parts.join(" | ")
+}
+
+/// The operating state of a status in a few words: `held`, `active`, `stopping`,
+/// `FAULT bus_lost`, with `(output failed)` when an output stopped.
+pub fn operating_text(c: &ControllerStatus) -> String {
+    let state = match c.operating() {
+        Ok(OperatingState::Fault) => format!(
+            "FAULT {}",
+            c.fault().unwrap_or(FaultCause::DriveFault).as_str()
+        ),
+        Ok(s) => s.as_str().to_string(),
+        Err(_) => "unknown state".into(),
+    };
+    if c.flags & ControllerStatus::OUTPUT_FAILED != 0 {
+        format!("{state} (output failed)")
+    } else {
+        state
+    }
 }
 
 /// The progress display on stderr.
@@ -278,9 +326,17 @@ mod tests {
         };
         assert_eq!(
             status_text(Some(&c), Some(&p), Some(25.0)),
-            "t 1.20/25 s | error 0.5 | 1000.0 Hz | 1200 cycles, 1 misses, 2 stale | wake p99 38.1 us \
-             | R̂ 101 | plant 1201 ticks, 3 late, 0 watchdog, e2e p99 52.0 us"
+            "held | t 1.20/25 s | error 0.5 | 1000.0 Hz | 1200 cycles, 1 misses, 2 stale | wake p99 \
+             38.1 us | R̂ 101 | plant 1201 ticks, 3 late, 0 watchdog, e2e p99 52.0 us"
         );
+        let faulted = ControllerStatus {
+            operating_state: OperatingState::Fault as u32,
+            fault_cause: FaultCause::BusLost as u32,
+            flags: ControllerStatus::OUTPUT_FAILED,
+            ..c
+        };
+        assert!(status_text(Some(&faulted), None, None)
+            .starts_with("FAULT bus_lost (output failed) | t 1.20 s"));
         assert_eq!(
             status_text(None, None, None),
             "waiting for the controller | waiting for the plant"

@@ -55,6 +55,8 @@ enum Command {
     Status(instance::StatusArgs),
     Goal(instance::GoalArgs),
     Stop(instance::StopArgs),
+    Resume(instance::ResumeArgs),
+    Reset(instance::ResetArgs),
     #[cfg(feature = "bench")]
     Bench(bench::BenchArgs),
 }
@@ -96,6 +98,8 @@ fn main() -> ExitCode {
         Command::Status(args) => instance::status(&args),
         Command::Goal(args) => instance::goal(&args),
         Command::Stop(args) => instance::stop(&args),
+        Command::Resume(args) => instance::resume(&args),
+        Command::Reset(args) => instance::reset(&args),
         #[cfg(feature = "bench")]
         Command::Bench(args) => bench::run(&args),
     };

@@ -19,7 +19,9 @@ use clap::Args;
 use rtdrive_config::service::Clock;
 use rtdrive_control::sim::Row;
 use rtdrive_ipc::{Setpoint, StateSample, WheelTorqueCommand};
-use rtdrive_loop::controller::{ControlCycle, CycleLog, Event, Flow, LoopCounters, Outlets};
+use rtdrive_loop::controller::{
+    ControlCycle, CycleLog, Event, FaultInput, Flow, LoopCounters, Outlets, Start,
+};
 use rtdrive_loop::transport::{ControllerTransport, Newest, Wake};
 use rtdrive_record::{CommandSent, Estimates, Record, RecordedMessage, Streamed};
 use rtdrive_rt::{Consumer, CycleRecord, Handoff, Release};
@@ -243,6 +245,11 @@ pub struct Prepared {
     clock: Clock,
     timing: rtdrive_config::service::LoopTiming,
     keep_estimates: bool,
+    resume_after_restart: bool,
+    rest_wheel_speed: f64,
+    /// How the recorded controller started (`None`: a recording from before the operating
+    /// states, which started active).
+    start: Option<Start>,
     described: RunDescription,
 }
 
@@ -285,6 +292,8 @@ impl Prepared {
             other => bail!("{}: unknown recorded clock {other:?}", file.display()),
         };
         let timing = service.timing(scenario.setup.rate_hz);
+        let start = rtdrive_edge::record::start_of_metadata(&run)
+            .map_err(|e| anyhow!("{}: the recorded start: {e}", file.display()))?;
         Ok(Prepared {
             scenario,
             file: file.to_path_buf(),
@@ -292,6 +301,9 @@ impl Prepared {
             clock,
             timing,
             keep_estimates: service.controller.keep_estimates_on_plant_restart,
+            resume_after_restart: service.controller.resume_after_restart,
+            rest_wheel_speed: service.controller.rest_wheel_speed,
+            start,
             described,
         })
     }
@@ -311,6 +323,9 @@ impl Prepared {
             clock,
             timing,
             keep_estimates,
+            resume_after_restart,
+            rest_wheel_speed,
+            start,
             mut described,
         } = self;
         let report = ReplayReport {
@@ -340,9 +355,18 @@ impl Prepared {
                 log,
             },
         )
-        .keep_estimates_on_restart(keep_estimates);
+        .keep_estimates_on_restart(keep_estimates)
+        .resume_after_restart(resume_after_restart)
+        .rest_wheel_speed(rest_wheel_speed);
+        let cycle = match start {
+            Some(start) => cycle.with_start(start),
+            None => cycle,
+        };
+        let faults = Arc::new(FaultInput::default());
+        let cycle = cycle.fault_input(Arc::clone(&faults));
         let mut replayer = Replayer {
             cycle,
+            faults,
             clock,
             io: ReplayTransport::default(),
             last_t_pub: 0,
@@ -378,6 +402,8 @@ impl Prepared {
 /// The replay's state between two recorded cycles.
 struct Replayer {
     cycle: ControlCycle,
+    /// The faults the live cycle read from outside (a plant of another scenario), fed back.
+    faults: Arc<FaultInput>,
     clock: Clock,
     io: ReplayTransport,
     last_t_pub: u64,
@@ -464,6 +490,12 @@ impl Replayer {
         if self.done {
             return;
         }
+        if let Some(c) = &input.command {
+            self.faults.set(
+                rtdrive_ipc::FaultCause::try_from(c.fault_input)
+                    .unwrap_or(rtdrive_ipc::FaultCause::DriveFault),
+            );
+        }
         let io = &mut self.io;
         io.setpoints.extend(input.setpoints.iter().copied());
         io.state = input.state;
@@ -542,10 +574,6 @@ impl Replayer {
             Flow::Continue => {}
             Flow::EndOfRun => {
                 report.ended = "end_of_run".into();
-                self.done = true;
-            }
-            Flow::Mismatch => {
-                report.ended = "mismatch".into();
                 self.done = true;
             }
         }

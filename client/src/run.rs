@@ -29,10 +29,9 @@ use crate::report::Report;
 use crate::{BadConfig, Outcome};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
-use rtdrive_control::controller::Law;
 use rtdrive_control::scenario::Setup;
 use rtdrive_edge::args::{ClockArg, DaemonArgs, DaemonConfig};
-use rtdrive_ipc::{IpcConfig, Liveness, Role, Setpoint, SetpointKind};
+use rtdrive_ipc::{IpcConfig, Liveness, Role};
 use serde::Serialize;
 use std::ffi::OsString;
 use std::io::Write;
@@ -301,6 +300,12 @@ fn daemon_args(
     if let Some(s) = &o.service {
         a.extend(["--service".into(), s.into()]);
     }
+    // A supervised run at a terminal starts active (a service starts held); the user's own
+    // `--service-set controller.start=…` comes later and wins.
+    a.extend([
+        "--service-set".into(),
+        format!("controller.start={SUPERVISED_START:?}").into(),
+    ]);
     for s in &o.service_overrides {
         a.extend(["--service-set".into(), s.into()]);
     }
@@ -316,23 +321,8 @@ fn daemon_args(
     a
 }
 
-/// The setpoint that starts the scenario: its own reference for tracking, its goal (the origin
-/// of the scenario's frame) for regulation. The controller keeps its lift for a goal equal to the
-/// one it has, so the paper's lifted start angles survive.
-fn scenario_setpoint(setup: &Setup) -> Setpoint {
-    match setup.controller.law() {
-        Law::Tracking { reference: r, .. } => Setpoint {
-            kind: SetpointKind::Reference as u32,
-            reference: [r.x0, r.y0, r.theta0, r.v, r.omega],
-            ..Default::default()
-        },
-        _ => Setpoint {
-            kind: SetpointKind::Goal as u32,
-            goal: [0.0, 0.0, 0.0],
-            ..Default::default()
-        },
-    }
-}
+/// The operating state a supervised run's controller starts in.
+const SUPERVISED_START: &str = "active";
 
 /// A daemon that ended during start-up: the error, with its log.
 fn startup_failure(d: &mut Daemon, what: &str) -> anyhow::Error {
@@ -378,6 +368,22 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
     let ipc = &service.ipc;
     let clock = service.plant.clock;
     ensure_not_running(ipc)?;
+    // A supervised run is a new life of the instance: no operator's word, no marker of an
+    // earlier controller, no fault an earlier run latched (a drive that still has one reports
+    // it again at its bring-up).
+    match rtdrive_edge::runtime::InstanceDir::of(ipc).start_new_life() {
+        Ok(Some(f)) => eprintln!(
+            "note: a fault an earlier run of instance {} latched ({}: {}) is reset by this \
+             supervised run",
+            ipc.instance, f.cause, f.detail
+        ),
+        Ok(None) => {}
+        Err(e) => eprintln!("warning: {e}"),
+    }
+    eprintln!(
+        "note: a supervised run starts active: the robot moves from the first state (a service \
+         starts held until `rtdrive resume`; docs/runtime.md, \"Operating states\")"
+    );
     if service.controller.rt.cpu.is_some() && service.controller.rt.cpu == service.plant.rt.cpu {
         eprintln!(
             "warning: the controller and the plant are both pinned to CPU {}: they will compete for it",
@@ -437,12 +443,6 @@ fn execute(source: Source, clock: Option<ClockArg>, o: &RunOptions) -> Result<Ou
                 CONTROLLER_READY_TIMEOUT.as_secs()
             ),
         ));
-    }
-    {
-        let sp = scenario_setpoint(setup);
-        monitor
-            .publish_setpoint(&sp)
-            .map_err(|e| anyhow!("cannot send the setpoint: {e}"))?;
     }
     let mut plant = Daemon::spawn(
         launch::PLANT,

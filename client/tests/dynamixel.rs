@@ -530,3 +530,176 @@ fn a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_
     assert!((s.theta - truth.theta).abs() < 0.02);
     });
 }
+
+/// `rtdrive ARGS --instance INST` on the common iceoryx2 setup; its output.
+fn client(args: &[&str], inst: &str) -> std::process::Output {
+    let sets = common::ipc_args();
+    let mut a = args.to_vec();
+    a.extend(["--instance", inst]);
+    rtdrive(&common::with_ipc(&a, &sets))
+}
+
+/// Whether both emulated servos have torque off, `n` times in a row, `every` apart.
+fn torque_stays_off(emu: &Emulator, n: usize, every: std::time::Duration) -> bool {
+    (0..n).all(|_| {
+        std::thread::sleep(every);
+        (0..2).all(|s| emu.register(s, table::TORQUE_ENABLE) == 0)
+    })
+}
+
+/// A servo's hardware error (an overload) ends the bridge with exit 4 and the fault kept in the
+/// runtime directory; the plant started again, as its unit's `Restart=` starts it, comes up with
+/// torque off and applies nothing: no torque is enabled and no law command is sent until
+/// `rtdrive reset` (which reboots the servo and brings torque back, the robot held) and then
+/// `rtdrive resume`. `rtdrive resume` before the reset is refused.
+#[test]
+fn a_plant_ended_by_a_servo_fault_restarts_with_torque_off_and_moves_only_after_reset_and_resume() {
+    let _d = daemons();
+    retry_if_disturbed(
+        "a_plant_ended_by_a_servo_fault_restarts_with_torque_off_and_moves_only_after_reset_and_resume",
+        || {
+            use rtdrive_dynamixel::emulator::Faults;
+            use std::time::{Duration, Instant};
+            let (cfg, loaded) = scenario(TRACKING);
+            let baud = 4_000_000;
+            let emu = emulator_for(&loaded.setup, baud);
+            let dir = temp_dir("servo-fault");
+            let inst = common::instance();
+            let s0 = loaded.setup.initial_state;
+            let service = config("robot-dynamixel.toml");
+            let port = format!("plant.dynamixel.port=\"{}\"", emu.path());
+            let pose = format!(
+                "plant.dynamixel.start_pose=[{}, {}, {}]",
+                s0.x, s0.y, s0.theta
+            );
+            let common_args = [
+                "--service",
+                service.to_str().unwrap(),
+                "--service-set",
+                &port,
+                "--service-set",
+                "plant.dynamixel.baud=4000000",
+                "--service-set",
+                &pose,
+                "--service-set",
+                "plant.dynamixel.reply_timeout_us=20000",
+                "--set",
+                "duration_s=600",
+            ];
+            let rec = dir.join("controller.mcap");
+            let mut ctl_args = common_args.to_vec();
+            ctl_args.extend(["--record", rec.to_str().unwrap()]);
+            let ctl_out = dir.join("controller");
+            std::fs::create_dir_all(&ctl_out).unwrap();
+            let mut controller =
+                common::spawn_daemon("rtdrive-controller", &cfg, &inst, &ctl_args, &ctl_out);
+            common::wait_status(&inst, "the controller", |_| true);
+            let plant_out = dir.join("plant");
+            std::fs::create_dir_all(&plant_out).unwrap();
+            let spawn_plant = |log: &str| {
+                common::spawn_daemon_logged(
+                    "rtdrive-plant",
+                    &cfg,
+                    &inst,
+                    &common_args,
+                    &plant_out,
+                    &plant_out.join(log),
+                )
+            };
+            let mut plant = spawn_plant("plant-1.log");
+            common::wait_status(&inst, "control", |s| {
+                s["plant"]["commands"].as_u64() > Some(300) && s["operating_state"] == "active"
+            });
+            // The left servo overloads: the bridge stops on the named fault, exit 4.
+            emu.set_faults(Faults {
+                overload_at_s: Some(0.0),
+                overload_servo: 1,
+                ..Faults::default()
+            });
+            let status = common::wait_exit(&mut plant.0);
+            let t_fault = rtdrive_rt::monotonic_now_ns();
+            let log1 = std::fs::read_to_string(plant_out.join("plant-1.log")).unwrap();
+            assert_eq!(status.code(), Some(4), "{log1}");
+            let kept = rtdrive_edge::runtime::InstanceDir::of(&common::ipc(&inst))
+                .latched_fault()
+                .unwrap()
+                .expect("the fault is kept for the next plant");
+            assert_eq!(kept.cause, "servo_hardware_error", "{kept:?}");
+            let s = common::wait_status(&inst, "the controller's fault", |s| {
+                s["operating_state"] == "fault"
+            });
+            assert_eq!(s["controller"]["fault_cause"], "servo_hardware_error", "{s}");
+            // The plant again, as systemd starts it: faulted, torque off, nothing applied.
+            let mut plant = spawn_plant("plant-2.log");
+            let pid = plant.0.id();
+            let s = common::wait_status(&inst, "the restarted plant", |s| {
+                s["plant"]["pid"] == pid && s["plant"]["ticks"].as_u64() > Some(200)
+            });
+            assert_eq!(s["plant"]["fault_cause"], "servo_hardware_error", "{s}");
+            assert_eq!(s["plant"]["torque_off"], true, "{s}");
+            let off_before_reset = torque_stays_off(&emu, 50, Duration::from_millis(10));
+            // Resume is refused while the fault is latched.
+            let refused = client(&["resume"], &inst);
+            assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
+            let off_after_refused_resume = torque_stays_off(&emu, 20, Duration::from_millis(10));
+            // The reset: the servo rebooted, torque back, the robot held.
+            let reset = client(&["reset"], &inst);
+            assert!(reset.status.success(), "{}\n{}", stdout(&reset), stderr(&reset));
+            let hw = emu.register(1, table::HARDWARE_ERROR_STATUS);
+            let torque = [0, 1].map(|s| emu.register(s, table::TORQUE_ENABLE));
+            let s = common::status_json(&inst).unwrap();
+            assert_eq!(s["operating_state"], "held", "{s}");
+            assert!(
+                rtdrive_edge::runtime::InstanceDir::of(&common::ipc(&inst))
+                    .latched_fault()
+                    .unwrap()
+                    .is_none(),
+                "the reset cleared the kept fault"
+            );
+            std::thread::sleep(Duration::from_millis(300));
+            let t_resume = rtdrive_rt::monotonic_now_ns();
+            let resumed = client(&["resume"], &inst);
+            assert!(resumed.status.success(), "{}", stderr(&resumed));
+            let until = Instant::now() + Duration::from_secs(10);
+            while emu.register(0, table::GOAL_CURRENT) == 0 && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let moving = emu.register(0, table::GOAL_CURRENT) != 0;
+            std::thread::sleep(Duration::from_millis(300));
+            common::signal(&controller.0, libc::SIGTERM);
+            common::signal(&plant.0, libc::SIGTERM);
+            let c_exit = common::wait_exit(&mut controller.0);
+            let p_exit = common::wait_exit(&mut plant.0);
+            let rec = rtdrive_record::read_file(&rec).unwrap();
+            let law = |c: &rtdrive_record::CommandSent| {
+                c.mode != rtdrive_ipc::ControlMode::Hold as u32
+                    && c.mode != rtdrive_ipc::ControlMode::SafeStop as u32
+            };
+            let (mut between, mut law_between, mut law_after) = (0, 0, 0);
+            for m in rec.of(rtdrive_record::Topic::Command) {
+                if let rtdrive_record::Record::Command(c) = &m.record {
+                    if c.t_publish_ns > t_fault && c.t_publish_ns < t_resume {
+                        between += 1;
+                        law_between += usize::from(law(c));
+                    } else if c.t_publish_ns > t_resume {
+                        law_after += usize::from(law(c));
+                    }
+                }
+            }
+            println!(
+                "servo fault: plant exit {:?}; restarted plant torque off before the reset {off_before_reset}, \
+                 after a refused resume {off_after_refused_resume}; after the reset Hardware Error \
+                 Status {hw}, Torque Enable {torque:?}; commands between the fault and the resume \
+                 {between}, of them law {law_between}; law commands after the resume {law_after}; \
+                 the emulator's goal current nonzero after the resume {moving}; exits {c_exit} {p_exit}",
+                status.code()
+            );
+            assert!(off_before_reset && off_after_refused_resume);
+            assert_eq!((hw, torque), (0, [1, 1]));
+            assert!(between > 100, "{between}");
+            assert_eq!(law_between, 0);
+            assert!(law_after > 0 && moving);
+            assert!(c_exit.success() && p_exit.success(), "{c_exit} {p_exit}");
+        },
+    );
+}

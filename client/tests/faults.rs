@@ -87,9 +87,31 @@ fn watchdog_periods() -> u64 {
 /// Daemon `name` on `cfg` for `inst`, on the wall clock until a signal, with `--out out` and
 /// `--record rec`.
 fn spawn_recorded(name: &str, cfg: &Path, inst: &str, rec: &Path, out: &Path) -> Spawned {
-    let record = ["--record", rec.to_str().unwrap()];
-    spawn_daemon(name, cfg, inst, &[&REALTIME[..], &record[..]].concat(), out)
+    spawn_recorded_with(name, cfg, inst, rec, out, &[])
 }
+
+/// [`spawn_recorded`] with `extra` arguments.
+fn spawn_recorded_with(
+    name: &str,
+    cfg: &Path,
+    inst: &str,
+    rec: &Path,
+    out: &Path,
+    extra: &[&str],
+) -> Spawned {
+    let record = ["--record", rec.to_str().unwrap()];
+    spawn_daemon(
+        name,
+        cfg,
+        inst,
+        &[&REALTIME[..], &record[..], extra].concat(),
+        out,
+    )
+}
+
+/// A controller that resumes after a restart nobody asked for: the unattended choice, under
+/// which restarted daemons are back in control at once.
+const RESUME_AFTER_RESTART: [&str; 2] = ["--service-set", "controller.resume_after_restart=true"];
 
 fn now_ns() -> u64 {
     rtdrive_rt::monotonic_now_ns()
@@ -348,7 +370,7 @@ impl Beginning {
             if let Record::Command(c) = &m.record {
                 if c.incarnation == state.incarnation {
                     commands.push(c.clone());
-                    if is_law(c.flags) {
+                    if is_law(c.flags, c.mode) {
                         return Some(Beginning { state, commands });
                     }
                 }
@@ -455,9 +477,12 @@ const SAFE_FLAGS: u32 = WheelTorqueCommand::STALE_INPUT
     | WheelTorqueCommand::INVALID_INPUT
     | WheelTorqueCommand::LEAVING;
 
-/// A law command: not one of the safe outputs.
-fn is_law(flags: u32) -> bool {
+/// A law command: not one of the safe outputs, nor the hold of a held, stopping or faulted
+/// instance.
+fn is_law(flags: u32, mode: u32) -> bool {
     flags & SAFE_FLAGS == 0
+        && mode != ControlMode::Hold as u32
+        && mode != ControlMode::SafeStop as u32
 }
 
 /// Polls a controller's recording until its first law command is in a complete chunk (SIGKILL
@@ -473,18 +498,29 @@ fn wait_beginning(p: &Path) -> Beginning {
 // 1. The plant killed and restarted.
 
 /// Every plant but the last dies by SIGKILL (a crash) and the next one starts at once, as
-/// systemd's `Restart=` starts it, under one controller that runs throughout; the last is
-/// stopped by SIGTERM, which ends the run. Each new plant (a new incarnation) is under control
-/// from its first states, and the dead plants leave nothing behind in iceoryx2.
+/// systemd's `Restart=` starts it, under one controller that runs throughout, with
+/// `resume_after_restart = true` (the unattended choice; by default the instance is held after a
+/// plant restart: `by_default_a_restart_nobody_asked_for_holds_the_robot_until_resume`); the last
+/// is stopped by SIGTERM, after which the controller waits for the next plant until its own
+/// SIGTERM. Each new plant (a new incarnation) is under control from its first states, and the
+/// dead plants leave nothing behind in iceoryx2.
 #[test]
-fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() {
+fn with_resume_after_restart_a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample(
+) {
     let _one = daemons();
     let kills = restarts();
     let dir = temp_dir("restart-plant");
     let inst = instance();
     let cfg = config("dynamic-adaptive.toml");
     let rec_path = dir.join("controller.mcap");
-    let mut controller = spawn_recorded("rtdrive-controller", &cfg, &inst, &rec_path, &dir);
+    let mut controller = spawn_recorded_with(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &rec_path,
+        &dir,
+        &RESUME_AFTER_RESTART,
+    );
     wait_status(&inst, "the controller", |_| true);
     // The plants are watched through the test's own node, which lives throughout: a client
     // process per look would leave its connections to be cleaned up while the files are counted.
@@ -519,9 +555,17 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
             );
         }
     }
+    // The last plant stopped before its run was over: the controller waits for the next one.
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        controller.0.try_wait().unwrap().is_none(),
+        "the controller ended with a plant stopped by a signal:\n{}",
+        log_tail(&dir.join("rtdrive-controller.log"))
+    );
+    signal(&controller.0, libc::SIGTERM);
     assert_exit_0(
         &mut controller.0,
-        "the controller at the plant's end of run",
+        "the controller at its SIGTERM",
         &dir.join("rtdrive-controller.log"),
     );
     let last = json_file(&dir.join(format!("plant-{}/plant.json", plants - 1)));
@@ -601,10 +645,12 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
 // 2. The controller killed and restarted.
 
 /// One plant runs throughout; every controller but the last dies by SIGKILL and the next starts
-/// once the plant has noticed. While no controller runs, the plant's watchdog zeroes the input
-/// after exactly `watchdog_periods` missing periods; each new controller's first law command
-/// answers one of the first five states it took (its very first command is the law's too, unless
-/// the first state it took was already stale: then the safe zero, as the rules say).
+/// once the plant has noticed, with `resume_after_restart = true` (the unattended choice; by
+/// default a restarted controller is held: `a_hold_survives_every_controller_kill_and_restart_…`).
+/// While no controller runs, the plant's watchdog zeroes the input after exactly
+/// `watchdog_periods` missing periods; each new controller's first law command answers one of
+/// the first five states it took (its very first command is the law's too, unless the first
+/// state it took was already stale: then the safe zero, as the rules say).
 ///
 /// The robot is one with drive limits (6.3 in SI units, 10 N·m a wheel): it coasts while no
 /// controller runs, and a new controller meets the error that built up meanwhile. The paper's
@@ -612,7 +658,7 @@ fn a_restarted_plant_is_under_control_within_five_periods_of_its_first_sample() 
 /// error can drive the sampled loop to divergence, which ends the plant's run (1 of 14 runs
 /// here).
 #[test]
-fn each_killed_controller_trips_the_plant_watchdog_and_each_restarted_one_controls_from_its_first_states(
+fn each_killed_controller_trips_the_plant_watchdog_and_with_resume_after_restart_each_restarted_one_controls_from_its_first_states(
 ) {
     let _one = daemons();
     let kills = restarts();
@@ -626,7 +672,14 @@ fn each_killed_controller_trips_the_plant_watchdog_and_each_restarted_one_contro
         let out = out_of(i);
         std::fs::create_dir_all(&out).unwrap();
         let rec = rec_of(i);
-        spawn_recorded("rtdrive-controller", &cfg, &inst, &rec, &out)
+        spawn_recorded_with(
+            "rtdrive-controller",
+            &cfg,
+            &inst,
+            &rec,
+            &out,
+            &RESUME_AFTER_RESTART,
+        )
     };
     let mut controller = start_controller(0);
     wait_status(&inst, "the controller", |_| true);
@@ -695,7 +748,10 @@ fn each_killed_controller_trips_the_plant_watchdog_and_each_restarted_one_contro
     // Its first command is the law's unless the first state it took was already stale (a stall
     // of the new process): then the safe zero, and the law from the next fresh state.
     let n = answers.len();
-    let first_law = answers.iter().filter(|b| is_law(b.first().flags)).count();
+    let first_law = answers
+        .iter()
+        .filter(|b| is_law(b.first().flags, b.first().mode))
+        .count();
     let max_index = answers.iter().map(Beginning::law_index).max().unwrap_or(0);
     let period_ns = watch.last.unwrap().period_ns;
     let resumed = Resumed::of(&answers, Beginning::law_index, period_ns);
@@ -741,6 +797,268 @@ fn each_killed_controller_trips_the_plant_watchdog_and_each_restarted_one_contro
         "iceoryx2 files changed over {kills} controller restarts: {}",
         files[0].diff(&files[1])
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// 2b. A hold, and restarts nobody asked for.
+
+/// The commands of a controller's recording, once at least `n` of them are in complete chunks
+/// (a controller killed by SIGKILL keeps what it flushed).
+fn recorded_commands(p: &Path, n: usize) -> Vec<CommandSent> {
+    poll(Duration::from_millis(100), || {
+        let rec = read_file(p).ok()?;
+        let c: Vec<CommandSent> = rec
+            .of(Topic::Command)
+            .filter_map(|m| match &m.record {
+                Record::Command(c) => Some(c.clone()),
+                _ => None,
+            })
+            .collect();
+        (c.len() >= n).then_some(c)
+    })
+    .unwrap_or_else(|| panic!("fewer than {n} commands in {} after 20 s", p.display()))
+}
+
+/// `rtdrive ARGS --instance INST` on the test's iceoryx2 setup, to its end; panics unless it
+/// succeeds.
+fn operator(args: &[&str], inst: &str) -> String {
+    let sets = ipc_args();
+    let mut a = args.to_vec();
+    a.extend(["--instance", inst]);
+    let out = common::rtdrive(&common::with_ipc(&a, &sets));
+    assert!(
+        out.status.success(),
+        "rtdrive {}: {}\n{}",
+        args.join(" "),
+        common::stdout(&out),
+        common::stderr(&out)
+    );
+    common::stdout(&out)
+}
+
+/// `rtdrive goal`, then `rtdrive stop --hold`, then the controller killed by SIGKILL (what a
+/// crash or systemd's watchdog kill does) and started again at once, as its unit's `Restart=`
+/// does, N times: every command of every restarted controller is the hold (no law command while
+/// held), `rtdrive status --json` says `held`, and after `rtdrive resume` the law drives to the
+/// goal given before the restarts (the status's goal distance is the distance to it, not to the
+/// scenario's goal).
+#[test]
+fn a_hold_survives_every_controller_kill_and_restart_and_the_goal_given_before_is_the_goal_after() {
+    let _one = daemons();
+    let kills = restarts();
+    let dir = temp_dir("hold-restart");
+    let inst = instance();
+    let cfg = config("dynamic-actuator-adaptive-si.toml");
+    let rec_of = |i: usize| dir.join(format!("controller-{i}.mcap"));
+    let start_controller = |i: usize| {
+        let out = dir.join(format!("controller-{i}"));
+        std::fs::create_dir_all(&out).unwrap();
+        spawn_recorded("rtdrive-controller", &cfg, &inst, &rec_of(i), &out)
+    };
+    let mut controller = start_controller(0);
+    wait_status(&inst, "the controller", |_| true);
+    let plant_dir = dir.join("plant");
+    std::fs::create_dir_all(&plant_dir).unwrap();
+    let mut plant = spawn_recorded(
+        "rtdrive-plant",
+        &cfg,
+        &inst,
+        &dir.join("plant.mcap"),
+        &plant_dir,
+    );
+    let mut watch = Watch::new(&inst);
+    watch.wait_plant("the plant under control", |p| p.commands > SETTLE_PERIODS);
+    const GOAL: (f64, f64) = (2.0, 3.0);
+    operator(&["goal", "2", "3", "0"], &inst);
+    let held = operator(&["stop", "--hold"], &inst);
+    assert!(held.contains("held") || held.contains("stopping"), "{held}");
+    let s = wait_status(&inst, "the hold", |s| {
+        s["operating_state"] == "held" || s["operating_state"] == "stopping"
+    });
+    let mut law_commands = Vec::new();
+    let mut held_status = 0;
+    for i in 0..kills {
+        signal(&controller.0, libc::SIGKILL);
+        let _ = wait_exit(&mut controller.0);
+        controller = start_controller(i + 1);
+        let pid = controller.0.id();
+        let status = wait_status(&inst, "the restarted controller", |s| {
+            s["controller"]["pid"] == pid
+        });
+        held_status += usize::from(status["operating_state"] == "held");
+        // It answers the plant, with the hold only.
+        let sent = recorded_commands(&rec_of(i + 1), 50);
+        law_commands.push(sent.iter().filter(|c| is_law(c.flags, c.mode)).count());
+    }
+    let clean = law_commands.iter().filter(|&&n| n == 0).count();
+    let word = std::fs::read_to_string(
+        rtdrive_edge::runtime::InstanceDir::of(&ipc(&inst))
+            .path()
+            .join("operator.json"),
+    )
+    .unwrap();
+    // The operator's go: the law runs again, toward the goal given before the restarts.
+    let resumed = operator(&["resume"], &inst);
+    let last = kills;
+    let sent = poll(Duration::from_millis(100), || {
+        let c = recorded_commands(&rec_of(last), 1);
+        (c.iter().filter(|c| is_law(c.flags, c.mode)).count() >= 50).then_some(c)
+    })
+    .expect("no law commands after rtdrive resume");
+    signal(&controller.0, libc::SIGTERM);
+    assert_exit_0(
+        &mut controller.0,
+        "the last controller",
+        &dir.join(format!("controller-{last}/rtdrive-controller.log")),
+    );
+    signal(&plant.0, libc::SIGTERM);
+    assert_exit_0(
+        &mut plant.0,
+        "the plant",
+        &plant_dir.join("rtdrive-plant.log"),
+    );
+    // The status's goal distance after the resume, against the recorded state of the same
+    // plant time: the distance to (2, 3), not to the scenario's goal at the origin.
+    let rec = recording(&rec_of(last));
+    let states: BTreeMap<u64, StateReceived> = rec
+        .of(Topic::State)
+        .filter_map(|m| match &m.record {
+            Record::State(s) => Some((s.sim_time_s.to_bits(), s.clone())),
+            _ => None,
+        })
+        .collect();
+    let mut matched = 0;
+    let mut worst: f64 = 0.0;
+    for m in rec.of(Topic::ControllerStatus) {
+        let Record::ControllerStatus(st) = &m.record else {
+            continue;
+        };
+        if st.operating_state_name != "active" || !st.error_norm.is_finite() {
+            continue;
+        }
+        if let Some(x) = states.get(&st.sim_time_s.to_bits()) {
+            let to_goal = (x.x - GOAL.0).hypot(x.y - GOAL.1);
+            worst = worst.max((st.error_norm - to_goal).abs());
+            assert!(
+                (st.error_norm - x.x.hypot(x.y)).abs() > 1e-3,
+                "the law regulates to the scenario's goal: {st:?}"
+            );
+            matched += 1;
+        }
+    }
+    let law_total = sent.iter().filter(|c| is_law(c.flags, c.mode)).count();
+    summary!(
+        "hold, controller kill -9 x{kills}: restarted controllers without a law command while held \
+         {clean}/{kills} (law commands each {law_commands:?}), `status --json` held \
+         {held_status}/{kills} (first: {}); after resume {law_total} law commands, goal distance \
+         = distance to (2, 3) in {matched} statuses (worst {worst:.1e} m); kept word: {}",
+        s["operating_state"],
+        word.replace('\n', " ")
+    );
+    assert_eq!(clean, kills, "{law_commands:?}");
+    assert_eq!(held_status, kills);
+    assert!(resumed.contains("active"), "{resumed}");
+    assert!(matched > 0, "no status after the resume matched a state");
+    assert!(worst < 1e-9, "{worst}");
+}
+
+/// With the built-in settings, a plant killed and restarted (a crash, `Restart=`) leaves a
+/// moving instance held: the restarted plant gets the hold, not the law, until `rtdrive
+/// resume`; the same for a killed and restarted controller.
+#[test]
+fn by_default_a_restart_nobody_asked_for_holds_the_robot_until_resume() {
+    let _one = daemons();
+    let dir = temp_dir("default-held");
+    let inst = instance();
+    let cfg = config("dynamic-actuator-adaptive-si.toml");
+    let rec = |name: &str| dir.join(format!("{name}.mcap"));
+    let out = |name: &str| {
+        let d = dir.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    };
+    let mut controller = spawn_recorded("rtdrive-controller", &cfg, &inst, &rec("c0"), &out("c0"));
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_recorded("rtdrive-plant", &cfg, &inst, &rec("p0"), &out("p0"));
+    let mut watch = Watch::new(&inst);
+    watch.wait_plant("the plant under control", |p| p.commands > SETTLE_PERIODS);
+    // The plant crashes and its unit starts it again.
+    signal(&plant.0, libc::SIGKILL);
+    let _ = wait_exit(&mut plant.0);
+    plant = spawn_recorded("rtdrive-plant", &cfg, &inst, &rec("p1"), &out("p1"));
+    let pid = plant.0.id();
+    let incarnation = watch
+        .wait_plant("the new plant answered", |p| {
+            p.pid == pid && p.commands > SETTLE_PERIODS
+        })
+        .incarnation;
+    let s = wait_status(&inst, "held after the plant's restart", |s| {
+        s["operating_state"] == "held"
+    });
+    assert_eq!(s["controller"]["state_reason"], "plant_restarted", "{s}");
+    operator(&["resume"], &inst);
+    let to_new = |c: &&CommandSent| c.incarnation == incarnation;
+    let sent = poll(Duration::from_millis(100), || {
+        let c = recorded_commands(&rec("c0"), 1);
+        (c.iter()
+            .filter(to_new)
+            .filter(|c| is_law(c.flags, c.mode))
+            .count()
+            >= 20)
+            .then_some(c)
+    })
+    .expect("no law command to the new plant after the resume");
+    let new: Vec<&CommandSent> = sent.iter().filter(to_new).collect();
+    let first_law = new.iter().position(|c| is_law(c.flags, c.mode)).unwrap();
+    // The controller crashes and its unit starts it again.
+    signal(&controller.0, libc::SIGKILL);
+    let _ = wait_exit(&mut controller.0);
+    controller = spawn_recorded("rtdrive-controller", &cfg, &inst, &rec("c1"), &out("c1"));
+    let pid = controller.0.id();
+    let s = wait_status(&inst, "the restarted controller", |s| {
+        s["controller"]["pid"] == pid
+    });
+    assert_eq!(s["operating_state"], "held", "{s}");
+    assert_eq!(
+        s["controller"]["state_reason"], "unrequested_restart",
+        "{s}"
+    );
+    let held = recorded_commands(&rec("c1"), 50);
+    let law_held = held.iter().filter(|c| is_law(c.flags, c.mode)).count();
+    operator(&["resume"], &inst);
+    poll(Duration::from_millis(100), || {
+        let c = recorded_commands(&rec("c1"), 1);
+        (c.iter().filter(|c| is_law(c.flags, c.mode)).count() >= 20).then_some(())
+    })
+    .expect("no law command after resuming the restarted controller");
+    signal(&controller.0, libc::SIGTERM);
+    signal(&plant.0, libc::SIGTERM);
+    assert_exit_0(
+        &mut controller.0,
+        "the controller",
+        &out("c1").join("rtdrive-controller.log"),
+    );
+    assert_exit_0(
+        &mut plant.0,
+        "the plant",
+        &out("p1").join("rtdrive-plant.log"),
+    );
+    let holds = new[..first_law]
+        .iter()
+        .filter(|c| c.mode == ControlMode::Hold as u32)
+        .count();
+    summary!(
+        "restarts nobody asked for: after a plant kill, {first_law} commands to the new plant \
+         before the resume ({holds} of them the hold, the rest the stale zero) and none of the \
+         law; after a controller kill, held (unrequested_restart), law commands while held \
+         {law_held} of {}",
+        held.len()
+    );
+    assert!(
+        holds > 100,
+        "before the resume the hold reached the new plant ({holds} of {first_law})"
+    );
+    assert_eq!(law_held, 0);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -950,9 +1268,26 @@ fn sigterm_sigint_and_sighup_stop_each_daemon_with_exit_0_a_complete_report_and_
             })
             .collect::<Vec<_>>();
         assert_eq!(ended, ["signal"], "{name}: the plant's run-ended events");
-        // Its final state (END_OF_RUN) ends the controller's run.
-        pair.assert_exit_0("controller", "the controller at the plant's end");
-        assert_eq!(pair.report("controller")["ended_by"], "end_of_run");
+        // Its final state says the plant stops before its run is over (END_OF_RUN and
+        // STOPPED_EARLY): the controller waits for the next plant, until its own signal.
+        std::thread::sleep(Duration::from_millis(300));
+        assert!(
+            pair.controller.0.try_wait().unwrap().is_none(),
+            "{name}: the controller ended with the plant"
+        );
+        signal(&pair.controller.0, libc::SIGTERM);
+        pair.assert_exit_0("controller", "the controller after the plant's end");
+        let c = pair.report("controller");
+        assert_eq!(c["ended_by"], "signal");
+        let left = pair
+            .recording("controller")
+            .of(Topic::ControllerEvent)
+            .filter(|m| {
+                matches!(&m.record, Record::ControllerEvent(e)
+                    if e.event_kind() == EventKind::PlantLeft && e.reason == "stopped early")
+            })
+            .count();
+        assert_eq!(left, 1, "{name}: the controller saw the plant leave");
         exits += 2;
         reports += 1;
         plant_ends += 1;
@@ -961,7 +1296,8 @@ fn sigterm_sigint_and_sighup_stop_each_daemon_with_exit_0_a_complete_report_and_
         "signals SIGTERM/SIGINT/SIGHUP x controller, plant: exit 0 {exits}/12 daemons, reports complete \
          with ended_by signal {reports}/6, controller's last command LEAVING zero {leaving}/3, plant held \
          zero after it {held_zero}/3 (for {zero_periods:?} periods until stopped), signalled plant ended \
-         its run with a final state {plant_ends}/3, plant's received commands all counted {}/6",
+         with a final state that left the controller waiting {plant_ends}/3, plant's received commands \
+         all counted {}/6",
         6 - unaccounted.len()
     );
     assert!(unaccounted.is_empty(), "{}", unaccounted.join("\n"));
@@ -1141,7 +1477,7 @@ fn a_stopped_plant_gets_zero_commands_on_stale_state_and_law_commands_after_sigc
         .filter(|c| c.flags & WheelTorqueCommand::STALE_INPUT != 0 && [c.u0, c.u1] == [0.0; 2])
         .count();
     let after: Vec<&&CommandSent> = sent.iter().filter(|c| c.clock_ns > continued_at).collect();
-    let law_after = after.iter().filter(|c| is_law(c.flags)).count();
+    let law_after = after.iter().filter(|c| is_law(c.flags, c.mode)).count();
     summary!(
         "SIGSTOP plant: commands while stopped {} of which stale zero {during_ok} (the newest as \
          the plant finds it: {:?} u {:?}), after SIGCONT {} of which law commands {law_after}, \
@@ -1908,9 +2244,11 @@ impl ForeignPlant {
         };
         match kind {
             UnknownFlags => {
-                // Bits the protocol does not define (END_OF_RUN and SIMULATED are defined: they end
-                // the run, and make the controller check the plant's scenario).
-                s.flags |= (rng.next_u64() as u32) & !0x3f | StateSample::POSE_EXTERNAL;
+                // Bits the protocol does not define (END_OF_RUN and SIMULATED end the run, and make
+                // the controller check the plant's scenario; FAULT, its cause's bits 16–23,
+                // STANDSTILL and STOPPED_EARLY are the plant's latched fault and stops).
+                let defined = 0x1ff | (0xff << StateSample::FAULT_CAUSE_SHIFT);
+                s.flags |= (rng.next_u64() as u32) & !defined | StateSample::POSE_EXTERNAL;
             }
             Absurd => match rng.below(4) {
                 0 => s.theta = *rng.pick(&[1e300, -1e300, f64::MAX, 1e15]),
@@ -1946,7 +2284,9 @@ impl ForeignPlant {
                     StateSample::VALID_WHEELS,
                     StateSample::VALID_POSE | StateSample::VALID_WHEELS,
                     StateSample::VALID_VELOCITY,
-                    0xffff_ffc0,
+                    // Every bit the protocol does not define (a plant's fault and stops are
+                    // defined: a state claiming a fault latches it, tests/operating_states.rs).
+                    0xffff_ffc0 & !(0x1c0 | (0xff << StateSample::FAULT_CAUSE_SHIFT)),
                 ]);
             }
             Stale => {
@@ -2062,7 +2402,16 @@ fn foreign_states_of_every_kind_never_get_more_than_limited_commands_and_bad_one
         .max_state_age_ns;
     let bound = rtdrive_control::sim::divergence_scale(&setup.initial_state);
     let rec_path = dir.join("controller.mcap");
-    let mut controller = spawn_recorded("rtdrive-controller", &cfg, &inst, &rec_path, &dir);
+    // Its foreign "plant" changes incarnation now and then: with the default, each change would
+    // hold the instance (a plant restart) and no law would answer the valid states after it.
+    let mut controller = spawn_recorded_with(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &rec_path,
+        &dir,
+        &RESUME_AFTER_RESTART,
+    );
     let log = dir.join("rtdrive-controller.log");
     wait_status(&inst, "the controller", |_| true);
     let watch = Watch::new(&inst);
@@ -2172,7 +2521,7 @@ fn foreign_states_of_every_kind_never_get_more_than_limited_commands_and_bad_one
                         Expect::Stale => c.flags & WheelTorqueCommand::STALE_INPUT != 0 && zero,
                         Expect::Invalid => c.flags & WheelTorqueCommand::INVALID_INPUT != 0 && zero,
                         Expect::Law => {
-                            is_law(c.flags) || c.flags & WheelTorqueCommand::LEAVING != 0
+                            is_law(c.flags, c.mode) || c.flags & WheelTorqueCommand::LEAVING != 0
                         }
                     };
                     if !ok {
@@ -2377,7 +2726,7 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
             }
             UnknownKind => c.kind = *rng.pick(&[4, 99, u32::MAX]),
             WrongKind => c.kind = CommandKind::WheelSpeeds as u32,
-            UnknownMode => c.mode = *rng.pick(&[4, 77, u32::MAX]),
+            UnknownMode => c.mode = *rng.pick(&[5, 77, u32::MAX]),
         }
         c.t_publish_ns = now_ns();
         tx.publish_and_notify(&c).unwrap();

@@ -218,30 +218,107 @@ fn python_reads_the_same(file: &Path, rec: &rtdrive_record::Recording) {
     );
 }
 
+/// A realtime run that an operator holds (`rtdrive stop --hold`) and resumes (`rtdrive resume`)
+/// while it runs: the setpoints and the operating states are recorded, and the replay, which
+/// starts its cycle as the recording says and feeds the setpoints back in their cycles, is bit
+/// exact through the hold.
 #[test]
-fn a_recorded_realtime_run_replays_bit_exact() {
+fn a_recorded_realtime_run_held_and_resumed_replays_bit_exact() {
     let _one = daemons();
-    let (file, out) = recorded_run(
-        "realtime",
-        "tracking-bounded-torque.toml",
-        &["--clock", "realtime", "--set", "duration_s=2"],
-    );
+    let dir = temp_dir("realtime");
+    let out = dir.join("out");
+    let file = dir.join("run.mcap");
+    let inst = instance();
+    let root = root_arg();
+    let cfg = config("tracking-bounded-torque.toml");
+    let mut run = Command::new(env!("CARGO_BIN_EXE_rtdrive"))
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--record",
+            file.to_str().unwrap(),
+        ])
+        .args(["--out", out.to_str().unwrap(), "--instance", &inst])
+        .args([
+            "--service-set",
+            &root,
+            "--clock",
+            "realtime",
+            "--set",
+            "duration_s=4",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let operator = |verb: &[&str]| {
+        let mut a = verb.to_vec();
+        a.extend(["--instance", &inst, "--service-set", &root]);
+        let o = rtdrive(&a);
+        assert!(o.status.success(), "rtdrive {verb:?}: {}", stderr(&o));
+    };
+    let status = |what: &str| -> Value {
+        let a = [
+            "status",
+            "--json",
+            "--instance",
+            &inst,
+            "--service-set",
+            &root,
+        ];
+        poll(Duration::from_millis(50), || {
+            let o = rtdrive(&a);
+            o.status
+                .success()
+                .then(|| serde_json::from_str::<Value>(&String::from_utf8_lossy(&o.stdout)).ok())
+                .flatten()
+                .filter(|v| v["controller"]["cycles"].as_u64() > Some(500))
+        })
+        .unwrap_or_else(|| panic!("no status: {what}"))
+    };
+    status("the run under way");
+    operator(&["stop", "--hold"]);
+    std::thread::sleep(Duration::from_millis(300));
+    operator(&["resume"]);
+    let ended = wait_exit(&mut run);
+    let mut err = String::new();
+    std::io::Read::read_to_string(run.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(ended.success(), "run failed: {err}");
     let rec = read_file(&file).unwrap();
     let c = json_file(&out.join("controller.json"));
     assert_eq!(
         count(&rec, Topic::Command),
         c["counters"]["commands"].as_u64().unwrap()
     );
-    // The run's own Reference setpoint is recorded and replayed in its cycle.
-    assert!(count(&rec, Topic::Setpoint) >= 1);
+    assert_eq!(count(&rec, Topic::Setpoint), 2, "the stop and the resume");
+    let states: Vec<String> = rec
+        .of(Topic::Operating)
+        .filter_map(|m| match &m.record {
+            rtdrive_record::Record::Operating(t) => Some(t.to_name.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        states.first().map(String::as_str),
+        Some("stopping"),
+        "{states:?}"
+    );
+    assert_eq!(
+        states.last().map(String::as_str),
+        Some("active"),
+        "{states:?}"
+    );
+    assert_eq!(c["operating"]["start"], "active");
     let v = replay(&file, &[]);
     assert_bit_exact(&v, 1500);
+    eprintln!("recording: operating states of the held and resumed run {states:?}");
 }
 
 fn spawn(name: &str, cfg: &Path, inst: &str, extra: &[&str], dir: &Path) -> Child {
     let root = root_arg();
     Command::new(bin_dir().join(name))
         .args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
+        .args(common::start_args(name))
         .args(["--service-set", &root, "--out", dir.to_str().unwrap()])
         .args(extra)
         .stdin(Stdio::null())

@@ -27,4 +27,5 @@ pub mod mcap;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod start;
 pub mod transport;

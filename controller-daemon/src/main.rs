@@ -33,7 +33,7 @@ fn main() -> ExitCode {
             rtdrive_edge::log::line("rtdrive-controller", format_args!("error: {e}"));
             match e {
                 RunError::Realtime(_) => Exit::RealtimeNotMet,
-                RunError::Mismatch => Exit::BadConfig,
+                RunError::OutputIncomplete(_) => Exit::OutputIncomplete,
                 _ => Exit::RuntimeFailure,
             }
         }

@@ -11,11 +11,11 @@
 use rtdrive_edge::args::DaemonConfig;
 use rtdrive_edge::record::{options, run_info, RecordingReport, RecordingSink};
 use rtdrive_ipc::{ControlMode, ControllerStatus, SetpointKind, StateSample, WheelTorqueCommand};
-use rtdrive_loop::controller::{CycleLog, Event, InvalidReason};
+use rtdrive_loop::controller::{CycleLog, Event, InvalidReason, Start};
 use rtdrive_record::schema::{planar_pose, timestamp, WORLD_FRAME};
 use rtdrive_record::{
-    CommandSent, CycleTiming, EventKind, ModeSwitch, PosesInFrame, Record, Recorder,
-    SetpointRecord, StateReceived,
+    CommandSent, CycleTiming, EventKind, ModeSwitch, OperatingTransition, PosesInFrame, Record,
+    Recorder, SetpointRecord, StateReceived,
 };
 
 /// The controller's recording sink.
@@ -31,17 +31,22 @@ pub struct McapSink {
 }
 
 impl McapSink {
-    /// Opens the recording at `path`.
-    pub fn create(path: &std::path::Path, cfg: &DaemonConfig) -> anyhow::Result<Self> {
+    /// Opens the recording at `path`; `start` (how the controller starts) goes into the run's
+    /// metadata, so that a replay starts the cycle the same way.
+    pub fn create(
+        path: &std::path::Path,
+        cfg: &DaemonConfig,
+        start: &Start,
+    ) -> anyhow::Result<Self> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }
-        let rec = Recorder::create(
-            path,
-            options(cfg, "controller", path),
-            run_info("controller", cfg),
-        )
-        .map_err(|e| anyhow::anyhow!("cannot record into {}: {e}", path.display()))?;
+        let mut info = run_info("controller", cfg);
+        for (k, v) in rtdrive_edge::record::start_metadata(start) {
+            info.run.insert(k, v);
+        }
+        let rec = Recorder::create(path, options(cfg, "controller", path), info)
+            .map_err(|e| anyhow::anyhow!("cannot record into {}: {e}", path.display()))?;
         let reference = match &cfg.scenario.scenario.reference {
             Some(r) => Some(
                 SetpointRecord {
@@ -121,6 +126,7 @@ impl McapSink {
         let mut sent = CommandSent::new(c, timing);
         sent.cycle = log.cycle;
         sent.clock_ns = log.clock_ns;
+        sent.fault_input = log.fault_input;
         self.write(Record::Command(sent));
         if log.estimates.iter().any(|e| !e.is_nan()) {
             let mut e = rtdrive_record::Estimates::from_status_array(
@@ -212,6 +218,9 @@ impl RecordingSink for McapSink {
                 let mut sp = SetpointRecord::new(&setpoint, now_ns);
                 sp.cycle = cycle;
                 sp.applied = matches!(e, Event::Setpoint { .. });
+                if let Event::SetpointRejected { reason, .. } = e {
+                    sp.reason = reason.as_str().into();
+                }
                 if sp.applied && setpoint.setpoint_kind() == Ok(SetpointKind::Reference) {
                     self.write(Record::Reference(sp.reference_poses(now_ns, 60.0, 400)));
                 }
@@ -225,6 +234,30 @@ impl RecordingSink for McapSink {
             Event::Mismatch { seq, .. } => {
                 ev(EventKind::Other("config_mismatch".into())).with_seq(seq)
             }
+            Event::Operating {
+                cycle,
+                transition: tr,
+                sim_time_s,
+            } => {
+                self.write(Record::Operating(OperatingTransition {
+                    t_ns: now_ns,
+                    sim_time_s,
+                    from_state: tr.from as u32,
+                    to_state: tr.to as u32,
+                    from_name: tr.from.as_str().into(),
+                    to_name: tr.to.as_str().into(),
+                    reason: tr.reason.as_str().into(),
+                    cause: tr.cause.as_str().into(),
+                    cycle,
+                }));
+                return;
+            }
+            Event::ResetFailed { cycle, cause } => ev(EventKind::ResetFailed)
+                .with_seq(cycle)
+                .with_reason(cause.as_str()),
+            Event::PlantLeft { seq, fault, .. } => ev(EventKind::PlantLeft)
+                .with_seq(seq)
+                .with_reason(fault.map_or("stopped early", |c| c.as_str())),
         };
         self.write(Record::ControllerEvent(record));
     }
@@ -261,6 +294,10 @@ impl RecordingSink for McapSink {
         report.error = self.error;
         report
     }
+
+    fn failure(&self) -> Option<String> {
+        self.error.clone()
+    }
 }
 
 fn mode_name(code: u32) -> &'static str {
@@ -269,6 +306,7 @@ fn mode_name(code: u32) -> &'static str {
         c if c == ControlMode::Approach as u32 => "Approach",
         c if c == ControlMode::Track as u32 => "Track",
         c if c == ControlMode::SafeStop as u32 => "SafeStop",
+        c if c == ControlMode::Hold as u32 => "Hold",
         _ => "Unknown",
     }
 }

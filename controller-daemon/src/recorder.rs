@@ -9,6 +9,7 @@
 
 use crate::mcap::McapSink;
 use crate::report::{ControllerReport, Outcome};
+use crate::report::{OperatingReport, TransitionJson};
 use rtdrive_config::calibration::{self, Calibration, CalibrationReport, Origin};
 use rtdrive_config::LoadedScenario;
 use rtdrive_control::scenario::Setup;
@@ -16,8 +17,11 @@ use rtdrive_control::sim::{switch_label, Peaks, Row};
 use rtdrive_control::Estimates;
 use rtdrive_control::Mode;
 use rtdrive_edge::files::write_calibration;
-use rtdrive_edge::record::{Forwarded, RecordingThread};
-use rtdrive_ipc::{ControlMode, ControllerStatus, ControllerStatusPublisher};
+use rtdrive_edge::record::{Forwarded, OutputAlarm, RecordingThread};
+use rtdrive_edge::runtime::{unix_now_s, InstanceDir, OperatorWord, WordState, WordTarget};
+use rtdrive_ipc::{
+    ControlMode, ControllerStatus, ControllerStatusPublisher, OperatingState, SetpointKind,
+};
 use rtdrive_loop::controller::CycleLog;
 use rtdrive_loop::controller::{
     CounterSnapshot, Event, InvalidReason, LoopCounters, Mismatch, OutletReceivers,
@@ -67,7 +71,18 @@ pub struct Recorder {
     mcap: Option<RecordingThread<McapSink>>,
     /// The law's estimates before its first step.
     initial_estimates: Estimates,
+    /// Where the operator's last word is kept, and the word as the loop last made it.
+    runtime: Option<(InstanceDir, OperatorWord)>,
+    /// The word could not be written (said once).
+    word_error: bool,
+    /// A failed output (recording, `run.csv`), said again while the loop runs on.
+    alarm: OutputAlarm,
+    /// The run's operating states: start, transitions, end.
+    operating: OperatingReport,
 }
+
+/// At most this many transitions are kept in the report (the log has them all).
+const MAX_REPORTED_TRANSITIONS: usize = 1000;
 
 impl Recorder {
     /// `csv`: where to write the run's CSV, if anywhere; `mcap`: the recording, if any (its
@@ -128,7 +143,125 @@ impl Recorder {
             identity,
             mcap,
             initial_estimates: setup.controller.estimates(),
+            runtime: None,
+            word_error: false,
+            alarm: OutputAlarm::default(),
+            operating: OperatingReport::default(),
         })
+    }
+
+    /// Keeps the operator's last word in `dir`, starting from `word` (written now), and
+    /// reports the start state `start` for `reason`.
+    pub fn set_operator_word(
+        &mut self,
+        dir: InstanceDir,
+        word: OperatorWord,
+        start: OperatingState,
+        reason: rtdrive_ipc::StateReason,
+    ) {
+        self.operating.start = start.as_str().into();
+        self.operating.start_reason = reason.as_str().into();
+        self.runtime = Some((dir, word));
+        self.write_word();
+    }
+
+    fn write_word(&mut self) {
+        let Some((dir, word)) = &mut self.runtime else {
+            return;
+        };
+        word.written_unix_s = unix_now_s();
+        match dir.write_operator_word(word) {
+            Ok(()) => self.word_error = false,
+            Err(e) if !self.word_error => {
+                self.word_error = true;
+                crate::log!(
+                    "error: cannot keep the operator's word in {}: {e}; a restarted controller \
+                     would start as [controller] start says",
+                    dir.path().display()
+                );
+            }
+            Err(_) => {}
+        }
+    }
+
+    /// What an event changes of the operator's word: a goal or reference given, the state
+    /// now held or active.
+    fn follow_word(&mut self, e: &Event) {
+        let Some((_, word)) = &mut self.runtime else {
+            return;
+        };
+        match *e {
+            Event::Setpoint {
+                setpoint,
+                plant_time_s,
+                incarnation,
+                ..
+            } => {
+                let target = match setpoint.setpoint_kind() {
+                    Ok(SetpointKind::Goal) => {
+                        let [x, y, theta] = setpoint.goal;
+                        WordTarget::Goal { x, y, theta }
+                    }
+                    Ok(SetpointKind::Reference) => {
+                        let [x0, y0, theta0, v, omega] = setpoint.reference;
+                        WordTarget::Reference {
+                            x0,
+                            y0,
+                            theta0,
+                            v,
+                            omega,
+                            t0_s: plant_time_s,
+                            incarnation,
+                        }
+                    }
+                    _ => return,
+                };
+                word.target = Some(target);
+                word.by = format!("setpoint {} from pid {}", setpoint.seq, setpoint.sender_pid);
+            }
+            Event::Operating { transition, .. } => {
+                // Only an active instance's word is active: a hold of any kind (an operator's
+                // stop, a plant restart, a fault) stays a hold across a restart.
+                let state = if transition.to == OperatingState::Active {
+                    WordState::Active
+                } else {
+                    WordState::Held
+                };
+                if state == word.state {
+                    return;
+                }
+                word.state = state;
+                word.by = format!(
+                    "{} -> {} ({})",
+                    transition.from.as_str(),
+                    transition.to.as_str(),
+                    transition.reason.as_str()
+                );
+            }
+            _ => return,
+        }
+        self.write_word();
+    }
+
+    fn note_transition(&mut self, e: &Event) {
+        if let Event::Operating {
+            cycle,
+            transition,
+            sim_time_s,
+        } = *e
+        {
+            self.operating.transitions_total += 1;
+            if self.operating.transitions.len() < MAX_REPORTED_TRANSITIONS {
+                self.operating.transitions.push(TransitionJson {
+                    cycle,
+                    sim_time_s,
+                    from: transition.from.as_str().into(),
+                    to: transition.to.as_str().into(),
+                    reason: transition.reason.as_str().into(),
+                    cause: transition.cause.as_str().into(),
+                });
+            }
+        }
     }
 
     /// Takes everything the RT thread handed over so far.
@@ -166,15 +299,35 @@ impl Recorder {
         let now = monotonic_now_ns();
         while let Some(e) = self.events.pop() {
             log_event(&e);
+            self.follow_word(&e);
+            self.note_transition(&e);
             if let Some(rec) = &self.mcap {
                 rec.forward(Forwarded::Event(e, now));
             }
         }
     }
 
+    /// Whether an output (the recording, `run.csv`) has failed; says so again every
+    /// [`OutputAlarm::REPEAT`] while the loop runs on.
+    pub fn output_failed(&mut self) -> bool {
+        let failure = self
+            .mcap
+            .as_ref()
+            .and_then(|r| r.failure())
+            .map(|e| format!("the recording: {e}"))
+            .or_else(|| self.csv_error.clone().map(|e| format!("run.csv: {e}")));
+        self.alarm
+            .check("an output", failure.as_deref(), |a| crate::log!("{a}"))
+    }
+
     /// The current status, for `rtdrive status`.
     pub fn status(&mut self) -> ControllerStatus {
         let c = self.counters.snapshot();
+        let flags = if self.output_failed() {
+            ControllerStatus::OUTPUT_FAILED
+        } else {
+            0
+        };
         let now = monotonic_now_ns();
         let dt = (now - self.last_status_ns) as f64 * 1e-9;
         let rate = if dt > 0.0 {
@@ -200,6 +353,12 @@ impl Recorder {
             ),
             None => (0.0, f64::NAN, [f64::NAN; 4], ControlMode::Regulate),
         };
+        // Only an active instance runs the law: otherwise the commands are the hold.
+        let mode = if c.operating_state == OperatingState::Active as u32 {
+            mode
+        } else {
+            ControlMode::Hold
+        };
         ControllerStatus {
             seq: self.status_seq,
             t_ns: now,
@@ -224,9 +383,13 @@ impl Recorder {
             setpoints_applied: c.setpoints - c.setpoints_rejected,
             setpoints_rejected: c.setpoints_rejected,
             pid: std::process::id(),
-            flags: 0,
+            flags,
             law: self.identity.law,
             clock: self.identity.clock,
+            operating_state: c.operating_state,
+            fault_cause: c.fault_cause,
+            state_reason: c.state_reason,
+            reserved: 0,
         }
     }
 
@@ -275,6 +438,11 @@ impl Recorder {
             last_sim_time_s: self.last_row.map(|r| r.t),
         };
         report.csv_error = self.csv_error.clone();
+        let (state, cause, reason) = self.counters.operating();
+        self.operating.end = state.as_str().into();
+        self.operating.end_cause = cause.as_str().into();
+        self.operating.end_reason = reason.as_str().into();
+        report.operating = std::mem::take(&mut self.operating);
         report.dropped_rows = self.rows.dropped();
         report.dropped_events = self.events.dropped();
         for (n, what) in [
@@ -445,10 +613,55 @@ fn log_event(e: &Event) {
             };
             crate::log!("warning: cycle {cycle}: state seq {seq} rejected ({why}): commanding zero")
         }
-        Event::Setpoint { cycle, kind, .. } => crate::log!("cycle {cycle}: setpoint (kind {kind}) applied"),
-        Event::SetpointRejected { cycle, kind, .. } => {
-            crate::log!("warning: cycle {cycle}: setpoint (kind {kind}) rejected: not finite, outside the workspace, or not for this law")
+        Event::Setpoint { cycle, kind, setpoint, .. } => crate::log!(
+            "cycle {cycle}: setpoint {} ({}) from pid {} applied",
+            setpoint.seq,
+            kind_name(kind),
+            setpoint.sender_pid
+        ),
+        Event::SetpointRejected { cycle, kind, setpoint, reason } => crate::log!(
+            "warning: cycle {cycle}: setpoint {} ({}) from pid {} rejected: {}",
+            setpoint.seq,
+            kind_name(kind),
+            setpoint.sender_pid,
+            match reason {
+                rtdrive_loop::controller::SetpointRefusal::Faulted(c) =>
+                    format!("fault {} is latched: `rtdrive reset` first", c.as_str()),
+                other => other.as_str().to_string(),
+            }
+        ),
+        Event::Operating { cycle, transition: t, sim_time_s } => {
+            let what = format!(
+                "cycle {cycle} (t = {sim_time_s:.3} s): operating state {} -> {} ({})",
+                t.from.as_str(),
+                t.to.as_str(),
+                t.reason.as_str()
+            );
+            match t.to {
+                OperatingState::Fault => crate::log!(
+                    "error: {what}: FAULT {} latched; no motion until the cause is gone and `rtdrive reset`",
+                    t.cause.as_str()
+                ),
+                OperatingState::Held if t.reason == rtdrive_ipc::StateReason::PlantRestarted => crate::log!(
+                    "warning: {what}: the plant restarted; held until `rtdrive resume` \
+                     ([controller] resume_after_restart = true resumes by itself)"
+                ),
+                _ => crate::log!("{what}"),
+            }
         }
+        Event::ResetFailed { cycle, cause } => crate::log!(
+            "warning: cycle {cycle}: reset refused: fault {} is still present",
+            cause.as_str()
+        ),
+        Event::PlantLeft { cycle, seq, fault } => match fault {
+            Some(c) => crate::log!(
+                "error: cycle {cycle}: the plant stopped on a fault ({}) at its state {seq}; waiting for the next plant",
+                c.as_str()
+            ),
+            None => crate::log!(
+                "warning: cycle {cycle}: the plant stopped before the end of its run (state {seq}); waiting for the next plant"
+            ),
+        },
         Event::PublishFailed { cycle } => crate::log!("error: cycle {cycle}: command not published"),
         Event::EndOfRun { seq } => crate::log!("end of run (plant seq {seq})"),
         Event::Mismatch { seq, what } => match what {
@@ -460,5 +673,19 @@ fn log_event(e: &Event) {
                 "error: the plant started at ({x}, {y}, {theta}), not at this scenario's initial state: the controller and plant configs disagree (different scenario?)"
             ),
         },
+    }
+}
+
+/// A setpoint kind's name for the log.
+fn kind_name(kind: u32) -> &'static str {
+    match SetpointKind::try_from(kind) {
+        Ok(SetpointKind::Goal) => "goal",
+        Ok(SetpointKind::Reference) => "reference",
+        Ok(SetpointKind::Stop) => "stop",
+        Ok(SetpointKind::Law) => "law",
+        Ok(SetpointKind::Resume) => "resume",
+        Ok(SetpointKind::Reset) => "reset",
+        Ok(SetpointKind::Velocity) => "velocity",
+        Err(_) => "unknown kind",
     }
 }

@@ -73,6 +73,37 @@ pub struct ControllerReport {
     /// `--out`): the table, the estimates left out with the reason, the file or why not.
     #[serde(default)]
     pub calibration: Option<rtdrive_config::calibration::CalibrationReport>,
+    /// The operating states of the run: how it started, every change, how it ended.
+    #[serde(default)]
+    pub operating: OperatingReport,
+}
+
+/// `operating` in `controller.json`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct OperatingReport {
+    /// The state the controller started in (`held`, `active`) and why (`start`,
+    /// `operator_word`, `unrequested_restart`, …).
+    pub start: String,
+    pub start_reason: String,
+    /// The state at the end, its latched fault (`none`) and why.
+    pub end: String,
+    pub end_cause: String,
+    pub end_reason: String,
+    /// Changes of state (the first [`MAX`](crate::recorder) of them), and how many in all.
+    pub transitions: Vec<TransitionJson>,
+    pub transitions_total: u64,
+}
+
+/// One change of operating state.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TransitionJson {
+    pub cycle: u64,
+    pub sim_time_s: f64,
+    pub from: String,
+    pub to: String,
+    pub reason: String,
+    pub cause: String,
 }
 
 /// [`LoopTiming`] as JSON.

@@ -12,13 +12,16 @@ use crate::transport::IpcControllerTransport;
 use rtdrive_config::service::{Clock, ReleaseMode};
 use rtdrive_edge::args::DaemonConfig;
 use rtdrive_edge::claim::claim_instance;
+use rtdrive_edge::runtime::InstanceDir;
 use rtdrive_edge::shutdown::shutdown_flag;
 use rtdrive_edge::systemd::SystemdNotifier;
 use rtdrive_ipc::{
-    node_name, open_node, ClaimError, ControllerStatusPublisher, PlantStatus, Role,
+    node_name, open_node, ClaimError, ControllerStatusPublisher, FaultCause, PlantStatus, Role,
     StatusSubscriber,
 };
-use rtdrive_loop::controller::{self, ControlCycle, Ended, LoopCounters, Outlets};
+use rtdrive_loop::controller::{
+    self, ControlCycle, Ended, FaultInput, LoopCounters, Outlets, Start,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -32,10 +35,12 @@ pub enum RunError {
     Claim(#[from] ClaimError),
     #[error("real-time requirement not met (require_realtime = true): {0}")]
     Realtime(String),
-    #[error("the plant runs another scenario or rate than this controller (see the log above)")]
-    Mismatch,
     #[error("ipc: {0}")]
     Ipc(#[from] IpcSetupError),
+    /// The loop ran to its end, but an output (report, recording, `run.csv`, calibration) is
+    /// incomplete.
+    #[error("an output is incomplete: {0:#}")]
+    OutputIncomplete(anyhow::Error),
     #[error(transparent)]
     Other(#[from] anyhow::Error),
 }
@@ -97,6 +102,28 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let clock = service.plant.clock;
     // Exactly one controller per instance, decided before anything is opened or written.
     let _claim = claim_instance("rtdrive-controller", &ipc, Role::Controller)?;
+    // How to start: from the operator's last word, held after a restart nobody asked for.
+    let runtime = InstanceDir::of(&ipc);
+    let decision = crate::start::decide(
+        service.controller.start,
+        service.controller.resume_after_restart,
+        runtime.operator_word().map_err(|e| e.to_string()),
+        runtime.previous_controller().map_err(|e| e.to_string()),
+        config.scenario.digest(),
+        rtdrive_rt::monotonic_now_ns(),
+    );
+    for line in &decision.lines {
+        crate::log!("{line}");
+    }
+    if let Err(e) = runtime.controller_started() {
+        crate::log!(
+            "warning: cannot mark this controller as running in {}: {e}; a crash of it would \
+             not be told from a clean stop",
+            runtime.path().display()
+        );
+    }
+    let start = decision.start;
+    let fault_input = Arc::new(FaultInput::default());
     // Every start says so again: `[limits] unlimited = true`, a limit the law leaves open.
     for w in &setup.warnings {
         crate::log!("warning: {w}");
@@ -126,21 +153,23 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         match config.record_path("controller") {
             Some(path) => {
                 crate::log!("recording into {}", path.display());
-                Some(McapSink::create(&path, &config)?)
+                Some(McapSink::create(&path, &config, &start)?)
             }
             None => None,
         },
     )?;
+    recorder.set_operator_word(runtime.clone(), decision.word, start.state, start.reason);
 
     let (ready_tx, ready_rx) = mpsc::channel::<Ready>();
     let rt_done = Arc::new(AtomicBool::new(false));
     let thread = {
-        let (setup, service, shutdown, counters, rt_done) = (
+        let (setup, service, shutdown, counters, rt_done, faults) = (
             setup.clone(),
             service.clone(),
             Arc::clone(&shutdown),
             Arc::clone(&counters),
             Arc::clone(&rt_done),
+            Arc::clone(&fault_input),
         );
         std::thread::Builder::new()
             .name("rtdrive-ctl-rt".into())
@@ -149,9 +178,17 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
                 // Raised however the thread ends, a panic included: the main thread then stops
                 // waiting, joins it and reports the panic instead of spinning forever.
                 let _done = RaiseOnDrop(rt_done);
-                rt_main(
-                    &setup, &service, clock, shutdown, counters, outlets, ready_tx,
-                )
+                rt_main(RtThread {
+                    setup: &setup,
+                    service: &service,
+                    clock,
+                    start,
+                    faults,
+                    shutdown,
+                    counters,
+                    outlets,
+                    ready: ready_tx,
+                })
             })
             .map_err(anyhow::Error::from)?
     };
@@ -210,21 +247,36 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     let status_every = Duration::from_secs_f64(1.0 / service.controller.status_hz);
     let mut last_status = std::time::Instant::now();
     // The plant's status says which scenario and period it runs: a plant started from another
-    // file (any backend, any start order) is a configuration error.
+    // file (any backend, any start order) is a configuration fault: latched, no motion, until a
+    // matching plant is there and an operator resets it.
     let mut plant_status = StatusSubscriber::<PlantStatus>::create(&status_node, &ipc).ok();
     let ours = (config.scenario.digest(), timing.period_ns);
     let mut mismatch = false;
     while !rt_done.load(Ordering::Acquire) {
         if let Some(Ok(Some(ps))) = plant_status.as_mut().map(|s| s.take_latest()) {
-            if ps.scenario_digest != 0 && (ps.scenario_digest, ps.period_ns) != ours && !mismatch {
-                mismatch = true;
+            let differs = ps.scenario_digest != 0 && (ps.scenario_digest, ps.period_ns) != ours;
+            if differs && !mismatch {
                 crate::log!(
                     "error: the plant (pid {}) runs scenario digest {:016x} at period {} ns, \
-                     this controller {:016x} at {} ns: the controller and plant configs disagree; stopping",
-                    ps.pid, ps.scenario_digest, ps.period_ns, ours.0, ours.1
+                     this controller {:016x} at {} ns: the controller and plant configs disagree; \
+                     FAULT scenario_mismatch latched (no motion; start the plant from the same \
+                     files, then `rtdrive reset`)",
+                    ps.pid,
+                    ps.scenario_digest,
+                    ps.period_ns,
+                    ours.0,
+                    ours.1
                 );
-                shutdown.store(true, Ordering::Relaxed);
+                fault_input.set(FaultCause::ScenarioMismatch);
+            } else if !differs && mismatch {
+                crate::log!(
+                    "the plant (pid {}) runs this controller's scenario again: the mismatch is \
+                     gone (the fault stays latched until `rtdrive reset`)",
+                    ps.pid
+                );
+                fault_input.set(FaultCause::None);
             }
+            mismatch = differs;
         }
         std::thread::sleep(Duration::from_millis(10));
         recorder.drain();
@@ -267,31 +319,52 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         ended_by: match &ended {
             Ok((Ended::EndOfRun, _)) => "end_of_run".into(),
             Ok((Ended::Signal, _)) => "signal".into(),
-            Ok((Ended::Mismatch, _)) => "mismatch".into(),
             Err(e) => format!("error: {e}"),
         },
         rt_loop_allocations: ended.as_ref().map(|(_, a)| *a).unwrap_or_default(),
         recording: None,
         main_thread_cpu_s: None,
         calibration: None,
+        operating: Default::default(),
     };
-    recorder.finish(report, config.out.as_deref(), &config.scenario)?;
-    if mismatch {
-        return Err(RunError::Mismatch);
+    let outputs = recorder.finish(report, config.out.as_deref(), &config.scenario);
+    ended?;
+    // A clean end: the next start of a controller was asked for.
+    if let Err(e) = runtime.controller_ended() {
+        crate::log!(
+            "warning: cannot clear this controller's marker in {}: {e}",
+            runtime.path().display()
+        );
     }
-    ended.map(|_| ())
+    outputs.map_err(RunError::OutputIncomplete)
 }
 
-/// The real-time thread: ports, RT setup, loop.
-fn rt_main(
-    setup: &rtdrive_control::Setup,
-    service: &rtdrive_config::service::ServiceConfig,
+/// What the real-time thread is given.
+struct RtThread<'a> {
+    setup: &'a rtdrive_control::Setup,
+    service: &'a rtdrive_config::service::ServiceConfig,
     clock: Clock,
+    start: Start,
+    faults: Arc<FaultInput>,
     shutdown: Arc<AtomicBool>,
     counters: Arc<LoopCounters>,
     outlets: Outlets,
     ready: mpsc::Sender<Ready>,
-) -> Result<(Ended, LoopAllocations), RunError> {
+}
+
+/// The real-time thread: ports, RT setup, loop.
+fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
+    let RtThread {
+        setup,
+        service,
+        clock,
+        start,
+        faults,
+        shutdown,
+        counters,
+        outlets,
+        ready,
+    } = t;
     // A failed set-up returns its error and drops `ready`: the main thread then joins this
     // thread for the reason.
     let ipc = &service.ipc;
@@ -301,8 +374,13 @@ fn rt_main(
     let mut io = IpcControllerTransport::open(&node, ipc).map_err(IpcSetupError::into_run)?;
     io.stall = rtdrive_edge::test_hook::StallHook::from_env().map_err(anyhow::Error::from)?;
     let timing = service.timing(setup.rate_hz);
+    let c = &service.controller;
     let mut cycle = ControlCycle::for_setup(setup, timing, counters, outlets)
-        .keep_estimates_on_restart(service.controller.keep_estimates_on_plant_restart);
+        .keep_estimates_on_restart(c.keep_estimates_on_plant_restart)
+        .resume_after_restart(c.resume_after_restart)
+        .rest_wheel_speed(c.rest_wheel_speed)
+        .fault_input(faults)
+        .with_start(start);
     // The loop's only allocations (inside iceoryx2's publish) come from this thread's pool.
     rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)
         .map_err(anyhow::Error::from)?;
@@ -329,8 +407,8 @@ fn rt_main(
         service.controller.release,
         &shutdown,
     );
-    // Stopped by a signal (`rtdrive stop`, systemd) or a mismatch: the last command is the safe
-    // output flagged LEAVING, and the plant zeroes its input at once. At the plant's own end
+    // Stopped by a signal (`rtdrive stop`, systemd): the last command is the safe output
+    // flagged LEAVING, and the plant zeroes its input at once. At the plant's own end
     // (END_OF_RUN) there is nobody left to tell.
     if !matches!(ended, Ok(Ended::EndOfRun)) {
         cycle.leave(&mut io);
@@ -368,15 +446,11 @@ fn run_loop(
     release: ReleaseMode,
     shutdown: &AtomicBool,
 ) -> Result<Ended, RunError> {
-    let ended = match (clock, release) {
+    Ok(match (clock, release) {
         (Clock::Realtime, ReleaseMode::OnState) => controller::run_on_state(cycle, io, shutdown),
         (Clock::Realtime, ReleaseMode::Offset) => {
             controller::run_realtime(cycle, io, timing, shutdown).map_err(anyhow::Error::from)?
         }
         (Clock::Lockstep, _) => controller::run_lockstep(cycle, io, shutdown),
-    };
-    match ended {
-        Ended::Mismatch => Err(RunError::Mismatch),
-        e => Ok(e),
-    }
+    })
 }

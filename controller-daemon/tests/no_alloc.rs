@@ -53,6 +53,8 @@ fn control_cycle_never_calls_the_system_allocator() {
     let plant = open_node(&ipc, "rtdrive-plant-noalloc").unwrap();
     let state_tx = StatePublisher::create(&plant, &ipc).unwrap();
     let mut command_rx = CommandSubscriber::create(&plant, &ipc).unwrap();
+    // The operator's setpoints, connected during the warm-up like the states.
+    let setpoint_tx = rtdrive_ipc::SetpointPublisher::create(&plant, &ipc).unwrap();
 
     let (outlets, mut rx) = Outlets::with_capacity(1 << 14).unwrap();
     let counters = Arc::new(LoopCounters::default());
@@ -75,9 +77,18 @@ fn control_cycle_never_calls_the_system_allocator() {
         state_tx
             .publish(&sample(seq, seq as f64 * 1e-3, 10.0, monotonic_now_ns()))
             .unwrap();
+        if k == 10 {
+            let stop = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Stop);
+            setpoint_tx.publish(&stop).unwrap();
+        }
+        if k == 20 {
+            let go = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Resume);
+            setpoint_tx.publish(&go).unwrap();
+        }
         cycle.on_release(&mut io, release(k));
         while command_rx.try_receive().unwrap().is_some() {}
     }
+    assert_eq!(counters.snapshot().setpoints, 2, "warm-up setpoints taken");
     let (mut pool, mut system, mut published) = (0, 0, 0);
     let mut incarnation = 0;
     for k in 50..2050u64 {
@@ -114,8 +125,15 @@ fn control_cycle_never_calls_the_system_allocator() {
         rx.discard();
     }
     let c = counters.snapshot();
-    assert!(c.steps > 1800 && c.invalid >= 19 && c.stale >= 90, "{c:?}");
+    // The law steps until the plant restarts at cycle 1500; from there the instance is held
+    // (the hold path is measured too).
+    assert!(c.steps > 1300 && c.invalid >= 14 && c.stale >= 90, "{c:?}");
     assert_eq!(c.plant_restarts, 1, "{c:?}");
+    assert_eq!(
+        c.operating_state,
+        rtdrive_ipc::OperatingState::Held as u32,
+        "{c:?}"
+    );
     assert!(published >= 1900, "{c:?}");
     assert_eq!(system, 0, "the cycle never calls the system allocator");
     assert_eq!(
@@ -123,8 +141,14 @@ fn control_cycle_never_calls_the_system_allocator() {
         "one pool block per publish (iceoryx2's loan), none of ours"
     );
 
-    // The state-released cycle: wait on the state event, act on the state, take the stale path
+    // The operator's go after the plant's restart (taken inside the measured cycles), then the
+    // state-released cycle: wait on the state event, act on the state, take the stale path
     // when none comes. The same numbers hold.
+    setpoint_tx
+        .publish(&rtdrive_ipc::Setpoint::new(
+            rtdrive_ipc::SetpointKind::Resume,
+        ))
+        .unwrap();
     cycle.release_on_state(monotonic_now_ns());
     let (mut pool, mut system, mut published) = (0, 0, 0);
     let before_all = counters.snapshot();

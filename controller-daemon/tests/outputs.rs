@@ -1,7 +1,8 @@
 //! A disk that fills during a run: the controller says so when it happens, not at exit, and
 //! still writes its report, with no temporary file left. `run.csv` is pointed at `/dev/full`,
-//! where every write fails with ENOSPC, as on a full disk. (A recording on a full disk fails at
-//! once: its header and attachments are written at start, and the daemon exits 1 naming it.)
+//! where every write fails with ENOSPC, as on a full disk. The loop goes on; the exit code at the
+//! end is 5. (A recording on a full disk fails at once: its header and attachments are written
+//! at start, and the daemon exits 1 naming it.)
 
 mod common;
 
@@ -54,7 +55,7 @@ fn a_full_disk_is_logged_while_the_loop_runs_and_the_report_is_still_written() {
 }
 
 /// SIGTERM, the exit awaited (states kept coming), and `controller.json`: an incomplete output
-/// is a runtime failure (exit 1), reported, never hidden.
+/// is exit 5 (the units never restart on it), reported, never hidden.
 fn stopped_incomplete(
     rig: &mut common::Rig,
     deadline: Instant,
@@ -69,7 +70,7 @@ fn stopped_incomplete(
         rig.publish_state();
         std::thread::sleep(Duration::from_millis(1));
     };
-    assert_eq!(status.code(), Some(1), "{}", rig.stderr());
+    assert_eq!(status.code(), Some(5), "{}", rig.stderr());
     serde_json::from_str(&std::fs::read_to_string(out.join("controller.json")).unwrap()).unwrap()
 }
 
@@ -141,12 +142,18 @@ fn a_recording_that_fills_the_disk_is_logged_when_it_happens_and_the_exit_code_s
         "{}",
         rig.stderr()
     );
-    // The loop goes on: commands still answer states.
+    // The loop goes on: commands still answer states, and the status says an output failed.
     let mut answered = 0;
     for _ in 0..300 {
         answered += step(&mut rig, "the loop stopped");
     }
     assert!(answered > 0, "no command after the recording stopped");
+    while rig
+        .status()
+        .is_none_or(|s| s.flags & rtdrive_ipc::ControllerStatus::OUTPUT_FAILED == 0)
+    {
+        step(&mut rig, "no status flagged the failed output");
+    }
     std::fs::remove_file(&filler).unwrap();
     let report = stopped_incomplete(&mut rig, deadline, &out);
     let error = report["recording"]["error"].as_str().unwrap_or_default();

@@ -36,8 +36,10 @@ use rtdrive_config::ConfigError;
 use rtdrive_control::Setup;
 use rtdrive_dynamixel::DynamixelBackend;
 use rtdrive_edge::args::DaemonArgs;
+use rtdrive_edge::runtime::InstanceDir;
 use rtdrive_ipc::{
-    node_name, open_node, IpcConfig, IpcNode, NodeError, OpenError, PlantStatusPublisher, Role,
+    node_name, open_node, FaultCause, IpcConfig, IpcNode, NodeError, OpenError,
+    PlantStatusPublisher, Role,
 };
 use rtdrive_rt::{monotonic_now_ns, Handoff, RtReport, RtSettings};
 
@@ -85,6 +87,8 @@ pub enum StartError {
 struct LoopOutcome {
     end: Option<EndReason>,
     error: Option<String>,
+    /// The fault a backend's error latched (the daemon then exits 4).
+    fault: Option<FaultCause>,
     counters: Counters,
     command_seq_gaps: u64,
     final_state: FinalState,
@@ -217,6 +221,33 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         "incarnation {:08x} (stamped on every state; commands must echo it)",
         core_cfg.incarnation
     ));
+    // A fault an earlier plant of this instance latched stays latched: this start keeps the
+    // drives off until an operator's reset finds its cause gone.
+    let runtime = InstanceDir::of(&service.ipc);
+    core_cfg.latched_fault = match runtime.latched_fault() {
+        Ok(None) => None,
+        Ok(Some(f)) => {
+            log(format_args!(
+                "FAULT latched by an earlier plant ({}, incarnation {}, {}): starting with the \
+                 drives off and no command applied until `rtdrive reset`",
+                f.cause,
+                f.incarnation,
+                if f.detail.is_empty() {
+                    "no detail".to_string()
+                } else {
+                    f.detail.clone()
+                }
+            ));
+            Some(f.fault_cause())
+        }
+        Err(e) => {
+            log(format_args!(
+                "FAULT: the latched fault cannot be read ({e}); taken as a drive fault: starting \
+                 with the drives off until `rtdrive reset`"
+            ));
+            Some(FaultCause::DriveFault)
+        }
+    };
     let (rec_tx, rec_rx) = Handoff::new(RING_CAPACITY)?.split();
     let (ev_tx, ev_rx) = Handoff::new(RING_CAPACITY)?.split();
     let record_path = cfg.record_path("plant");
@@ -224,6 +255,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     let tick_log = record_path.is_some().then_some(tick_tx);
     let shared = Arc::new(SharedStatus::default());
     let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
+    monitor.set_runtime_dir(runtime);
     monitor.set_identity(
         cfg.scenario.digest(),
         (1e9 / cfg.scenario.setup.rate_hz).round() as u64,
@@ -341,16 +373,22 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     if let Some(o) = odometry.as_mut() {
         o.finish();
     }
+    if let Some(e) = &outcome.error {
+        monitor.set_fault_detail(e.clone());
+    }
     monitor.poll();
-    // An incomplete recording (a full disk during the run) is an incomplete output: exit 1.
+    if let Some(cause) = outcome.fault {
+        // Also when the backend never started (no event latched it): the next start knows.
+        monitor.latch_fault_now(cause);
+    }
+    // An incomplete recording (a full disk during the run) is an incomplete output (exit 5);
+    // the loop ran on.
     let recording_error = monitor.finish_recording().and_then(|r| r.error);
     if let Some(e) = &recording_error {
         log(format_args!("error: the recording is incomplete: {e}"));
     }
 
-    let failed = outcome.error.is_some()
-        || outcome.end == Some(EndReason::Failed)
-        || recording_error.is_some();
+    let failed = outcome.error.is_some() || outcome.end == Some(EndReason::Failed);
     if let Some(e) = &outcome.error {
         log(format_args!("error: {e}"));
     }
@@ -384,8 +422,8 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         }
     }
     let end = outcome.end.map_or("failed", EndReason::as_str);
-    if let Some(dir) = &cfg.out {
-        if !write_report(
+    let report_written = match &cfg.out {
+        Some(dir) => write_report(
             dir,
             cfg,
             backend_name,
@@ -393,13 +431,20 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
             &outcome,
             &monitor,
             end,
-        ) {
-            return Ok(Exit::RuntimeFailure);
-        }
-    }
+        ),
+        None => true,
+    };
     drop(status_node);
-    Ok(if failed {
+    Ok(if outcome.fault.is_some() {
+        log(format_args!(
+            "exiting with code 4 (a latched fault): started again, the plant keeps the drives off \
+             until `rtdrive reset`"
+        ));
+        Exit::Fault
+    } else if failed {
         Exit::RuntimeFailure
+    } else if recording_error.is_some() || !report_written {
+        Exit::OutputIncomplete
     } else {
         Exit::Success
     })
@@ -428,6 +473,7 @@ fn not_run(setup: &Setup) -> LoopOutcome {
     LoopOutcome {
         end: None,
         error: None,
+        fault: None,
         counters: Counters::default(),
         command_seq_gaps: 0,
         final_state: FinalState {
@@ -493,6 +539,7 @@ fn write_report(
         first_tick_ns: outcome.first_tick_ns,
         rt_loop_allocations: outcome.allocations,
         error: outcome.error.clone(),
+        fault: outcome.fault.map(FaultCause::as_str),
         warnings: &setup.warnings,
         recording: monitor.recording_report(),
     };
@@ -537,6 +584,7 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     let mut outcome = LoopOutcome {
         end: None,
         error: None,
+        fault: None,
         counters: Counters::default(),
         command_seq_gaps: 0,
         final_state: FinalState::default(),
@@ -569,6 +617,11 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
         Ok(v) => v,
         Err(e) => {
             outcome.end = Some(EndReason::Failed);
+            // A robot that cannot be brought up (its bus gone, a drive's fault) is a fault
+            // latched for the next start; an IPC or pool failure is not the robot's.
+            if let StartError::Backend(b) = &e {
+                outcome.fault = Some(b.fault_cause());
+            }
             outcome.error = Some(e.to_string());
             return outcome;
         }
@@ -589,7 +642,13 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     };
     if let Err(e) = &result {
         outcome.error = Some(format!("loop: {e}"));
-        plant.fail();
+        // The backend's error is the robot's fault: it latches, in the last state and for the
+        // next start of the plant.
+        outcome.fault = match e {
+            LoopError::Backend(b) => Some(b.fault_cause()),
+            _ => None,
+        };
+        plant.fail(outcome.fault);
     }
     let core = plant.core();
     let (sample, s) = core.last_sample();

@@ -32,8 +32,15 @@ pub fn dynamixel_config(cfg: &DaemonConfig) -> Result<(DynamixelConfig, Law, boo
                 key: "plant.dynamixel".into(),
                 problem: "backend = \"dynamixel\" needs a [plant.dynamixel] table".into(),
             })?;
-    let (c, law, pose) = convert(&d, cfg);
+    let (c, law, pose) = convert(&d, cfg)?;
     check_bus_budget(&c, law, cfg.scenario.setup.rate_hz)?;
+    if c.bus_watchdog_ms == 0 {
+        log(format_args!(
+            "warning: plant.dynamixel.bus_watchdog_ms = 0 (allow_no_bus_watchdog = true): the \
+             servos' Bus Watchdog is off, so if this computer stalls or dies the wheels keep \
+             their last goal; and a power cycle of the servos cannot be told from a restart"
+        ));
+    }
     if cfg.service.controller.release == rtdrive_loop::timing::ReleaseMode::Offset {
         let offset_ns = cfg
             .service
@@ -105,7 +112,10 @@ fn check_bus_budget(c: &DynamixelConfig, law: Law, rate_hz: f64) -> Result<(), C
     })
 }
 
-fn convert(d: &DynamixelSettings, cfg: &DaemonConfig) -> (DynamixelConfig, Law, bool) {
+fn convert(
+    d: &DynamixelSettings,
+    cfg: &DaemonConfig,
+) -> Result<(DynamixelConfig, Law, bool), ConfigError> {
     let setup = &cfg.scenario.setup;
     let est = &cfg.scenario.scenario.estimate;
     let r = d
@@ -140,8 +150,16 @@ fn convert(d: &DynamixelSettings, cfg: &DaemonConfig) -> (DynamixelConfig, Law, 
     c.zero_return_delay = d.zero_return_delay;
     c.start_pose = d.start_pose;
     c.pose_max_age_ms = d.pose_max_age_ms;
-    c.resume_max_travel_m = d.resume_max_travel_m;
-    (c, law, d.pose_max_age_ms > 0.0)
+    c.resume_max_travel_m =
+        Some(
+            d.resume_travel_for_radius(r)
+                .map_err(|(key, problem)| ConfigError::Key {
+                    file: "<service>".into(),
+                    key,
+                    problem,
+                })?,
+        );
+    Ok((c, law, d.pose_max_age_ms > 0.0))
 }
 
 /// The bridge's subscriber of `rtdrive/<instance>/pose` (newest sample only; the history slot

@@ -73,6 +73,7 @@ impl RecordingSink for McapSink {
             fresh: t.choice == TickChoice::Fresh,
             held: t.choice == TickChoice::Held,
             watchdog_zeroed: t.choice == TickChoice::WatchdogZero,
+            faulted: t.choice == TickChoice::Faulted,
             missing_periods: t.missing_periods,
             received_ns: t.received_ns,
             end_to_end_ns: t.end_to_end_ns,
@@ -126,6 +127,26 @@ impl RecordingSink for McapSink {
             PlantEvent::Ended { seq, reason } => ev(EventKind::RunEnded)
                 .with_seq(seq)
                 .with_reason(reason.as_str()),
+            PlantEvent::FaultLatched {
+                tick,
+                cause,
+                torque_off,
+            } => ev(EventKind::FaultLatched)
+                .with_seq(tick)
+                .with_reason(format!(
+                    "{}{}",
+                    cause.as_str(),
+                    if torque_off { ", torque off" } else { "" }
+                )),
+            PlantEvent::FaultCleared { tick, cause } => ev(EventKind::FaultCleared)
+                .with_seq(tick)
+                .with_reason(cause.as_str()),
+            PlantEvent::ResetFailed { tick, cause, error } => ev(EventKind::ResetFailed)
+                .with_seq(tick)
+                .with_reason(match error {
+                    Some(e) => format!("{}: {e}", cause.as_str()),
+                    None => cause.as_str().to_string(),
+                }),
         };
         self.write(Record::PlantEvent(record));
     }
@@ -160,5 +181,9 @@ impl RecordingSink for McapSink {
         }
         report.error = self.error.take();
         report
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.error.clone()
     }
 }

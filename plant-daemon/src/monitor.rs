@@ -29,19 +29,20 @@ use rtdrive_rt::{monotonic_now_ns, Consumer, CycleHistograms, CycleRecord, Histo
 
 use crate::mcap::McapSink;
 use rtdrive_edge::record::RecordingReport;
-use rtdrive_edge::record::{Forwarded, RecordingThread};
+use rtdrive_edge::record::{Forwarded, OutputAlarm, RecordingThread};
+use rtdrive_edge::runtime::{InstanceDir, LatchedFault};
+use rtdrive_ipc::FaultCause;
 use rtdrive_loop::plant::{PlantEvent, SharedStatus, TickLog};
 
-/// `PlantStatus::flags` bits.
+/// `PlantStatus::flags` bits (defined with the payload).
 pub mod status_flags {
-    /// The watchdog is zeroing the input.
-    pub const WATCHDOG_ACTIVE: u32 = 1 << 0;
-    /// The run is over.
-    pub const ENDED: u32 = 1 << 1;
-    /// Lockstep clock (simulated time only).
-    pub const LOCKSTEP: u32 = 1 << 2;
-    /// The backend is a simulator.
-    pub const SIMULATED: u32 = 1 << 3;
+    use rtdrive_ipc::PlantStatus;
+    pub const WATCHDOG_ACTIVE: u32 = PlantStatus::WATCHDOG_ACTIVE;
+    pub const ENDED: u32 = PlantStatus::ENDED;
+    pub const LOCKSTEP: u32 = PlantStatus::LOCKSTEP;
+    pub const SIMULATED: u32 = PlantStatus::SIMULATED;
+    pub const OUTPUT_FAILED: u32 = PlantStatus::OUTPUT_FAILED;
+    pub const TORQUE_OFF: u32 = PlantStatus::TORQUE_OFF;
 }
 
 /// The histograms every plant reports, by report name.
@@ -75,6 +76,12 @@ pub struct Monitor {
     /// The recording, on its own thread (it drains the tick log's ring itself).
     recording: Option<RecordingThread<McapSink>>,
     recording_report: Option<RecordingReport>,
+    /// A failed recording, said again while the loop runs on.
+    alarm: OutputAlarm,
+    /// Where a latched fault is kept for the next start of the plant.
+    runtime: Option<InstanceDir>,
+    /// What the latched fault's file should say of it (the backend's error, once known).
+    fault_detail: String,
 }
 
 impl Monitor {
@@ -108,7 +115,43 @@ impl Monitor {
             incarnation: 0,
             recording: None,
             recording_report: None,
+            alarm: OutputAlarm::default(),
+            runtime: None,
+            fault_detail: String::new(),
         })
+    }
+
+    /// Keeps the plant's latched faults in `dir` (written when one latches, removed when a reset
+    /// clears it), for the next start of the plant.
+    pub fn set_runtime_dir(&mut self, dir: InstanceDir) {
+        self.runtime = Some(dir);
+    }
+
+    /// The backend's error that latched the fault, for the file (before the last poll).
+    pub fn set_fault_detail(&mut self, detail: impl Into<String>) {
+        self.fault_detail = detail.into();
+    }
+
+    /// Keeps `cause` as the latched fault now (the run ended on it).
+    pub fn latch_fault_now(&self, cause: FaultCause) {
+        self.keep_fault(Some(cause));
+    }
+
+    /// Keeps `cause` in the runtime directory (a fault latched), or removes it (`None`: a reset
+    /// cleared it).
+    fn keep_fault(&self, cause: Option<FaultCause>) {
+        let Some(dir) = &self.runtime else { return };
+        let result = match cause {
+            Some(c) => dir.latch_fault(&LatchedFault::new(c, &self.fault_detail, self.incarnation)),
+            None => dir.clear_fault(),
+        };
+        if let Err(e) = result {
+            log(format_args!(
+                "error: cannot keep the latched fault in {}: {e}; a restarted plant would not \
+                 know of it",
+                dir.path().display()
+            ));
+        }
     }
 
     /// Records the ticks of `ticks` and the events and statuses into `sink` from now on, on
@@ -184,6 +227,7 @@ impl Monitor {
         let hist = &mut self.hist;
         let mut lines = Vec::new();
         let mut all = Vec::new();
+        let mut latched = Vec::new();
         let recording = self.recording.is_some();
         self.events.drain(|e| {
             if recording {
@@ -210,9 +254,20 @@ impl Monitor {
                     invalid += 1;
                     invalid_example.get_or_insert((seq, published, reason));
                 }
+                PlantEvent::FaultLatched { cause, .. } => {
+                    latched.push(Some(cause));
+                    lines.push(describe(&e));
+                }
+                PlantEvent::FaultCleared { .. } => {
+                    latched.push(None);
+                    lines.push(describe(&e));
+                }
                 other => lines.push(describe(&other)),
             }
         });
+        for cause in latched {
+            self.keep_fault(cause);
+        }
         if let Some(rec) = &self.recording {
             let now = monotonic_now_ns();
             for e in all {
@@ -255,6 +310,13 @@ impl Monitor {
         if snap.ended {
             flags |= status_flags::ENDED;
         }
+        if snap.torque_off {
+            flags |= status_flags::TORQUE_OFF;
+        }
+        let failure = self.recording.as_ref().and_then(|r| r.failure());
+        if self.alarm.check("the recording", failure.as_deref(), log) {
+            flags |= status_flags::OUTPUT_FAILED;
+        }
         self.status_seq += 1;
         let status = PlantStatus {
             seq: self.status_seq,
@@ -273,6 +335,8 @@ impl Monitor {
             pid: self.pid,
             flags,
             clock: u32::from(!self.realtime),
+            fault_cause: snap.fault.map_or(0, |c| c as u32),
+            reserved: 0,
         };
         if let Some(rec) = &self.recording {
             rec.forward(Forwarded::Status(status));
@@ -355,6 +419,31 @@ pub fn describe(e: &PlantEvent) -> String {
         PlantEvent::Ended { seq, reason } => format!(
             "run ended ({}): final state {seq} published with END_OF_RUN",
             reason.as_str()
+        ),
+        PlantEvent::FaultLatched {
+            tick,
+            cause,
+            torque_off,
+        } => format!(
+            "FAULT latched at tick {tick}: {}{}; no command is applied until `rtdrive reset` \
+             finds the cause gone",
+            cause.as_str(),
+            if *torque_off {
+                " (stop category 0: torque off, no working drive left; without a brake the \
+                 robot coasts)"
+            } else {
+                ""
+            }
+        ),
+        PlantEvent::FaultCleared { tick, cause } => format!(
+            "fault {} cleared by an operator's reset at tick {tick}: the drives are back, the \
+             robot held",
+            cause.as_str()
+        ),
+        PlantEvent::ResetFailed { tick, cause, error } => format!(
+            "reset at tick {tick} refused: {} is still present{}",
+            cause.as_str(),
+            error.map(|e| format!(" ({e})")).unwrap_or_default()
         ),
     }
 }

@@ -189,6 +189,10 @@ pub struct PlantReport<'a> {
     pub rt_loop_allocations: LoopAllocations,
     /// The runtime failure, if any.
     pub error: Option<String>,
+    /// The fault that error latched (`servo_hardware_error`, `bus_lost`, …): the daemon exits 4
+    /// and a restarted plant keeps the drives off until `rtdrive reset`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault: Option<&'static str>,
     /// Scenario warnings.
     pub warnings: &'a [String],
     /// The MCAP recording, when one was made.

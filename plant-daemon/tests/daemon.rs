@@ -373,6 +373,33 @@ fn bad_configuration_exits_2_naming_the_file_and_key() {
     );
 }
 
+/// The servos' Bus Watchdog is the one stop that does not depend on this computer: a service
+/// file that turns it off is refused with exit 2 naming the key, before any port is opened.
+#[test]
+fn a_bridge_without_its_bus_watchdog_exits_2_naming_the_key() {
+    let env = Env::new("nowd");
+    let service = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/robot-dynamixel.toml"
+    );
+    let out = env
+        .plant(&[
+            "--service",
+            service,
+            "--service-set",
+            "plant.dynamixel.bus_watchdog_ms=0",
+        ])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(code(out.status, &out.stderr), 2, "{err}");
+    assert!(
+        err.contains("plant.dynamixel.bus_watchdog_ms") && err.contains("allow_no_bus_watchdog"),
+        "{err}"
+    );
+    assert!(!env.out.join("plant.json").exists());
+}
+
 #[test]
 fn a_second_plant_on_a_running_instance_names_the_first_and_writes_nothing() {
     let env = Env::new("second");

@@ -1,6 +1,7 @@
 //! A disk that fills during a run: the plant says so when it happens, not at exit, and its loop
-//! goes on; once there is room again its report gets out and says what is missing, no temporary
-//! file is left, and the exit code is 1 (an output is incomplete). The disk is a small tmpfs
+//! goes on (its status says an output failed); once there is room again its report gets out and
+//! says what is missing, no temporary file is left, and the exit code is 5 (an output is
+//! incomplete: the units never restart on it). The disk is a small tmpfs
 //! mounted over the run's `--out` (root only, as CI runs; elsewhere the test says it could not
 //! mount one and checks nothing).
 
@@ -64,11 +65,29 @@ fn a_recording_that_fills_the_disk_is_logged_when_it_happens_and_the_exit_code_s
     }
     let said = log();
     assert!(said.contains("No space left on device"), "{said}");
-    // The loop goes on.
+    // The loop goes on, and its status says an output failed.
+    let node = rtdrive_ipc::open_node(&env.ipc, "rtdrive-test-status-reader").unwrap();
+    let mut status =
+        rtdrive_ipc::StatusSubscriber::<rtdrive_ipc::PlantStatus>::create(&node, &env.ipc).unwrap();
+    let mut flagged = None;
+    while flagged.is_none() {
+        if let Ok(Some(s)) = status.take_latest() {
+            if s.flags & rtdrive_ipc::PlantStatus::OUTPUT_FAILED != 0 {
+                flagged = Some(s.ticks);
+            }
+        }
+        assert!(
+            start.elapsed() < LIMIT,
+            "no status flagged the failed output:\n{}",
+            log()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     std::thread::sleep(Duration::from_millis(300));
+    let later = status.take_latest().ok().flatten().map_or(0, |s| s.ticks);
     assert!(
-        child.try_wait().unwrap().is_none(),
-        "plant ended:\n{}",
+        child.try_wait().unwrap().is_none() && later > flagged.unwrap(),
+        "the loop stopped with its output:\n{}",
         log()
     );
     // Room again (the other writer's file removed), then the end of the run.
@@ -79,8 +98,8 @@ fn a_recording_that_fills_the_disk_is_logged_when_it_happens_and_the_exit_code_s
     let said = log();
     assert_eq!(
         code(done.status, &done.stderr),
-        1,
-        "an incomplete recording is a runtime failure:\n{said}"
+        5,
+        "an incomplete recording is an incomplete output (5), not a failure that restarts:\n{said}"
     );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(disk.dir().join("plant.json")).unwrap())

@@ -170,6 +170,16 @@ pub fn spawn_daemon(name: &str, cfg: &Path, inst: &str, extra: &[&str], out: &Pa
     )
 }
 
+/// A controller started by a test starts active (a service starts held: the tests of the
+/// operating states set `controller.start` themselves, after this, which wins).
+pub fn start_args(name: &str) -> Vec<&'static str> {
+    if name == "rtdrive-controller" {
+        vec!["--service-set", "controller.start=\"active\""]
+    } else {
+        Vec::new()
+    }
+}
+
 /// [`spawn_daemon`] with its stderr into `log`.
 pub fn spawn_daemon_logged(
     name: &str,
@@ -182,6 +192,7 @@ pub fn spawn_daemon_logged(
     let child = Command::new(bin_dir().join(name))
         .args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
         .args(ipc_args())
+        .args(start_args(name))
         .args(["--out", out.to_str().unwrap()])
         .args(extra)
         .stdin(Stdio::null())

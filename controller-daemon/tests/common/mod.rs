@@ -4,8 +4,8 @@
 #![allow(dead_code)]
 
 use rtdrive_ipc::{
-    open_node, CommandSubscriber, IpcConfig, IpcNode, StatePublisher, StateSample,
-    WheelTorqueCommand,
+    open_node, CommandSubscriber, ControllerStatus, IpcConfig, IpcNode, StatePublisher,
+    StateSample, StatusSubscriber, WheelTorqueCommand,
 };
 use std::process::{Child, Command, Stdio};
 
@@ -18,6 +18,8 @@ pub struct Rig {
     _node: IpcNode,
     states: StatePublisher,
     commands: CommandSubscriber,
+    status_rx: StatusSubscriber<ControllerStatus>,
+    last_status: Option<ControllerStatus>,
     init: rtdrive_control::PlantState,
     seq: u64,
 }
@@ -45,6 +47,8 @@ impl Rig {
         cmd.args(["--scenario", SCENARIO, "--instance", &instance])
             .args(["--clock", "realtime"])
             .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+            // The law's commands are what these tests look at: start active.
+            .args(["--service-set", "controller.start=\"active\""])
             .args(args)
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()));
         for (k, v) in env {
@@ -54,6 +58,7 @@ impl Rig {
         let node = open_node(&ipc, "rtdrive-test-fake-plant").unwrap();
         let states = StatePublisher::create(&node, &ipc).unwrap();
         let commands = CommandSubscriber::create(&node, &ipc).unwrap();
+        let status_rx = StatusSubscriber::<ControllerStatus>::create(&node, &ipc).unwrap();
         let init = rtdrive_config::load(SCENARIO).unwrap().setup.initial_state;
         Rig {
             child,
@@ -62,6 +67,8 @@ impl Rig {
             _node: node,
             states,
             commands,
+            status_rx,
+            last_status: None,
             init,
             seq: 0,
         }
@@ -93,6 +100,14 @@ impl Rig {
             v.push(c);
         }
         v
+    }
+
+    /// The controller's newest status, if one came.
+    pub fn status(&mut self) -> Option<rtdrive_ipc::ControllerStatus> {
+        if let Ok(Some(s)) = self.status_rx.take_latest() {
+            self.last_status = Some(s);
+        }
+        self.last_status
     }
 
     /// What the daemon wrote to stderr so far.

@@ -63,6 +63,37 @@ pub struct ControllerSettings {
     /// estimates (they describe the robot, not the run); `false`: start again from the
     /// scenario's `[estimate]`.
     pub keep_estimates_on_plant_restart: bool,
+    /// The operating state a controller starts in when the instance's runtime directory keeps
+    /// no operator's word (the first start after a boot): `held` (the default: no motion
+    /// until `rtdrive resume`) or `active` (warned at every start). `docs/runtime.md`,
+    /// "Operating states".
+    pub start: StartState,
+    /// After a restart nobody asked for (a crash, a watchdog kill) and after a plant restart,
+    /// resume the operator's last word instead of holding: the choice for a robot that must
+    /// recover unattended. Latched faults still need `rtdrive reset`.
+    pub resume_after_restart: bool,
+    /// A stop ends (`stopping` → `held`) once both wheels turn slower than this, rad/s.
+    pub rest_wheel_speed: f64,
+}
+
+/// `[controller] start`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StartState {
+    /// No motion until an operator's `rtdrive resume`.
+    #[default]
+    Held,
+    /// The law drives from the first state.
+    Active,
+}
+
+impl StartState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StartState::Held => "held",
+            StartState::Active => "active",
+        }
+    }
 }
 
 impl Default for ControllerSettings {
@@ -82,6 +113,9 @@ impl Default for ControllerSettings {
             status_hz: 5.0,
             handoff_capacity: 16384,
             keep_estimates_on_plant_restart: true,
+            start: StartState::Held,
+            resume_after_restart: false,
+            rest_wheel_speed: rtdrive_loop::controller::DEFAULT_REST_WHEEL_SPEED,
         }
     }
 }
@@ -149,8 +183,11 @@ pub struct DynamixelSettings {
     pub max_speed: f64,
     /// Longest wait for a reply, µs.
     pub reply_timeout_us: u32,
-    /// Bus Watchdog, ms (20 … 2540; 0 leaves it off).
+    /// Bus Watchdog, ms (20 … 2540). 0 leaves it off, which is refused unless
+    /// `allow_no_bus_watchdog = true`: it is the one stop that does not depend on the host.
     pub bus_watchdog_ms: u32,
+    /// Accept `bus_watchdog_ms = 0` (warned at every start).
+    pub allow_no_bus_watchdog: bool,
     /// Consecutive missed readings that count as a lost bus.
     pub max_missed_periods: u32,
     /// Fast Sync Read (firmware ≥ 45) instead of Sync Read.
@@ -167,8 +204,9 @@ pub struct DynamixelSettings {
     /// Where the bridge keeps its odometry across restarts (pose and servo positions, saved
     /// every 200 ms and at exit); relative to `--out`, else the working directory; "": off.
     pub odometry_file: String,
-    /// Largest wheel travel since the saved odometry that a restart believes, m.
-    pub resume_max_travel_m: f64,
+    /// Largest wheel travel since the saved odometry that a restart believes, m: at most one
+    /// wheel turn (2πR); default half a turn (πR).
+    pub resume_max_travel_m: Option<f64>,
 }
 
 impl Default for DynamixelSettings {
@@ -189,6 +227,7 @@ impl Default for DynamixelSettings {
             max_speed: 4.8,
             reply_timeout_us: 3_000,
             bus_watchdog_ms: 100,
+            allow_no_bus_watchdog: false,
             max_missed_periods: 20,
             fast_sync_read: true,
             zero_return_delay: true,
@@ -197,7 +236,7 @@ impl Default for DynamixelSettings {
             start_pose: [0.0; 3],
             pose_max_age_ms: 50.0,
             odometry_file: String::new(),
-            resume_max_travel_m: 0.5,
+            resume_max_travel_m: None,
         }
     }
 }
@@ -266,11 +305,20 @@ impl DynamixelSettings {
                 format!("must be in [100, 1000000], got {}", self.reply_timeout_us),
             ));
         }
+        if self.bus_watchdog_ms == 0 && !self.allow_no_bus_watchdog {
+            return Err((
+                key("bus_watchdog_ms"),
+                "must be in [20, 2540]: 0 turns the servos' Bus Watchdog off, the one stop that \
+                 does not depend on this computer (set plant.dynamixel.allow_no_bus_watchdog = \
+                 true to accept that), got 0"
+                    .into(),
+            ));
+        }
         if self.bus_watchdog_ms != 0 && !(20..=2540).contains(&self.bus_watchdog_ms) {
             return Err((
                 key("bus_watchdog_ms"),
                 format!(
-                    "must be 0 (off) or in [20, 2540], got {}",
+                    "must be in [20, 2540] (0: off, with allow_no_bus_watchdog = true), got {}",
                     self.bus_watchdog_ms
                 ),
             ));
@@ -296,16 +344,30 @@ impl DynamixelSettings {
                 format!("must be in [0, 10000] ms, got {}", self.pose_max_age_ms),
             ));
         }
-        if !(self.resume_max_travel_m.is_finite()
-            && self.resume_max_travel_m > 0.0
-            && self.resume_max_travel_m <= 100.0)
-        {
-            return Err((
-                key("resume_max_travel_m"),
-                format!("must be in (0, 100] m, got {}", self.resume_max_travel_m),
-            ));
+        if let Some(t) = self.resume_max_travel_m {
+            if !(t.is_finite() && t > 0.0) {
+                return Err((
+                    key("resume_max_travel_m"),
+                    format!("must be in (0, one wheel turn] m, got {t}"),
+                ));
+            }
         }
         Ok(())
+    }
+
+    /// The resume bound for wheel radius `r`: `resume_max_travel_m`, or half a turn; a bound
+    /// beyond one turn is refused (a power cycle puts Present Position within a turn of
+    /// anything, so more travel than that cannot be told from one).
+    pub fn resume_travel_for_radius(&self, r: f64) -> Result<f64, (String, String)> {
+        let turn = std::f64::consts::TAU * r;
+        match self.resume_max_travel_m {
+            None => Ok(turn / 2.0),
+            Some(t) if t <= turn => Ok(t),
+            Some(t) => Err((
+                "plant.dynamixel.resume_max_travel_m".into(),
+                format!("must be in (0, {turn:.4}] m (one turn of the {r} m wheel), got {t}"),
+            )),
+        }
     }
 }
 
@@ -455,6 +517,15 @@ impl ServiceConfig {
             return Err((
                 "plant.status_hz".into(),
                 format!("must be in (0, 100], got {}", self.plant.status_hz),
+            ));
+        }
+        if !(c.rest_wheel_speed.is_finite()
+            && c.rest_wheel_speed > 0.0
+            && c.rest_wheel_speed <= 10.0)
+        {
+            return Err((
+                "controller.rest_wheel_speed".into(),
+                format!("must be in (0, 10] rad/s, got {}", c.rest_wheel_speed),
             ));
         }
         if !(16..=1 << 22).contains(&c.handoff_capacity) {

@@ -400,6 +400,57 @@ fn the_dynamixel_service_file_loads_without_the_tick_window_and_bad_values_name_
 }
 
 #[test]
+fn a_bus_watchdog_of_zero_is_refused_unless_allowed_and_the_resume_bound_is_at_most_a_wheel_turn() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/robot-dynamixel.toml");
+    let e = rtdrive_config::load_service(Some(&path), &["plant.dynamixel.bus_watchdog_ms=0"])
+        .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.contains("robot-dynamixel.toml")
+            && text.contains("plant.dynamixel.bus_watchdog_ms")
+            && text.contains("allow_no_bus_watchdog"),
+        "{text}"
+    );
+    let s = rtdrive_config::load_service(
+        Some(&path),
+        &[
+            "plant.dynamixel.bus_watchdog_ms=0",
+            "plant.dynamixel.allow_no_bus_watchdog=true",
+        ],
+    )
+    .unwrap();
+    let d = s.plant.dynamixel.unwrap();
+    assert_eq!(d.bus_watchdog_ms, 0);
+    // The resume believes at most one wheel turn of travel (half a turn by default): a power
+    // cycle puts Present Position within a turn of anything.
+    let r = 0.033;
+    let half = d.resume_travel_for_radius(r).unwrap();
+    assert!((half - std::f64::consts::PI * r).abs() < 1e-15);
+    let mut far = d.clone();
+    far.resume_max_travel_m = Some(0.5);
+    let (key, problem) = far.resume_travel_for_radius(r).unwrap_err();
+    assert_eq!(key, "plant.dynamixel.resume_max_travel_m");
+    assert!(problem.contains("one turn"), "{problem}");
+    far.resume_max_travel_m = Some(0.1);
+    assert_eq!(far.resume_travel_for_radius(r), Ok(0.1));
+}
+
+#[test]
+fn the_controller_starts_held_by_default_and_its_start_keys_are_checked() {
+    use rtdrive_config::service::StartState;
+    let s = rtdrive_config::load_service(None, &[] as &[&str]).unwrap();
+    assert_eq!(s.controller.start, StartState::Held);
+    assert!(!s.controller.resume_after_restart);
+    let s = rtdrive_config::load_service(None, &["controller.start=\"active\""]).unwrap();
+    assert_eq!(s.controller.start, StartState::Active);
+    let e = rtdrive_config::load_service(None, &["controller.start=\"moving\""]).unwrap_err();
+    assert!(e.to_string().contains("controller.start"), "{e}");
+    let e = rtdrive_config::load_service(None, &["controller.rest_wheel_speed=0"]).unwrap_err();
+    assert!(e.to_string().contains("controller.rest_wheel_speed"), "{e}");
+}
+
+#[test]
 fn recording_caps_are_checked_against_each_other() {
     let path = config_dir().join("service.toml");
     let ok = rtdrive_config::load_service(

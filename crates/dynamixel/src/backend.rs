@@ -22,7 +22,15 @@
 //! * **Faults.** A status with the Alert bit makes the bridge read Hardware Error Status and
 //!   fail with [`BackendError::Fault`] naming the wheel and the error; after more than a Bus
 //!   Watchdog without an answer (a host stall of the bridge, or a bus that lost its bytes) it
-//!   reads the watchdog and reports a trip the same way.
+//!   reads the watchdog and reports a trip the same way. A start after a latched fault
+//!   (`StartContext::torque_off`) changes nothing that would clear what the servos latched and
+//!   leaves torque off; a hardware error found at start leaves torque off too
+//!   ([`PlantBackend::fault`]). Only [`PlantBackend::enable`], an operator's reset, clears them:
+//!   a Reboot of a servo with a hardware error, the configuration again, the odometry re-anchored
+//!   on the rebooted positions, then Torque Enable.
+//! * **A power cycle** since the saved odometry shows in the Bus Watchdog register (RAM, 0 after
+//!   power-up; the bridge arms it and never clears it at its end): the resume is refused and the
+//!   pose is unknown until one is given ([`crate::odometry`]).
 //!
 //! Timing is [`CommandTiming::OnArrival`]: `apply` writes the goal at once. Without a real-time
 //! loop (`StartContext::realtime == false`, the conformance suite and tests) `advance` itself
@@ -40,7 +48,7 @@ use crate::plant_api::backend::{
     input_kind_name, BackendError, BackendInfo, CommandTiming, Geometry, InputKinds, Period,
     PlantBackend, Sample, StartContext, Validity,
 };
-use rtdrive_ipc::{PoseSample, PoseSubscriber};
+use rtdrive_ipc::{FaultCause, PoseSample, PoseSubscriber};
 use std::sync::Arc;
 
 use crate::odometry::{self, AnchorCell, OdometryAnchor, Resumed};
@@ -97,10 +105,6 @@ fn d_missed() -> u32 {
 fn d_pose_age() -> f64 {
     50.0
 }
-fn d_resume_travel() -> f64 {
-    0.5
-}
-
 /// The `[plant.dynamixel]` service table.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -170,9 +174,10 @@ pub struct DynamixelConfig {
     #[serde(skip)]
     pub resume: Option<OdometryAnchor>,
     /// Largest wheel travel since `resume` that is believed, m (more: the servos were
-    /// power-cycled or replaced, and the pose starts at `start_pose`).
-    #[serde(default = "d_resume_travel")]
-    pub resume_max_travel_m: f64,
+    /// power-cycled or replaced, and the pose is unknown until one is given); `None`: half a
+    /// turn of the nominal wheel.
+    #[serde(default)]
+    pub resume_max_travel_m: Option<f64>,
 }
 
 impl DynamixelConfig {
@@ -241,7 +246,7 @@ impl DynamixelConfig {
             max_missed_periods: d_missed(),
             pose_max_age_ms: d_pose_age(),
             resume: None,
-            resume_max_travel_m: d_resume_travel(),
+            resume_max_travel_m: None,
         }
     }
 
@@ -404,6 +409,15 @@ pub struct DynamixelBackend {
     pose_external: bool,
     /// Where each period's odometry anchor goes ([`DynamixelBackend::set_anchor_output`]).
     anchor_out: Option<Arc<AnchorCell>>,
+    /// Whether each servo's Bus Watchdog was armed when the bridge came up (0: power-cycled
+    /// since the last bridge armed it).
+    armed_since_power_up: [bool; 2],
+    /// The resume of the saved odometry was refused and no external pose has come since.
+    pose_unknown: bool,
+    /// A servo reported a hardware error at start: torque stays off until `enable`.
+    start_fault: Option<FaultCause>,
+    /// Torque is on.
+    enabled: bool,
 }
 
 impl std::fmt::Debug for DynamixelBackend {
@@ -459,6 +473,10 @@ impl DynamixelBackend {
             external_applied: None,
             pose_external: false,
             anchor_out: None,
+            armed_since_power_up: [false; 2],
+            pose_unknown: false,
+            start_fault: None,
+            enabled: false,
         }
     }
 
@@ -489,9 +507,16 @@ impl DynamixelBackend {
         if a.ids != self.ids {
             return Resumed::OtherServos { ids: a.ids };
         }
+        if self.cfg.bus_watchdog_ms > 0 && !self.armed_since_power_up.iter().all(|&a| a) {
+            return Resumed::PowerCycled;
+        }
         let travel_m = [0, 1].map(|s| self.wheel_travel_m(s, a.positions[s], self.last_pos[s]));
         let axle = self.cfg.axle_length;
-        match odometry::resume(&a, travel_m, axle, self.cfg.resume_max_travel_m) {
+        let max_travel = self
+            .cfg
+            .resume_max_travel_m
+            .unwrap_or(std::f64::consts::PI * self.cfg.wheel_radius);
+        match odometry::resume(&a, travel_m, axle, max_travel) {
             Some(pose) => {
                 self.pose = pose;
                 Resumed::Resumed { travel_m }
@@ -534,6 +559,8 @@ impl DynamixelBackend {
             if fresh && self.external_applied != id {
                 self.pose = [p.x, p.y, p.theta];
                 self.external_applied = id;
+                // A fix is the pose a refused resume lacked.
+                self.pose_unknown = false;
             }
             self.pose_external = fresh && self.external_applied == id;
         }
@@ -811,13 +838,19 @@ impl DynamixelBackend {
         self.stats.max_round_trip_ns = self.stats.max_round_trip_ns.max(rt);
         self.stats.sum_round_trip_ns += rt;
         self.measured_ns = now;
-        // Latched hardware errors: read which, report by name.
+        // Latched hardware errors: read which, report by name. With torque off (a latched
+        // fault, or a hardware error found at start) it is what the bridge already knows, kept
+        // for `fault()` until an operator's reset reboots the servo.
         for s in 0..2 {
-            if errors[s] & status_error::ALERT != 0 {
+            if errors[s] & status_error::ALERT != 0 && !self.enabled {
+                self.start_fault
+                    .get_or_insert(FaultCause::ServoHardwareError);
+            } else if errors[s] & status_error::ALERT != 0 {
                 let bits = self.read_reg(s, table::HARDWARE_ERROR_STATUS)? as u8;
                 return Err(BackendError::Fault {
                     axis: fault_axis(s, bits),
                     code: bits as u32,
+                    cause: FaultCause::ServoHardwareError,
                 });
             }
         }
@@ -830,6 +863,7 @@ impl DynamixelBackend {
                     return Err(BackendError::Fault {
                         axis: WATCHDOG_AXIS[s],
                         code: table::WATCHDOG_TRIPPED as u32,
+                        cause: FaultCause::BusWatchdogTripped,
                     });
                 }
             }
@@ -864,41 +898,113 @@ impl DynamixelBackend {
         self.validity = Validity::ALL;
     }
 
-    fn bring_up(&mut self) -> Result<(), BackendError> {
+    /// Torque off on both servos, goals zero (stop category 0). Best effort: a lost bus leaves
+    /// the servos to their own Bus Watchdog.
+    fn torque_off(&mut self) {
+        self.zero_goals();
+        let _ = self.send_goals();
+        for s in 0..2 {
+            let _ = self.write_reg(s, table::TORQUE_ENABLE, 0);
+        }
+        self.enabled = false;
+    }
+
+    /// Mode, Return Delay Time, limits and a freshly armed Bus Watchdog for servo `s` (torque
+    /// must be off: the mode is EEPROM).
+    fn configure(&mut self, s: usize) -> Result<(), BackendError> {
+        let want_mode = self.law.operating_mode();
+        self.write_reg(s, table::TORQUE_ENABLE, 0)?;
+        let m = self.read_reg(s, table::OPERATING_MODE)? as u8;
+        if m != want_mode {
+            self.write_reg(s, table::OPERATING_MODE, want_mode as u32)?;
+            self.report
+                .notes
+                .push(format!("{}: Operating Mode {m} -> {want_mode}", DEVICES[s]));
+        }
+        let rdt = self.read_reg(s, table::RETURN_DELAY_TIME)?;
+        if rdt != 0 {
+            if self.cfg.zero_return_delay {
+                self.write_reg(s, table::RETURN_DELAY_TIME, 0)?;
+                self.report.notes.push(format!(
+                    "{}: Return Delay Time {} us -> 0",
+                    DEVICES[s],
+                    rdt * 2
+                ));
+            } else {
+                self.report.notes.push(format!(
+                    "{}: Return Delay Time is {} us",
+                    DEVICES[s],
+                    rdt * 2
+                ));
+            }
+        }
+        self.current_limit[s] = self.read_reg(s, table::CURRENT_LIMIT)? as u16;
+        self.velocity_limit[s] = self.read_reg(s, table::VELOCITY_LIMIT)?;
+        // 0 clears a tripped watchdog; then arm it.
+        self.write_reg(s, table::BUS_WATCHDOG, 0)?;
+        if self.cfg.bus_watchdog_ms > 0 {
+            let units = (self.cfg.bus_watchdog_ms / table::WATCHDOG_UNIT_MS).clamp(1, 127);
+            self.write_reg(s, table::BUS_WATCHDOG, units)?;
+        }
+        Ok(())
+    }
+
+    /// Torque Enable = 1 on both servos (goals zero first); a servo that refuses it has a
+    /// hardware error, named in the returned fault, and both are left without torque.
+    fn torque_on(&mut self) -> Result<(), BackendError> {
+        self.zero_goals();
+        self.send_goals()?;
+        for s in 0..2 {
+            if self.write_reg(s, table::TORQUE_ENABLE, 1)? != 0 {
+                let bits = self.read_reg(s, table::HARDWARE_ERROR_STATUS)? as u8;
+                self.torque_off();
+                return Err(BackendError::Fault {
+                    axis: fault_axis(s, bits),
+                    code: bits as u32,
+                    cause: FaultCause::ServoHardwareError,
+                });
+            }
+        }
+        self.enabled = true;
+        Ok(())
+    }
+
+    /// Reboots servo `s` (clears its latched hardware error; RAM back to defaults, Present
+    /// Position within one turn) and waits until it answers again (at most [`REBOOT_WAIT_NS`]).
+    fn reboot(&mut self, s: usize) -> Result<(), BackendError> {
+        let n = protocol::reboot(&mut self.tx, self.ids[s])
+            .map_err(|_| BackendError::Communication { device: DEVICES[s] })?;
+        // Its status comes before it restarts; a lost one is no reason to stop waiting.
+        let _ = self.request(n, self.ids[s], &mut []);
+        let until = monotonic_ns() + REBOOT_WAIT_NS;
+        while monotonic_ns() < until {
+            sleep_until_ns(monotonic_ns() + 10_000_000);
+            if self.ping(s).is_ok() {
+                self.report.notes.push(format!(
+                    "{}: rebooted to clear its hardware error",
+                    DEVICES[s]
+                ));
+                return Ok(());
+            }
+        }
+        Err(BackendError::Communication { device: DEVICES[s] })
+    }
+
+    /// Start-up on the bus: ping, identify, note whether each Bus Watchdog was still armed (a
+    /// power cycle clears it), configure, torque on. With `torque_off` (a fault was latched
+    /// before this start) nothing is configured that would clear what the servos latched, and
+    /// torque stays off; a hardware error found on the way leaves torque off too
+    /// ([`PlantBackend::fault`]).
+    fn bring_up(&mut self, torque_off: bool) -> Result<(), BackendError> {
         for s in 0..2 {
             self.ping(s)?;
         }
-        let want_mode = self.law.operating_mode();
         for s in 0..2 {
             let model = self.read_reg(s, table::MODEL_NUMBER)? as u16;
             let fw = self.read_reg(s, table::FIRMWARE_VERSION)? as u8;
             self.report.model[s] = model;
             self.report.firmware[s] = fw;
-            self.write_reg(s, table::TORQUE_ENABLE, 0)?;
-            let m = self.read_reg(s, table::OPERATING_MODE)? as u8;
-            if m != want_mode {
-                self.write_reg(s, table::OPERATING_MODE, want_mode as u32)?;
-                self.report
-                    .notes
-                    .push(format!("{}: Operating Mode {m} -> {want_mode}", DEVICES[s]));
-            }
-            let rdt = self.read_reg(s, table::RETURN_DELAY_TIME)?;
-            if rdt != 0 {
-                if self.cfg.zero_return_delay {
-                    self.write_reg(s, table::RETURN_DELAY_TIME, 0)?;
-                    self.report.notes.push(format!(
-                        "{}: Return Delay Time {} us -> 0",
-                        DEVICES[s],
-                        rdt * 2
-                    ));
-                } else {
-                    self.report.notes.push(format!(
-                        "{}: Return Delay Time is {} us",
-                        DEVICES[s],
-                        rdt * 2
-                    ));
-                }
-            }
+            self.armed_since_power_up[s] = self.read_reg(s, table::BUS_WATCHDOG)? != 0;
             let code = self.read_reg(s, table::BAUD_RATE)? as u8;
             if table::baud_of_code(code) != Some(self.cfg.baud) {
                 self.report.notes.push(format!(
@@ -908,29 +1014,40 @@ impl DynamixelBackend {
                     self.cfg.baud
                 ));
             }
-            self.current_limit[s] = self.read_reg(s, table::CURRENT_LIMIT)? as u16;
-            self.velocity_limit[s] = self.read_reg(s, table::VELOCITY_LIMIT)?;
-            // 0 clears a tripped watchdog; then arm it.
-            self.write_reg(s, table::BUS_WATCHDOG, 0)?;
-            if self.cfg.bus_watchdog_ms > 0 {
-                let units = (self.cfg.bus_watchdog_ms / table::WATCHDOG_UNIT_MS).clamp(1, 127);
-                self.write_reg(s, table::BUS_WATCHDOG, units)?;
+            let hw = self.read_reg(s, table::HARDWARE_ERROR_STATUS)? as u8;
+            if hw != 0 {
+                self.report.notes.push(format!(
+                    "{}: hardware error {} (Hardware Error Status {hw:#04x}): torque stays off \
+                     until an operator's reset",
+                    DEVICES[s],
+                    table::hw_error_name(hw)
+                ));
+                self.start_fault = Some(FaultCause::ServoHardwareError);
+            }
+            if torque_off {
+                self.write_reg(s, table::TORQUE_ENABLE, 0)?;
+                self.current_limit[s] = self.read_reg(s, table::CURRENT_LIMIT)? as u16;
+                self.velocity_limit[s] = self.read_reg(s, table::VELOCITY_LIMIT)?;
+            } else {
+                self.configure(s)?;
             }
         }
-        self.zero_goals();
-        self.send_goals()?;
-        for s in 0..2 {
-            if self.write_reg(s, table::TORQUE_ENABLE, 1)? != 0 {
-                let bits = self.read_reg(s, table::HARDWARE_ERROR_STATUS)? as u8;
-                return Err(BackendError::Fault {
-                    axis: fault_axis(s, bits),
-                    code: bits as u32,
-                });
-            }
+        if torque_off || self.start_fault.is_some() {
+            self.torque_off();
+            return Ok(());
         }
-        Ok(())
+        match self.torque_on() {
+            Err(BackendError::Fault { cause, .. }) => {
+                self.start_fault = Some(cause);
+                Ok(())
+            }
+            other => other,
+        }
     }
 }
+
+/// Longest wait for a rebooted servo to answer again.
+const REBOOT_WAIT_NS: u64 = 1_000_000_000;
 
 impl PlantBackend for DynamixelBackend {
     fn name(&self) -> &'static str {
@@ -959,7 +1076,9 @@ impl PlantBackend for DynamixelBackend {
             }
         })?;
         self.port = Some(port);
-        self.bring_up()?;
+        self.start_fault = None;
+        self.pose_unknown = false;
+        self.bring_up(ctx.torque_off)?;
         self.realtime = ctx.realtime;
         self.period_ns = ctx.period.ns;
         self.stats = BusStats::default();
@@ -979,6 +1098,7 @@ impl PlantBackend for DynamixelBackend {
         if resumed != Resumed::NoAnchor {
             self.report.notes.push(format!("odometry: {resumed}"));
         }
+        self.pose_unknown = resumed.refused();
         self.external = None;
         self.external_applied = None;
         self.fuse_external(monotonic_ns());
@@ -1039,7 +1159,11 @@ impl PlantBackend for DynamixelBackend {
                 omega: self.omega,
             },
             wheel_speeds: self.wheels,
-            validity: self.validity,
+            validity: Validity {
+                // A refused resume: odometry of a pose nobody knows is no measurement.
+                pose: self.validity.pose && !self.pose_unknown,
+                ..self.validity
+            },
             pose_external: self.pose_external && self.validity.pose,
             bus_round_trip_ns: self.round_trip_this_period,
         })
@@ -1052,17 +1176,54 @@ impl PlantBackend for DynamixelBackend {
         }
     }
 
+    /// Torque off at once; the Bus Watchdog stays armed (the next bridge reads it to tell a
+    /// restart from a power cycle).
     fn shutdown(&mut self) {
         if self.port.is_none() {
             return;
         }
-        self.zero_goals();
-        let _ = self.send_goals();
-        for s in 0..2 {
-            let _ = self.write_reg(s, table::TORQUE_ENABLE, 0);
-        }
+        self.torque_off();
         self.started = false;
         self.port = None;
+    }
+
+    fn fault(&self) -> Option<FaultCause> {
+        self.start_fault
+            .or(self.pose_unknown.then_some(FaultCause::OdometryRefused))
+    }
+
+    fn disable(&mut self) {
+        if self.port.is_some() {
+            self.torque_off();
+        }
+    }
+
+    fn enable(&mut self) -> Result<(), BackendError> {
+        if !self.started {
+            return Err(BackendError::NotStarted);
+        }
+        let mut rebooted = false;
+        for s in 0..2 {
+            if self.read_reg(s, table::HARDWARE_ERROR_STATUS)? != 0 {
+                self.reboot(s)?;
+                rebooted = true;
+            }
+        }
+        for s in 0..2 {
+            self.configure(s)?;
+        }
+        if rebooted {
+            // A reboot restarted Present Position within a turn: the odometry goes on from the
+            // positions as they are now (the robot stood still without torque, or coasted a
+            // little that nobody measured).
+            for s in 0..2 {
+                self.last_pos[s] = self.read_reg(s, table::PRESENT_POSITION)? as i32;
+            }
+        }
+        self.torque_on()?;
+        self.start_fault = None;
+        self.last_answered_ns = monotonic_ns();
+        Ok(())
     }
 }
 

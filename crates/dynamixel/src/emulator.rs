@@ -234,6 +234,11 @@ struct Servo {
     angle: f64,
     last_instruction_ns: u64,
     torque: f64,
+    /// Added to Present Position: a power-up or reboot restarts the multi-turn count within
+    /// one turn.
+    position_base: i64,
+    /// Restarting (a Reboot, a power cycle) until then: it answers nothing.
+    booting_until_ns: u64,
 }
 
 impl Servo {
@@ -252,13 +257,39 @@ impl Servo {
             angle: 0.0,
             last_instruction_ns: now,
             torque: 0.0,
+            position_base: 0,
+            booting_until_ns: 0,
         }
     }
 
     fn get(&self, f: Field) -> u32 {
         get(&self.table, f)
     }
+
+    /// A restart (Reboot instruction or power cycle) at `now`: the RAM area back to its
+    /// power-up values (torque off, hardware error cleared, Bus Watchdog 0, goals 0), Present
+    /// Position within one turn, and no answer for [`BOOT_NS`].
+    fn restart(&mut self, now: u64, offset_ticks: i64, units: &Units) {
+        for b in &mut self.table[table::RAM_START as usize..] {
+            *b = 0;
+        }
+        let pos = offset_ticks + self.position_base + units.ticks(self.angle);
+        self.position_base -= pos - pos.rem_euclid(TICKS_PER_TURN);
+        self.booting_until_ns = now + BOOT_NS;
+        self.torque = 0.0;
+    }
+
+    fn booting(&self, now: u64) -> bool {
+        now < self.booting_until_ns
+    }
 }
+
+/// Ticks of one output turn of an X-series servo.
+const TICKS_PER_TURN: i64 = 4096;
+
+/// How long an emulated servo takes to restart after a Reboot or a power cycle (it answers
+/// nothing meanwhile). The e-Manual gives no figure; this is of the order seen on the bench.
+pub const BOOT_NS: u64 = 100_000_000;
 
 fn put(t: &mut [u8; TABLE_SIZE], f: Field, v: u32) {
     let a = f.addr as usize;
@@ -292,6 +323,8 @@ struct World {
     sampled_at_ns: Option<u64>,
     /// Each reading's dead time: its sample → the first goal write after it, ns.
     dead_times_ns: Vec<u64>,
+    /// The injected overload has happened (it latches once; a reboot clears it for good).
+    overload_fired: bool,
 }
 
 /// At most this many dead times are kept (about 3 h at 1 kHz).
@@ -314,7 +347,15 @@ impl World {
             watching_since_ns: now,
             sampled_at_ns: None,
             dead_times_ns: Vec::new(),
+            overload_fired: false,
         }
+    }
+
+    fn restart_servo(&mut self, s: usize, now: u64) {
+        let units = self.config.servo.units;
+        let offset = self.config.position_offset_ticks[s];
+        self.servos[s].restart(now, offset, &units);
+        self.update_present();
     }
 
     fn servo_index(&self, id: u8) -> Option<usize> {
@@ -337,7 +378,8 @@ impl World {
         let t_rel = (now.saturating_sub(self.t0_ns)) as f64 * 1e-9;
         if let Some(t) = self.config.faults.overload_at_s {
             let s = self.config.faults.overload_servo.min(1);
-            if t_rel >= t && self.servos[s].get(table::HARDWARE_ERROR_STATUS) == 0 {
+            if t_rel >= t && !self.overload_fired {
+                self.overload_fired = true;
                 put(
                     &mut self.servos[s].table,
                     table::HARDWARE_ERROR_STATUS,
@@ -469,7 +511,7 @@ impl World {
             let offset = self.config.position_offset_ticks[s];
             let sv = &mut self.servos[s];
             let vel = units.velocity_units(signs[s] * w[s], u32::MAX >> 1);
-            let pos = (offset + units.ticks(sv.angle)) as i32; // wraps at 32 bits
+            let pos = (offset + sv.position_base + units.ticks(sv.angle)) as i32; // wraps at 32 bits
             let cur = units.current_units(sv.torque / units.torque_constant, i16::MAX as u16);
             put(&mut sv.table, table::PRESENT_CURRENT, cur as u16 as u32);
             put(&mut sv.table, table::PRESENT_VELOCITY, vel as u32);
@@ -697,6 +739,18 @@ impl Emulator {
     pub fn hold_for(&self, d: std::time::Duration) {
         let _w = self.lock();
         std::thread::sleep(d);
+    }
+
+    /// Power-cycles both servos (the robot keeps rolling): RAM back to power-up values — torque
+    /// off, Bus Watchdog 0 — and Present Position restarted within one turn, as when the
+    /// servos' supply is cut and restored while the bridge is away.
+    pub fn power_cycle(&self) {
+        let mut w = self.lock();
+        let now = monotonic_ns();
+        w.advance_to(now);
+        for s in 0..2 {
+            w.restart_servo(s, now);
+        }
     }
 
     /// Replaces the faults; fault times count from now (counters keep counting).
@@ -1020,7 +1074,8 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
         s.last_instruction_ns = now;
     }
     let params = p.params;
-    let single = w.servo_index(p.id);
+    // A restarting servo hears nothing.
+    let single = w.servo_index(p.id).filter(|&s| !w.servos[s].booting(now));
     let status = |r: &mut Reply, id: u8, err: u8, data: &[u8]| {
         r.len = protocol::status(&mut r.buf, id, err, data).unwrap_or(0);
         r.len > 0
@@ -1051,6 +1106,13 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
                 }
             }
         }
+        inst::REBOOT => {
+            let Some(s) = single else { return false };
+            // The status first, then the restart (which clears the hardware error).
+            let ok = status(r, p.id, 0, &[]);
+            w.restart_servo(s, now);
+            ok
+        }
         inst::WRITE => {
             let Some(s) = single else { return false };
             let err = match le16(params, 0) {
@@ -1070,7 +1132,7 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
             }
             let mut blocks = params[4..].chunks_exact(len + 1);
             for b in &mut blocks {
-                if let Some(s) = w.servo_index(b[0]) {
+                if let Some(s) = w.servo_index(b[0]).filter(|&s| !w.servos[s].booting(now)) {
                     w.write(s, addr, &b[1..]);
                 }
             }
@@ -1095,7 +1157,7 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
             let mut ours_buf = [0usize; 2];
             let mut n_ours = 0;
             for &id in ids {
-                if let Some(s) = w.servo_index(id) {
+                if let Some(s) = w.servo_index(id).filter(|&s| !w.servos[s].booting(now)) {
                     if n_ours < 2 {
                         ours_buf[n_ours] = s;
                         n_ours += 1;

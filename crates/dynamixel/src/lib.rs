@@ -55,7 +55,7 @@
 //! config.reply_timeout_us = 20_000;
 //! let mut bridge = DynamixelBackend::new(config, Law::Speed);
 //! let period = Period::from_rate(500.0);
-//! bridge.start(&StartContext { period, realtime: false }).unwrap();
+//! bridge.start(&StartContext { period, realtime: false, torque_off: false }).unwrap();
 //! bridge.apply(&PlantInput::WheelSpeeds { right: 2.0, left: 2.0 }).unwrap();
 //! for _ in 0..50 {
 //!     bridge.advance(period).unwrap();

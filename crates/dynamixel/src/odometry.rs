@@ -17,12 +17,18 @@
 //! daemon's non-real-time thread saves it. [`AnchorCell`] hands it over wait-free: a seqlock the
 //! bridge writes (a few atomic stores per period) and a reader retries on a torn read.
 //!
-//! # What cannot be told apart
+//! # A power cycle
 //!
-//! A power cycle resets Present Position to within one turn. A saved multi-turn position far
-//! from that makes the wheel turns since the anchor implausible, and [`resume`] refuses travel
-//! beyond `max_travel_m`; a power cycle of a servo whose saved position happened to lie within a
-//! turn of its power-up position is not detectable from the positions alone.
+//! A power cycle resets Present Position to within one turn, so the wheel turns since the
+//! anchor mean nothing then, even when they look plausible. The servos say it themselves: their
+//! Bus Watchdog register is RAM, 0 after power-up, and the bridge arms it at every start and
+//! never writes 0 at its end. A bridge that finds it 0 beside a saved anchor refuses the resume
+//! ([`Resumed::PowerCycled`]); so does a wheel travel beyond `max_travel_m` (at most one turn:
+//! more cannot be told from a power cycle's reset) or another pair of servos. A refused resume
+//! leaves the pose unknown: the plant reports the fault `odometry_refused` until a pose is given
+//! (an external pose, `rtdrive reset --pose X Y THETA`). With the Bus Watchdog off
+//! (`bus_watchdog_ms = 0`) only the travel bound is left, and a power cycle of a servo whose
+//! saved position lay within that bound of its power-up position cannot be detected.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -51,6 +57,19 @@ pub enum Resumed {
     Refused { travel_m: [f64; 2] },
     /// The anchor names other servo IDs than the bridge's.
     OtherServos { ids: [u8; 2] },
+    /// The servos were power-cycled since the anchor (their Bus Watchdog is no longer armed):
+    /// their positions restarted within a turn.
+    PowerCycled,
+}
+
+impl Resumed {
+    /// The saved pose was not taken: the robot's pose is unknown until one is given.
+    pub fn refused(&self) -> bool {
+        matches!(
+            self,
+            Resumed::Refused { .. } | Resumed::OtherServos { .. } | Resumed::PowerCycled
+        )
+    }
 }
 
 impl std::fmt::Display for Resumed {
@@ -65,17 +84,27 @@ impl std::fmt::Display for Resumed {
             Resumed::Refused { travel_m } => write!(
                 f,
                 "refused the saved odometry: the wheels would have turned {:+.3} / {:+.3} m since \
-                 (servos power-cycled?); started at start_pose",
+                 (servos power-cycled?); {UNKNOWN}",
                 travel_m[0], travel_m[1]
             ),
             Resumed::OtherServos { ids } => write!(
                 f,
-                "refused the saved odometry: it is of servos {} / {}; started at start_pose",
+                "refused the saved odometry: it is of servos {} / {}; {UNKNOWN}",
                 ids[0], ids[1]
+            ),
+            Resumed::PowerCycled => write!(
+                f,
+                "refused the saved odometry: the servos were power-cycled since (their Bus \
+                 Watchdog is no longer armed), so their positions restarted within a turn; \
+                 {UNKNOWN}"
             ),
         }
     }
 }
+
+/// What a refused resume leaves.
+const UNKNOWN: &str = "the pose is unknown until one is given (fault odometry_refused: \
+                       `rtdrive reset --pose X Y THETA`, or an external pose)";
 
 /// Where the restarted pose comes from: the anchor's pose advanced by the wheel travel since it
 /// (`travel_m`, right and left, signed along the robot's forward direction), or `None` when a
@@ -176,6 +205,7 @@ impl AnchorCell {
                 4 | u64::from(ids[0]) << 8 | u64::from(ids[1]) << 16,
                 [0.0; 2],
             ),
+            Resumed::PowerCycled => (5, [0.0; 2]),
         };
         for (cell, v) in self.travel.iter().zip(travel) {
             cell.store(v.to_bits(), Ordering::Relaxed);
@@ -194,6 +224,7 @@ impl AnchorCell {
             4 => Some(Resumed::OtherServos {
                 ids: [(code >> 8) as u8, (code >> 16) as u8],
             }),
+            5 => Some(Resumed::PowerCycled),
             _ => None,
         }
     }

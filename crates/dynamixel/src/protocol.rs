@@ -59,6 +59,8 @@ pub mod inst {
     pub const READ: u8 = 0x02;
     /// Write.
     pub const WRITE: u8 = 0x03;
+    /// Reboot: clears a latched hardware error; RAM back to its defaults.
+    pub const REBOOT: u8 = 0x08;
     /// Status (reply).
     pub const STATUS: u8 = 0x55;
     /// Sync Read.
@@ -232,6 +234,11 @@ pub fn encode(
 /// Ping `id`.
 pub fn ping(buf: &mut [u8], id: u8) -> Result<usize, EncodeError> {
     encode(buf, id, inst::PING, &[])
+}
+
+/// Reboot `id` (it answers with a status, then restarts).
+pub fn reboot(buf: &mut [u8], id: u8) -> Result<usize, EncodeError> {
+    encode(buf, id, inst::REBOOT, &[])
 }
 
 /// Read `len` bytes at `addr` of `id`.
@@ -609,6 +616,17 @@ mod tests {
             seen += 1;
         });
         assert_eq!(seen, 1);
+    }
+
+    #[test]
+    fn the_e_manuals_reboot_instruction() {
+        // e-Manual, Protocol 2.0, "Reboot" example: ID 1.
+        let mut buf = [0u8; 16];
+        let n = reboot(&mut buf, 1).unwrap();
+        assert_eq!(
+            &buf[..n],
+            &[0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x03, 0x00, 0x08, 0x2F, 0x4E]
+        );
     }
 
     #[test]

@@ -8,6 +8,7 @@ use rtdrive_dynamixel::plant_api::backend::{BackendError, Period, PlantBackend, 
 use rtdrive_dynamixel::plant_api::conformance::{run_all, Spec};
 use rtdrive_dynamixel::table;
 use rtdrive_dynamixel::{DynamixelBackend, DynamixelConfig, Law};
+use rtdrive_ipc::FaultCause;
 use rtdrive_testkit::host::retry_if_disturbed;
 use std::sync::Arc;
 
@@ -117,6 +118,7 @@ fn ctx() -> StartContext {
     StartContext {
         period: Period::from_rate(500.0),
         realtime: false,
+        torque_off: false,
     }
 }
 
@@ -242,7 +244,8 @@ fn overload_is_a_named_fault_and_torque_ends_disabled() {
             e,
             BackendError::Fault {
                 axis: "left wheel: overload",
-                code: table::hw_error::OVERLOAD as u32
+                code: table::hw_error::OVERLOAD as u32,
+                cause: rtdrive_ipc::FaultCause::ServoHardwareError,
             }
         );
         assert!(e.to_string().contains("left wheel: overload"), "{e}");
@@ -346,6 +349,7 @@ fn a_catch_up_after_a_stall_is_one_bus_transaction_and_each_period_one_round_tri
             b.start(&StartContext {
                 period,
                 realtime: true,
+                torque_off: false,
             })
             .unwrap();
             b.apply(&forward()).unwrap();
@@ -608,9 +612,10 @@ fn a_killed_and_restarted_bridge_carries_its_odometry_on_with_the_wheel_turns_si
 }
 
 #[test]
-fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_starts_at_start_pose() {
+fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_is_unknown_until_one_is_given(
+) {
     let _serial = serial();
-    retry_if_disturbed("a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_starts_at_start_pose", || {
+    retry_if_disturbed("a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_is_unknown_until_one_is_given", || {
     let emu = emulator(Faults::default());
     let cell = Arc::new(AnchorCell::default());
     let mut a = started_forward(&emu);
@@ -624,25 +629,41 @@ fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_start
     let mut power_cycled = anchor;
     power_cycled.positions[0] = power_cycled.positions[0].wrapping_add(409_600);
     let mut b = bridge_with_anchor(&emu, &cell, Some(power_cycled));
-    let s = b.sample().unwrap().state;
+    let s = b.sample().unwrap();
     assert!(
         matches!(cell.resumed(), Some(Resumed::Refused { travel_m }) if travel_m[0].abs() > 20.0),
         "{:?}",
         cell.resumed()
     );
-    assert_eq!((s.x, s.y, s.theta), (0.0, 0.0, 0.0), "start_pose");
+    // The pose is unknown: not a measurement, and the fault until one is given.
+    assert!(!s.validity.pose && s.validity.velocity, "{:?}", s.validity);
+    assert_eq!(b.fault(), Some(FaultCause::OdometryRefused));
     drop(b);
     // Another pair of servos.
     let mut other = anchor;
     other.ids = [3, 4];
-    let mut b = bridge_with_anchor(&emu, &cell, Some(other));
+    let b = bridge_with_anchor(&emu, &cell, Some(other));
     assert_eq!(cell.resumed(), Some(Resumed::OtherServos { ids: [3, 4] }));
-    assert_eq!(b.sample().unwrap().state.x, 0.0);
+    assert_eq!(b.fault(), Some(FaultCause::OdometryRefused));
     drop(b);
-    // The same anchor, unchanged: resumed where it was saved.
+    // Within the travel bound, but the servos were power-cycled since the anchor (their Bus
+    // Watchdog reads 0 again): refused too, the positions mean nothing now.
+    emu.power_cycle();
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let b = bridge_with_anchor(&emu, &cell, Some(anchor));
+    assert_eq!(cell.resumed(), Some(Resumed::PowerCycled));
+    assert_eq!(b.fault(), Some(FaultCause::OdometryRefused));
+    drop(b);
+    // The same anchor of this power-up (the bridge just above armed the watchdog again), the
+    // positions as saved now: resumed where it was saved.
+    let here = bridge_with_anchor(&emu, &cell, None);
+    let mut anchor = cell.read().unwrap();
+    drop(here);
+    anchor.pose = [5.0, 5.0, 1.0];
     let mut b = bridge_with_anchor(&emu, &cell, Some(anchor));
     let s = b.sample().unwrap().state;
-    assert!(matches!(cell.resumed(), Some(Resumed::Resumed { .. })));
+    assert!(matches!(cell.resumed(), Some(Resumed::Resumed { .. })), "{:?}", cell.resumed());
+    assert_eq!(b.fault(), None);
     assert!(
         (s.x - 5.0).abs() < 1e-3 && (s.y - 5.0).abs() < 1e-3,
         "{s:?}"
@@ -664,4 +685,54 @@ fn the_bus_thread_runs_realtime_where_the_process_may() {
             emu.stats().bus_thread_realtime
         );
     }
+}
+
+/// An operator's reset after an overload: the bridge reboots the servo (its hardware error
+/// cleared, its RAM and multi-turn position restarted), configures it again, re-anchors the
+/// odometry on the rebooted positions and enables torque; the pose does not jump.
+#[test]
+fn enable_after_an_overload_reboots_the_servo_and_brings_torque_back_without_a_pose_jump() {
+    let _serial = serial();
+    retry_if_disturbed(
+        "enable_after_an_overload_reboots_the_servo_and_brings_torque_back_without_a_pose_jump",
+        || {
+            let emu = emulator(Faults::default());
+            let mut b = DynamixelBackend::new(config(&emu), Law::Torque);
+            b.start(&ctx()).unwrap();
+            emu.set_faults(Faults {
+                overload_at_s: Some(0.05),
+                overload_servo: 0,
+                ..Faults::default()
+            });
+            let (_, _, err) = drive(&mut b, 200);
+            assert!(
+                matches!(
+                    err,
+                    Some(BackendError::Fault {
+                        cause: FaultCause::ServoHardwareError,
+                        ..
+                    })
+                ),
+                "{err:?}"
+            );
+            let before = b.sample().unwrap().state;
+            b.disable();
+            assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
+            assert_ne!(emu.register(0, table::HARDWARE_ERROR_STATUS), 0);
+            b.enable().expect("the reset brings the drives back");
+            assert_eq!(emu.register(0, table::HARDWARE_ERROR_STATUS), 0);
+            assert_eq!(
+                [0, 1].map(|s| emu.register(s, table::TORQUE_ENABLE)),
+                [1, 1]
+            );
+            assert!(emu.register(0, table::BUS_WATCHDOG) > 0, "armed again");
+            assert_eq!(b.fault(), None);
+            b.advance(Period::from_rate(500.0)).unwrap();
+            let after = b.sample().unwrap().state;
+            let jump = (after.x - before.x).hypot(after.y - before.y);
+            println!("reset after an overload: pose moved {jump:.2e} m over the reboot");
+            assert!(jump < 5e-3, "the odometry jumped {jump} m over the reboot");
+            stop_with_torque_off(b, &emu);
+        },
+    );
 }

@@ -36,6 +36,7 @@ fn bridge_child() {
     b.start(&StartContext {
         period,
         realtime: false,
+        torque_off: false,
     })
     .expect("start");
     b.apply(&PlantInput::WheelSpeeds {

@@ -46,6 +46,7 @@ fn steady_state_calls_make_no_allocation() {
         b.start(&StartContext {
             period,
             realtime: false,
+            torque_off: false,
         })
         .unwrap();
         let mut ok = 0;

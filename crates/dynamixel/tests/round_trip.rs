@@ -30,6 +30,7 @@ fn round_trip_against_the_wire_time() {
             b.start(&StartContext {
                 period,
                 realtime: false,
+                torque_off: false,
             })
             .unwrap();
             b.apply(&PlantInput::WheelTorques {

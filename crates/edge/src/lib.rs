@@ -10,6 +10,7 @@
 //! | [`systemd`] | readiness, status and the progress-gated watchdog of `Type=notify` units |
 //! | [`exit`] | the one exit-code table of all binaries |
 //! | [`files`] | atomic writes of reports, histograms and the calibration (`estimates.toml`) |
+//! | [`runtime`] | the instance's runtime directory: the operator's last word, the controller's presence, the plant's latched fault |
 //! | [`bins`] | finding rtdrive's other executables |
 //!
 //! # Why a crate of its own
@@ -31,6 +32,7 @@ pub mod exit;
 pub mod files;
 pub mod log;
 pub mod record;
+pub mod runtime;
 pub mod shutdown;
 pub mod systemd;
 pub mod test_hook;

@@ -134,6 +134,10 @@ pub trait RecordingSink: Send + 'static {
     fn flush_due(&mut self, now_ns: u64);
     /// Finishes the file; `dropped_logs`: logs the loop could not hand off.
     fn finish(self, dropped_logs: u64) -> RecordingReport;
+    /// Why the recording stopped, once it has (a write failed: a full disk, an I/O error).
+    fn failure(&self) -> Option<String> {
+        None
+    }
 }
 
 /// What a daemon's main thread forwards to its recording thread.
@@ -162,6 +166,8 @@ const RECORDING_POLL: std::time::Duration = std::time::Duration::from_millis(10)
 pub struct RecordingThread<S: RecordingSink> {
     forward: Option<std::sync::mpsc::Sender<Forwarded<S::Event, S::Status>>>,
     thread: std::thread::JoinHandle<RecordingReport>,
+    /// Why the recording stopped, as soon as the thread saw it (for the status and the log).
+    failure: std::sync::Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl<S: RecordingSink> RecordingThread<S> {
@@ -172,6 +178,8 @@ impl<S: RecordingSink> RecordingThread<S> {
         mut logs: rtdrive_rt::handoff::Consumer<S::Log>,
     ) -> std::io::Result<Self> {
         let (forward, forwarded) = std::sync::mpsc::channel::<Forwarded<S::Event, S::Status>>();
+        let failure = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let seen = std::sync::Arc::clone(&failure);
         let thread = std::thread::Builder::new()
             .name(name.to_string())
             .spawn(move || {
@@ -201,6 +209,10 @@ impl<S: RecordingSink> RecordingThread<S> {
                         }
                     }
                     sink.flush_due(rtdrive_rt::monotonic_now_ns());
+                    if let Some(e) = sink.failure() {
+                        let mut f = seen.lock().unwrap_or_else(|p| p.into_inner());
+                        f.get_or_insert(e);
+                    }
                     if !open {
                         break;
                     }
@@ -212,7 +224,16 @@ impl<S: RecordingSink> RecordingThread<S> {
         Ok(RecordingThread {
             forward: Some(forward),
             thread,
+            failure,
         })
+    }
+
+    /// Why the recording stopped, once it has (the loop goes on without it).
+    pub fn failure(&self) -> Option<String> {
+        self.failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Hands `message` to the recorder (never blocks).
@@ -230,5 +251,162 @@ impl<S: RecordingSink> RecordingThread<S> {
             error: Some("the recording thread panicked".into()),
             ..Default::default()
         })
+    }
+}
+
+/// A failed output (the recording, `run.csv`) said loudly and again: when it fails and then every
+/// [`OutputAlarm::REPEAT`] while the daemon runs on, so that a journal read later still shows
+/// it; the loop itself never stops for an output.
+#[derive(Debug, Default)]
+pub struct OutputAlarm {
+    since: Option<std::time::Instant>,
+    last: Option<std::time::Instant>,
+}
+
+impl OutputAlarm {
+    /// How often a failed output is said again.
+    pub const REPEAT: std::time::Duration = std::time::Duration::from_secs(30);
+
+    /// Looks at `failure` (`what`: the output's name); logs through `log` when due. Returns
+    /// whether an output has failed.
+    pub fn check(
+        &mut self,
+        what: &str,
+        failure: Option<&str>,
+        mut log: impl FnMut(std::fmt::Arguments<'_>),
+    ) -> bool {
+        let Some(e) = failure else {
+            return self.since.is_some();
+        };
+        let now = std::time::Instant::now();
+        let since = *self.since.get_or_insert(now);
+        if self
+            .last
+            .is_none_or(|t| now.duration_since(t) >= Self::REPEAT)
+        {
+            self.last = Some(now);
+            log(format_args!(
+                "error: {what} stopped {:.0} s ago and is incomplete: {e}; the loop runs on \
+                 (the exit code will be 5)",
+                now.duration_since(since).as_secs_f64()
+            ));
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod alarm_tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_output_is_said_at_once_and_not_again_before_its_repeat() {
+        let mut alarm = OutputAlarm::default();
+        let mut lines = Vec::new();
+        assert!(!alarm.check("the recording", None, |a| lines.push(a.to_string())));
+        assert!(
+            alarm.check("the recording", Some("No space left on device"), |a| lines
+                .push(a.to_string()))
+        );
+        assert!(
+            alarm.check("the recording", Some("No space left on device"), |a| lines
+                .push(a.to_string()))
+        );
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        assert!(lines[0].contains("No space left") && lines[0].contains("exit code will be 5"));
+        // Once failed, always reported as failed.
+        assert!(alarm.check("the recording", None, |_| {}));
+    }
+}
+
+/// The `rtdrive.run` metadata keys of how a controller started (its [`Start`]), so that a replay
+/// starts the cycle the same way.
+///
+/// [`Start`]: rtdrive_loop::controller::Start
+pub fn start_metadata(start: &rtdrive_loop::controller::Start) -> Vec<(String, String)> {
+    let target = start
+        .target
+        .map(|t| {
+            serde_json::to_string(&crate::runtime::WordTarget::of_cycle(t)).unwrap_or_default()
+        })
+        .unwrap_or_default();
+    vec![
+        ("start_state".into(), start.state.as_str().into()),
+        ("start_reason".into(), start.reason.as_str().into()),
+        ("start_target".into(), target),
+        (
+            "setpoints_from_ns".into(),
+            start.setpoints_from_ns.to_string(),
+        ),
+    ]
+}
+
+/// The [`Start`] a recording's `rtdrive.run` metadata (`run`) says, if it says one (recordings
+/// made before the operating states started active on the scenario's target: `None`).
+///
+/// [`Start`]: rtdrive_loop::controller::Start
+pub fn start_of_metadata(
+    run: &std::collections::BTreeMap<String, String>,
+) -> Result<Option<rtdrive_loop::controller::Start>, String> {
+    use rtdrive_ipc::{OperatingState, StateReason};
+    let Some(state) = run.get("start_state") else {
+        return Ok(None);
+    };
+    let state = match state.as_str() {
+        "held" => OperatingState::Held,
+        "active" => OperatingState::Active,
+        other => return Err(format!("start_state {other:?} is not held or active")),
+    };
+    let reason = run
+        .get("start_reason")
+        .and_then(|r| {
+            (0..=7)
+                .filter_map(|v| StateReason::try_from(v).ok())
+                .find(|s| s.as_str() == r)
+        })
+        .unwrap_or(StateReason::Start);
+    let target = match run.get("start_target").map(String::as_str) {
+        None | Some("") => None,
+        Some(text) => Some(
+            serde_json::from_str::<crate::runtime::WordTarget>(text)
+                .map_err(|e| format!("start_target: {e}"))?
+                .to_cycle(),
+        ),
+    };
+    let setpoints_from_ns = match run.get("setpoints_from_ns") {
+        None => 0,
+        Some(v) => v
+            .parse()
+            .map_err(|e| format!("setpoints_from_ns {v:?}: {e}"))?,
+    };
+    Ok(Some(rtdrive_loop::controller::Start {
+        state,
+        reason,
+        target,
+        setpoints_from_ns,
+    }))
+}
+
+#[cfg(test)]
+mod start_tests {
+    use super::*;
+    use rtdrive_ipc::{OperatingState, StateReason};
+    use rtdrive_loop::controller::{Start, Target};
+
+    #[test]
+    fn a_start_survives_the_recordings_metadata() {
+        let start = Start {
+            state: OperatingState::Held,
+            reason: StateReason::UnrequestedRestart,
+            target: Some(Target::Goal {
+                x: 1.5,
+                y: -0.25,
+                theta: 3.0,
+            }),
+            setpoints_from_ns: 123_456_789,
+        };
+        let run = start_metadata(&start).into_iter().collect();
+        assert_eq!(start_of_metadata(&run), Ok(Some(start)));
+        assert_eq!(start_of_metadata(&Default::default()), Ok(None));
     }
 }

@@ -178,7 +178,7 @@ impl Listener {
 const NANOS_PER_SEC: u64 = 1_000_000_000;
 
 /// `CLOCK_MONOTONIC` in nanoseconds (vDSO, no allocation).
-fn monotonic_now_ns() -> u64 {
+pub(crate) fn monotonic_now_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,

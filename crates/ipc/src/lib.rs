@@ -95,8 +95,9 @@ pub use error::{NotifyError, OpenError, PublishError, ReceiveError, WaitError};
 pub use event::{Listener, Notifier, Wake};
 pub use names::{node_name, InstanceName, InstanceNameError, Role, ServiceId, ServiceKind};
 pub use payload::{
-    CommandKind, ControlMode, ControllerStatus, Payload, PlantStatus, PoseSample, Setpoint,
-    SetpointKind, StateSample, StatusPayload, UnknownDiscriminant, WheelTorqueCommand,
+    CommandKind, ControlMode, ControllerStatus, FaultCause, OperatingState, Payload, PlantStatus,
+    PoseSample, Setpoint, SetpointKind, StateReason, StateSample, StatusPayload,
+    UnknownDiscriminant, WheelTorqueCommand,
 };
 pub use pubsub::{
     CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, PlantStatusPublisher,

@@ -121,6 +121,94 @@ u32_enum! {
         Track = 2,
         /// Bring the robot to rest; entered on stale or invalid input.
         SafeStop = 3,
+        /// The operating state is not `active` (held, stopping, fault): the law's output is not
+        /// applied and the plant brings the robot to rest and keeps it there.
+        Hold = 4,
+    }
+}
+
+u32_enum! {
+    /// The controller's operating state (`docs/runtime.md`, "Operating states"): whether the
+    /// law's output reaches the wheels.
+    pub enum OperatingState {
+        /// The law's output is not applied; the robot is stopped and kept at rest. Only
+        /// `rtdrive resume` leaves it.
+        Held = 0,
+        /// The law runs on the current goal or reference.
+        Active = 1,
+        /// A stop in progress: `held` once the robot is at rest.
+        Stopping = 2,
+        /// A latched fault ([`FaultCause`]): no motion until the cause is gone and an operator's
+        /// `rtdrive reset` (then `held`).
+        Fault = 3,
+    }
+}
+
+impl OperatingState {
+    /// The name `rtdrive status` and the reports use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OperatingState::Held => "held",
+            OperatingState::Active => "active",
+            OperatingState::Stopping => "stopping",
+            OperatingState::Fault => "fault",
+        }
+    }
+}
+
+u32_enum! {
+    /// Why an instance is in [`OperatingState::Fault`]. The plant's causes travel in the bits
+    /// [`StateSample::FAULT_CAUSE_SHIFT`].. of its states' flags.
+    pub enum FaultCause {
+        /// No fault.
+        None = 0,
+        /// A servo reported a hardware error (overload, overheating, …): stop category 0.
+        ServoHardwareError = 1,
+        /// The bus to the drives does not answer (adapter unplugged, cable cut): stop category 0.
+        BusLost = 2,
+        /// The servos' own Bus Watchdog tripped (they heard nothing for too long).
+        BusWatchdogTripped = 3,
+        /// The saved odometry was refused at start (the servos were power-cycled): the pose is
+        /// unknown until one is given.
+        OdometryRefused = 4,
+        /// The plant runs another scenario or rate than the controller.
+        ScenarioMismatch = 5,
+        /// Another fault of the drive backend.
+        DriveFault = 6,
+    }
+}
+
+impl FaultCause {
+    /// The name `rtdrive status` and the reports use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FaultCause::None => "none",
+            FaultCause::ServoHardwareError => "servo_hardware_error",
+            FaultCause::BusLost => "bus_lost",
+            FaultCause::BusWatchdogTripped => "bus_watchdog_tripped",
+            FaultCause::OdometryRefused => "odometry_refused",
+            FaultCause::ScenarioMismatch => "scenario_mismatch",
+            FaultCause::DriveFault => "drive_fault",
+        }
+    }
+
+    /// The cause of `name` ([`as_str`](Self::as_str)), if it is one.
+    pub fn from_name(name: &str) -> Option<FaultCause> {
+        (0..=6)
+            .filter_map(|v| FaultCause::try_from(v).ok())
+            .find(|c| c.as_str() == name)
+    }
+
+    /// Whether the drives are left without torque (stop category 0, IEC 60204-1): no working
+    /// drive is left to stop or hold the robot.
+    pub fn leaves_no_drive(self) -> bool {
+        matches!(
+            self,
+            FaultCause::ServoHardwareError
+                | FaultCause::BusLost
+                | FaultCause::BusWatchdogTripped
+                | FaultCause::DriveFault
+        )
     }
 }
 
@@ -133,8 +221,16 @@ u32_enum! {
         Reference = 2,
         /// Stop the robot.
         Stop = 3,
-        /// Switch the control law to [`Setpoint::law`] / [`Setpoint::variant`].
+        /// Switch the control law to [`Setpoint::law`] / [`Setpoint::variant`] (not
+        /// implemented: refused).
         Law = 4,
+        /// Leave `held` (or `stopping`) for `active`: the operator's go.
+        Resume = 5,
+        /// Clear a latched fault whose cause is gone (then `held`); with
+        /// [`Setpoint::HAS_POSE`] the pose [`Setpoint::pose`] is given to the plant first.
+        Reset = 6,
+        /// A velocity command [`Setpoint::velocity`] `(v, omega)` (not implemented: refused).
+        Velocity = 7,
     }
 }
 
@@ -186,6 +282,37 @@ impl StateSample {
     /// `x`, `y`, `theta` are the fresh external pose of `rtdrive/<instance>/pose`, not
     /// odometry (hardware bridge only; clear: odometry, or a simulator).
     pub const POSE_EXTERNAL: u32 = 1 << 5;
+    /// The plant holds a latched fault, whose [`FaultCause`] is in the bits from
+    /// [`FAULT_CAUSE_SHIFT`](Self::FAULT_CAUSE_SHIFT): it applies no command until a reset
+    /// ([`WheelTorqueCommand::RESET`]) finds the cause gone.
+    pub const FAULT: u32 = 1 << 6;
+    /// The plant is holding the robot at rest by itself (its controlled stop has ended).
+    pub const STANDSTILL: u32 = 1 << 7;
+    /// With [`END_OF_RUN`](Self::END_OF_RUN): the plant process stops before its run is over
+    /// (a signal, or a fault): a controller stays up for the next plant. Without it the run
+    /// itself is over (its duration reached, or it diverged) and the controller ends too.
+    pub const STOPPED_EARLY: u32 = 1 << 8;
+    /// First bit of the 8-bit [`FaultCause`] code of a [`FAULT`](Self::FAULT) state.
+    pub const FAULT_CAUSE_SHIFT: u32 = 16;
+    const FAULT_CAUSE_MASK: u32 = 0xff << Self::FAULT_CAUSE_SHIFT;
+
+    /// The latched fault this state reports (`None` without [`FAULT`](Self::FAULT)); an unknown
+    /// code from a newer or foreign plant reads as [`FaultCause::DriveFault`].
+    pub fn fault(&self) -> Option<FaultCause> {
+        if !self.has(Self::FAULT) {
+            return None;
+        }
+        let code = (self.flags & Self::FAULT_CAUSE_MASK) >> Self::FAULT_CAUSE_SHIFT;
+        Some(match FaultCause::try_from(code) {
+            Ok(FaultCause::None) | Err(_) => FaultCause::DriveFault,
+            Ok(c) => c,
+        })
+    }
+
+    /// The flags of a state that reports `cause` as a latched fault.
+    pub fn fault_flags(cause: FaultCause) -> u32 {
+        Self::FAULT | ((cause as u32) << Self::FAULT_CAUSE_SHIFT)
+    }
 
     /// True when every floating-point field is finite (no NaN, no infinity).
     pub fn is_finite(&self) -> bool {
@@ -236,7 +363,8 @@ pub struct WheelTorqueCommand {
     /// A [`ControlMode`] as `u32`.
     pub mode: u32,
     /// Bit set of [`WheelTorqueCommand::SATURATED`], [`WheelTorqueCommand::STALE_INPUT`],
-    /// [`WheelTorqueCommand::INVALID_INPUT`], [`WheelTorqueCommand::LEAVING`].
+    /// [`WheelTorqueCommand::INVALID_INPUT`], [`WheelTorqueCommand::LEAVING`],
+    /// [`WheelTorqueCommand::RESET`].
     pub flags: u32,
     /// [`StateSample::incarnation`] of the state this command answers: a plant rejects a
     /// command of another incarnation (an answer to the previous process's seq). A foreign
@@ -254,6 +382,9 @@ impl WheelTorqueCommand {
     /// The controller is stopping (a signal, `rtdrive stop`): its last command, the safe
     /// output. The plant holds the zero input from now on, without waiting for its watchdog.
     pub const LEAVING: u32 = 1 << 3;
+    /// An operator's `rtdrive reset` is pending: a plant holding a latched fault clears it when
+    /// its cause is gone (and reports so by the states' [`StateSample::FAULT`] going away).
+    pub const RESET: u32 = 1 << 4;
 
     /// Typed view of [`WheelTorqueCommand::kind`].
     pub fn command_kind(&self) -> Result<CommandKind, UnknownDiscriminant> {
@@ -284,25 +415,56 @@ impl Payload for WheelTorqueCommand {
 }
 
 /// Operator or scenario request to the controller.
+///
+/// Layout v2 (144 bytes, no padding): `seq u64, t_sent_ns u64, goal [f64; 3], reference
+/// [f64; 5], velocity [f64; 2], pose [f64; 3], kind u32, flags u32, sender_pid u32, law u32,
+/// variant u32, reserved u32`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rtdrive.Setpoint.v1")]
+#[type_name("rtdrive.Setpoint.v2")]
 pub struct Setpoint {
     /// Sequence number, incremented by the publisher.
     pub seq: u64,
+    /// `CLOCK_MONOTONIC` ns at which the sender sent it. A controller does not apply a setpoint
+    /// sent before it started (a history sample of a previous controller's life) nor one
+    /// stamped in its future.
+    pub t_sent_ns: u64,
     /// Goal pose `(x, y, theta)` for [`SetpointKind::Goal`].
     pub goal: [f64; 3],
     /// Reference `(x0, y0, theta0, v, omega)` for [`SetpointKind::Reference`].
     pub reference: [f64; 5],
+    /// `(v, omega)` for [`SetpointKind::Velocity`].
+    pub velocity: [f64; 2],
+    /// `(x, y, theta)` for [`SetpointKind::Reset`] with [`Setpoint::HAS_POSE`].
+    pub pose: [f64; 3],
     /// A [`SetpointKind`] as `u32`.
     pub kind: u32,
+    /// Bit set of [`Setpoint::HAS_POSE`].
+    pub flags: u32,
+    /// Process id of the sender (0: not given), for the log.
+    pub sender_pid: u32,
     /// Control-law id for [`SetpointKind::Law`] (ids defined by the control crate).
     pub law: u32,
     /// Law variant id for [`SetpointKind::Law`].
     pub variant: u32,
+    /// Zero.
+    pub reserved: u32,
 }
 
 impl Setpoint {
+    /// [`Setpoint::pose`] holds a pose (a `Reset` that gives the plant its pose).
+    pub const HAS_POSE: u32 = 1 << 0;
+
+    /// A setpoint of `kind` stamped now by this process (the other fields zero).
+    pub fn new(kind: SetpointKind) -> Self {
+        Setpoint {
+            kind: kind as u32,
+            t_sent_ns: crate::event::monotonic_now_ns(),
+            sender_pid: std::process::id(),
+            ..Default::default()
+        }
+    }
+
     /// Typed view of [`Setpoint::kind`].
     pub fn setpoint_kind(&self) -> Result<SetpointKind, UnknownDiscriminant> {
         SetpointKind::try_from(self.kind)
@@ -313,7 +475,14 @@ impl Setpoint {
         self.goal
             .iter()
             .chain(self.reference.iter())
+            .chain(self.velocity.iter())
+            .chain(self.pose.iter())
             .all(|v| v.is_finite())
+    }
+
+    /// True when all bits of `flag` are set.
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag == flag
     }
 }
 
@@ -327,7 +496,7 @@ impl Payload for Setpoint {
 /// Periodic health and performance report of the controller (service `status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rtdrive.ControllerStatus.v2")]
+#[type_name("rtdrive.ControllerStatus.v3")]
 pub struct ControllerStatus {
     /// Sequence number of this report.
     pub seq: u64,
@@ -377,12 +546,58 @@ pub struct ControllerStatus {
     pub mode: u32,
     /// Process id of the controller.
     pub pid: u32,
-    /// Free-form flags (defined by the controller).
+    /// Bit set of [`ControllerStatus::OUTPUT_FAILED`].
     pub flags: u32,
     /// The law family: 1 kinematic, 2 dynamic, 3 dynamic with actuator adaptation, 4 tracking.
     pub law: u32,
     /// The clock: 0 realtime, 1 lockstep.
     pub clock: u32,
+    /// The [`OperatingState`] as `u32`.
+    pub operating_state: u32,
+    /// The latched [`FaultCause`] as `u32` (0 outside `fault`).
+    pub fault_cause: u32,
+    /// Why the instance is in its operating state, a [`StateReason`] code.
+    pub state_reason: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+u32_enum! {
+    /// Why an instance is in its [`OperatingState`] (the last transition's cause).
+    pub enum StateReason {
+        /// The service's `[controller] start` (no operator's word was kept).
+        Start = 0,
+        /// The operator's last word, kept in the runtime directory across a restart.
+        OperatorWord = 1,
+        /// An operator's command (stop, resume, reset).
+        Operator = 2,
+        /// A restart nobody asked for (a crash, a watchdog kill): held until `rtdrive resume`.
+        UnrequestedRestart = 3,
+        /// The plant restarted (a new incarnation).
+        PlantRestarted = 4,
+        /// A fault latched.
+        Fault = 5,
+        /// The robot came to rest after a stop.
+        AtRest = 6,
+        /// A supervised run (`rtdrive run`, `rtdrive demo`) started active.
+        SupervisedRun = 7,
+    }
+}
+
+impl StateReason {
+    /// The name the reports use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StateReason::Start => "start",
+            StateReason::OperatorWord => "operator_word",
+            StateReason::Operator => "operator",
+            StateReason::UnrequestedRestart => "unrequested_restart",
+            StateReason::PlantRestarted => "plant_restarted",
+            StateReason::Fault => "fault",
+            StateReason::AtRest => "at_rest",
+            StateReason::SupervisedRun => "supervised_run",
+        }
+    }
 }
 
 impl Default for ControllerStatus {
@@ -415,14 +630,37 @@ impl Default for ControllerStatus {
             flags: 0,
             law: 0,
             clock: 0,
+            operating_state: OperatingState::Held as u32,
+            fault_cause: 0,
+            state_reason: 0,
+            reserved: 0,
         }
     }
 }
 
 impl ControllerStatus {
+    /// [`ControllerStatus::flags`]: an output (the recording, `run.csv`) failed and is
+    /// incomplete; the loop runs on.
+    pub const OUTPUT_FAILED: u32 = 1 << 0;
+
     /// Typed view of [`ControllerStatus::mode`].
     pub fn control_mode(&self) -> Result<ControlMode, UnknownDiscriminant> {
         ControlMode::try_from(self.mode)
+    }
+
+    /// Typed view of [`ControllerStatus::operating_state`].
+    pub fn operating(&self) -> Result<OperatingState, UnknownDiscriminant> {
+        OperatingState::try_from(self.operating_state)
+    }
+
+    /// Typed view of [`ControllerStatus::fault_cause`].
+    pub fn fault(&self) -> Result<FaultCause, UnknownDiscriminant> {
+        FaultCause::try_from(self.fault_cause)
+    }
+
+    /// Typed view of [`ControllerStatus::state_reason`].
+    pub fn reason(&self) -> Result<StateReason, UnknownDiscriminant> {
+        StateReason::try_from(self.state_reason)
     }
 }
 
@@ -437,7 +675,7 @@ impl StatusPayload for ControllerStatus {}
 /// Periodic health and latency report of the plant (service `plant_status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rtdrive.PlantStatus.v2")]
+#[type_name("rtdrive.PlantStatus.v3")]
 pub struct PlantStatus {
     /// Sequence number of this report.
     pub seq: u64,
@@ -466,12 +704,42 @@ pub struct PlantStatus {
     pub period_ns: u64,
     /// Process id of the plant.
     pub pid: u32,
-    /// Free-form flags (defined by the plant).
+    /// Bit set of [`PlantStatus::WATCHDOG_ACTIVE`], [`PlantStatus::ENDED`],
+    /// [`PlantStatus::LOCKSTEP`], [`PlantStatus::SIMULATED`], [`PlantStatus::OUTPUT_FAILED`],
+    /// [`PlantStatus::TORQUE_OFF`].
     pub flags: u32,
     /// The clock: 0 realtime, 1 lockstep.
     pub clock: u32,
     /// The plant process's incarnation ([`StateSample::incarnation`]).
     pub incarnation: u32,
+    /// The plant's latched [`FaultCause`] as `u32` (0: none).
+    pub fault_cause: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+impl PlantStatus {
+    /// [`PlantStatus::flags`]: the command watchdog is zeroing the input.
+    pub const WATCHDOG_ACTIVE: u32 = 1 << 0;
+    /// [`PlantStatus::flags`]: the run is over.
+    pub const ENDED: u32 = 1 << 1;
+    /// [`PlantStatus::flags`]: lockstep clock (simulated time only).
+    pub const LOCKSTEP: u32 = 1 << 2;
+    /// [`PlantStatus::flags`]: the backend is a simulator.
+    pub const SIMULATED: u32 = 1 << 3;
+    /// [`PlantStatus::flags`]: an output (the recording) failed and is incomplete.
+    pub const OUTPUT_FAILED: u32 = 1 << 4;
+    /// [`PlantStatus::flags`]: the drives are without torque (stop category 0).
+    pub const TORQUE_OFF: u32 = 1 << 5;
+
+    /// Typed view of [`PlantStatus::fault_cause`] (`None`: no fault).
+    pub fn fault(&self) -> Option<FaultCause> {
+        match FaultCause::try_from(self.fault_cause) {
+            Ok(FaultCause::None) => None,
+            Ok(c) => Some(c),
+            Err(_) => Some(FaultCause::DriveFault),
+        }
+    }
 }
 
 impl Payload for PlantStatus {
@@ -535,9 +803,9 @@ impl Payload for PoseSample {
 // Pin the shared-memory layouts: a change here is a wire-format change (bump `.vN`).
 const _: () = assert!(core::mem::size_of::<StateSample>() == 88);
 const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 64);
-const _: () = assert!(core::mem::size_of::<Setpoint>() == 88);
-const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 216);
-const _: () = assert!(core::mem::size_of::<PlantStatus>() == 112);
+const _: () = assert!(core::mem::size_of::<Setpoint>() == 144);
+const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 232);
+const _: () = assert!(core::mem::size_of::<PlantStatus>() == 120);
 const _: () = assert!(core::mem::size_of::<PoseSample>() == 120);
 
 #[cfg(test)]
@@ -550,8 +818,15 @@ mod tests {
             assert_eq!(u32::from(CommandKind::try_from(v).unwrap()), v);
             assert_eq!(u32::from(ControlMode::try_from(v).unwrap()), v);
         }
-        for v in 1..5 {
+        for v in 1..8 {
             assert_eq!(u32::from(SetpointKind::try_from(v).unwrap()), v);
+        }
+        for v in 0..4 {
+            assert_eq!(u32::from(OperatingState::try_from(v).unwrap()), v);
+        }
+        for v in 0..7 {
+            let c = FaultCause::try_from(v).unwrap();
+            assert_eq!(FaultCause::from_name(c.as_str()), Some(c));
         }
         let e = CommandKind::try_from(7).unwrap_err();
         assert_eq!(e.to_string(), "7 is not a valid CommandKind discriminant");
@@ -572,6 +847,23 @@ mod tests {
             .estimates
             .iter()
             .all(|e| e.is_nan()));
+    }
+
+    #[test]
+    fn a_state_carries_its_latched_fault_in_its_flags() {
+        let mut s = StateSample {
+            flags: StateSample::VALID_POSE,
+            ..Default::default()
+        };
+        assert_eq!(s.fault(), None);
+        s.flags |= StateSample::fault_flags(FaultCause::BusWatchdogTripped);
+        assert_eq!(s.fault(), Some(FaultCause::BusWatchdogTripped));
+        assert!(s.has(StateSample::VALID_POSE));
+        // A foreign plant's unknown code is still a fault.
+        s.flags = StateSample::FAULT | (200 << StateSample::FAULT_CAUSE_SHIFT);
+        assert_eq!(s.fault(), Some(FaultCause::DriveFault));
+        s.flags = StateSample::FAULT;
+        assert_eq!(s.fault(), Some(FaultCause::DriveFault));
     }
 
     #[test]

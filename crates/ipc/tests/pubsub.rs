@@ -67,6 +67,12 @@ fn every_payload_round_trips_in_one_process() {
             kind: SetpointKind::Goal.into(),
             law: 2,
             variant: 1,
+            t_sent_ns: 77,
+            velocity: [0.2, -0.1],
+            pose: [1.0, 2.0, 3.0],
+            flags: Setpoint::HAS_POSE,
+            sender_pid: 42,
+            reserved: 0,
         },
     );
     round_trip(

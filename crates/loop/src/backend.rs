@@ -57,7 +57,7 @@
 use rtdrive_control::delay::{DelayLine, LoopDelay};
 use rtdrive_control::plant::{InputMismatch, PlantModel};
 use rtdrive_control::{PlantInput, PlantState, RobotParams, Unicycle};
-use rtdrive_ipc::StateSample;
+use rtdrive_ipc::{FaultCause, StateSample};
 
 pub use crate::timing::Period;
 
@@ -210,6 +210,8 @@ pub enum BackendError {
         axis: &'static str,
         /// The drive's fault code.
         code: u32,
+        /// What kind of fault it is, as the operating states name it.
+        cause: FaultCause,
     },
     /// Communication with a device was lost.
     #[error("lost communication with {device}")]
@@ -217,6 +219,18 @@ pub enum BackendError {
         /// Which device.
         device: &'static str,
     },
+}
+
+impl BackendError {
+    /// The operating states' name of this fault: a lost bus, a drive's own fault, or a
+    /// [`FaultCause::DriveFault`] for a misuse of the backend.
+    pub fn fault_cause(&self) -> FaultCause {
+        match self {
+            BackendError::Fault { cause, .. } => *cause,
+            BackendError::Communication { .. } => FaultCause::BusLost,
+            _ => FaultCause::DriveFault,
+        }
+    }
 }
 
 /// The name of an input's kind, for errors.
@@ -235,6 +249,10 @@ pub struct StartContext {
     pub period: Period,
     /// Whether the loop runs on the wall clock (`false`: lockstep, simulated time only).
     pub realtime: bool,
+    /// A fault that leaves no working drive was latched before this start (a previous plant
+    /// process ended on it): bring the drives up without torque, and leave what they latched
+    /// themselves (a hardware error, a tripped Bus Watchdog) for [`PlantBackend::enable`].
+    pub torque_off: bool,
 }
 
 /// A robot the plant loop can drive. See the [module docs](self) for the contract.
@@ -274,6 +292,27 @@ pub trait PlantBackend {
     /// Leaves the robot safe for good (end of run). Default: [`safe_stop`](Self::safe_stop).
     fn shutdown(&mut self) {
         self.safe_stop();
+    }
+
+    /// A fault the robot has now that keeps it from moving (found at start or since, e.g. a
+    /// pose that cannot be trusted, a drive that reports an error): the plant latches it and
+    /// applies no command until a reset finds it gone. Default: none.
+    fn fault(&self) -> Option<FaultCause> {
+        None
+    }
+
+    /// Torque off at once (stop category 0: a latched fault that leaves no working drive).
+    /// Infallible, idempotent; until [`enable`](Self::enable) no input moves the robot.
+    /// Default: [`safe_stop`](Self::safe_stop).
+    fn disable(&mut self) {
+        self.safe_stop();
+    }
+
+    /// An operator's reset: clears what the drives latched (a servo's hardware error, a tripped
+    /// watchdog), configures them again and enables torque, holding the zero input. `Err` when
+    /// a drive cannot be brought back (the cause persists). Default: nothing to do.
+    fn enable(&mut self) -> Result<(), BackendError> {
+        Ok(())
     }
 }
 

@@ -156,6 +156,7 @@ fn started<B: PlantBackend>(
     let ctx = StartContext {
         period: spec.period,
         realtime: false,
+        torque_off: false,
     };
     let s = b
         .start(&ctx)

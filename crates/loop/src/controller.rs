@@ -20,6 +20,7 @@
 //! ~48-byte allocation inside iceoryx2 0.10, which the daemon serves from the thread's pool.)
 
 use crate::command::{command_kind_of, control_mode_of};
+use crate::operating::{Cycled, Operating, Refusal, ResetOutcome, Transition};
 use crate::timing::{first_release, tick_of, LoopTiming};
 use crate::transport::{ControllerTransport, Wake};
 use rtdrive_control::angles::Pose;
@@ -28,12 +29,13 @@ use rtdrive_control::sim::Row;
 use rtdrive_control::tracking::Reference;
 use rtdrive_control::{Controller, Measurement, PlantInput, PlantState};
 use rtdrive_ipc::{
-    CommandKind, ControlMode, Setpoint, SetpointKind, StateSample, WheelTorqueCommand,
+    CommandKind, ControlMode, FaultCause, OperatingState, Setpoint, SetpointKind, StateReason,
+    StateSample, WheelTorqueCommand,
 };
 use rtdrive_rt::{
     monotonic_now_ns, Consumer, CycleRecord, DeadlineMonitor, Handoff, Producer, Release, Ticker,
 };
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 /// Counters of the loop, shared with the non-RT thread (relaxed atomics: no locks).
 #[derive(Debug, Default)]
@@ -71,6 +73,14 @@ pub struct LoopCounters {
     pub state_poll_hits: AtomicU64,
     /// Time spent polling, over all windows, ns: the CPU the windows cost.
     pub state_poll_ns: AtomicU64,
+    /// Resets that found the fault's cause still present when their window closed.
+    pub resets_failed: AtomicU64,
+    /// The operating state now ([`OperatingState`] as `u32`; a live value, not a count).
+    pub operating_state: AtomicU32,
+    /// The latched fault now ([`FaultCause`] as `u32`).
+    pub fault_cause: AtomicU32,
+    /// Why the operating state is what it is ([`StateReason`] as `u32`).
+    pub state_reason: AtomicU32,
 }
 
 impl LoopCounters {
@@ -110,7 +120,21 @@ impl LoopCounters {
             state_polls: g(&self.state_polls),
             state_poll_hits: g(&self.state_poll_hits),
             state_poll_ns: g(&self.state_poll_ns),
+            resets_failed: g(&self.resets_failed),
+            operating_state: self.operating_state.load(Ordering::Relaxed),
+            fault_cause: self.fault_cause.load(Ordering::Relaxed),
+            state_reason: self.state_reason.load(Ordering::Relaxed),
         }
+    }
+
+    /// The operating state as the loop last stored it.
+    pub fn operating(&self) -> (OperatingState, FaultCause, StateReason) {
+        let s = self.snapshot();
+        (
+            OperatingState::try_from(s.operating_state).unwrap_or(OperatingState::Held),
+            FaultCause::try_from(s.fault_cause).unwrap_or(FaultCause::DriveFault),
+            StateReason::try_from(s.state_reason).unwrap_or(StateReason::Start),
+        )
     }
 }
 
@@ -141,6 +165,17 @@ pub struct CounterSnapshot {
     pub state_poll_hits: u64,
     #[serde(default)]
     pub state_poll_ns: u64,
+    #[serde(default)]
+    pub resets_failed: u64,
+    /// [`OperatingState`] code at the snapshot.
+    #[serde(default)]
+    pub operating_state: u32,
+    /// [`FaultCause`] code at the snapshot.
+    #[serde(default)]
+    pub fault_cause: u32,
+    /// [`StateReason`] code at the snapshot.
+    #[serde(default)]
+    pub state_reason: u32,
 }
 
 /// Something the non-RT thread should log. Small and `Copy`: the RT thread never formats.
@@ -180,16 +215,40 @@ pub enum Event {
         reason: InvalidReason,
     },
     /// A setpoint was applied (the payload travels along: it is recorded and replayed).
+    /// `plant_time_s` and `incarnation`: the plant time and plant it was applied at (a
+    /// reference's t = 0).
     Setpoint {
         cycle: u64,
         kind: u32,
         setpoint: Setpoint,
+        plant_time_s: f64,
+        incarnation: u32,
     },
-    /// A setpoint was rejected (non-finite, unknown kind, or not for this law).
+    /// A setpoint was rejected, and why.
     SetpointRejected {
         cycle: u64,
         kind: u32,
         setpoint: Setpoint,
+        reason: SetpointRefusal,
+    },
+    /// The operating state changed.
+    Operating {
+        cycle: u64,
+        transition: Transition,
+        /// Plant time of the newest state, s.
+        sim_time_s: f64,
+    },
+    /// A reset's window closed with the fault's cause still present.
+    ResetFailed {
+        cycle: u64,
+        cause: FaultCause,
+    },
+    /// The plant published its last state before its run was over (a signal or a fault,
+    /// [`StateSample::STOPPED_EARLY`]): the controller waits for the next plant.
+    PlantLeft {
+        cycle: u64,
+        seq: u64,
+        fault: Option<FaultCause>,
     },
     PublishFailed {
         cycle: u64,
@@ -202,6 +261,102 @@ pub enum Event {
         seq: u64,
         what: Mismatch,
     },
+}
+
+/// Why a setpoint was not applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SetpointRefusal {
+    /// A field is NaN or infinite.
+    NotFinite,
+    /// The kind is not one of [`SetpointKind`].
+    UnknownKind,
+    /// A goal for a tracking law, or a reference for a regulation law.
+    NotForThisLaw,
+    /// A goal or reference outside the workspace.
+    OutsideWorkspace,
+    /// Sent before this controller started (a previous controller's, kept by the service's
+    /// history): the operator's last word is kept in the runtime directory instead.
+    SentBeforeStart,
+    /// `resume` while a fault is latched: reset it first.
+    Faulted(FaultCause),
+    /// A kind this build does not implement (law switch, velocity).
+    NotImplemented,
+}
+
+impl SetpointRefusal {
+    /// The reason, for the log and the recording.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SetpointRefusal::NotFinite => "not finite",
+            SetpointRefusal::UnknownKind => "unknown kind",
+            SetpointRefusal::NotForThisLaw => "not for this law",
+            SetpointRefusal::OutsideWorkspace => "outside the workspace",
+            SetpointRefusal::SentBeforeStart => "sent before this controller started",
+            SetpointRefusal::Faulted(_) => "a fault is latched: reset it first",
+            SetpointRefusal::NotImplemented => "not implemented",
+        }
+    }
+}
+
+/// The operator's target: a regulation goal, or a tracking reference with its start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Target {
+    /// A regulation goal `(x, y, theta)`.
+    Goal { x: f64, y: f64, theta: f64 },
+    /// A tracking reference that started at plant time `t0_s` of plant `incarnation`.
+    Reference {
+        reference: Reference,
+        t0_s: f64,
+        incarnation: u32,
+    },
+}
+
+/// How a controller starts: in which operating state, why, toward which target, and from when
+/// setpoints are its own.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    /// `held` or `active`.
+    pub state: OperatingState,
+    pub reason: StateReason,
+    /// The operator's target (`None`: the scenario's own).
+    pub target: Option<Target>,
+    /// Setpoints sent (`Setpoint::t_sent_ns`) before this `CLOCK_MONOTONIC` instant are
+    /// refused: they belong to a previous controller's life.
+    pub setpoints_from_ns: u64,
+}
+
+impl Start {
+    /// Active on the scenario's own target, taking every setpoint: a run that starts itself
+    /// (a test, the benchmark's loops, `rtdrive run`).
+    pub const ACTIVE: Start = Start {
+        state: OperatingState::Active,
+        reason: StateReason::SupervisedRun,
+        target: None,
+        setpoints_from_ns: 0,
+    };
+}
+
+/// A fault raised from outside the cycle (the daemon's non-RT thread, e.g. a plant status with
+/// another scenario digest), taken by the next cycle: lock-free, one relaxed load per cycle.
+#[derive(Debug, Default)]
+pub struct FaultInput {
+    cause: AtomicU32,
+}
+
+impl FaultInput {
+    /// Raises `cause` (while it is present); `FaultCause::None` says it is gone.
+    pub fn set(&self, cause: FaultCause) {
+        self.cause.store(cause as u32, Ordering::Relaxed);
+    }
+
+    /// The cause present now, if any.
+    pub fn get(&self) -> Option<FaultCause> {
+        match FaultCause::try_from(self.cause.load(Ordering::Relaxed)) {
+            Ok(FaultCause::None) => None,
+            Ok(c) => Some(c),
+            Err(_) => Some(FaultCause::DriveFault),
+        }
+    }
 }
 
 /// How a simulated plant disagrees with the controller's scenario.
@@ -225,10 +380,8 @@ pub enum InvalidReason {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flow {
     Continue,
-    /// The plant published its last sample.
+    /// The plant published the last sample of the run (its duration reached, or diverged).
     EndOfRun,
-    /// The plant runs a different scenario or rate: a configuration error.
-    Mismatch,
 }
 
 /// What one cycle saw and did, for the recording (and hence replay): the new state it acted
@@ -255,6 +408,9 @@ pub struct CycleLog {
     pub cycle_end_ns: u64,
     /// The law's estimates after the cycle, `[R, L, m, I]`, NaN where not estimated.
     pub estimates: [f64; 4],
+    /// The fault raised from outside the cycle ([`FaultInput`]) as the cycle read it, a
+    /// [`FaultCause`] code (0: none): what a replay feeds back.
+    pub fault_input: u32,
 }
 
 impl CycleLog {
@@ -269,6 +425,7 @@ impl CycleLog {
             state_age_ns: u64::MAX,
             cycle_end_ns: 0,
             estimates: [f64::NAN; 4],
+            fault_input: 0,
         }
     }
 }
@@ -366,7 +523,22 @@ pub struct ControlCycle {
     /// Plant time of the newest sample.
     last_sim_time_s: f64,
     stale: bool,
-    safe_stop: bool,
+    /// The operating state: whether the law's output is applied.
+    operating: Operating,
+    /// A plant restart leaves an active instance active (`[controller] resume_after_restart`).
+    resume_after_restart: bool,
+    /// The robot is at rest when both wheels turn slower than this, rad/s.
+    rest_wheel_speed: f64,
+    /// The newest state said the robot is at rest.
+    at_rest: bool,
+    /// Setpoints sent before this instant are refused ([`Start::setpoints_from_ns`]).
+    setpoints_from_ns: u64,
+    /// A start's reference resumes its clock on this plant incarnation at this time.
+    reference_resume: Option<(u32, f64)>,
+    /// The current plant's samples contradict the scenario (cleared by a new plant).
+    mismatch_seen: bool,
+    /// Faults raised from outside the cycle.
+    fault_input: Option<std::sync::Arc<FaultInput>>,
     /// A new goal arrived: restart the lift at the next sample.
     lift_restart: bool,
     command_seq: u64,
@@ -438,7 +610,18 @@ impl ControlCycle {
             event_index: 0,
             last_sim_time_s: 0.0,
             stale: false,
-            safe_stop: false,
+            operating: Operating::new(
+                OperatingState::Active,
+                StateReason::SupervisedRun,
+                reset_window(timing.period_ns),
+            ),
+            resume_after_restart: false,
+            rest_wheel_speed: DEFAULT_REST_WHEEL_SPEED,
+            at_rest: false,
+            setpoints_from_ns: 0,
+            reference_resume: None,
+            mismatch_seen: false,
+            fault_input: None,
             lift_restart: false,
             command_seq: 0,
             log: CycleLog::empty(0, 0),
@@ -456,6 +639,86 @@ impl ControlCycle {
     pub fn keep_estimates_on_restart(mut self, keep: bool) -> Self {
         self.keep_estimates_on_restart = keep;
         self
+    }
+
+    /// Starts in `start`'s operating state, toward its target (without one, the scenario's),
+    /// refusing setpoints sent before its instant. Without this call a cycle starts as
+    /// [`Start::ACTIVE`].
+    pub fn with_start(mut self, start: Start) -> Self {
+        self.operating = Operating::new(
+            start.state,
+            start.reason,
+            reset_window(self.timing.period_ns),
+        );
+        self.setpoints_from_ns = start.setpoints_from_ns;
+        match start.target {
+            None => {}
+            Some(Target::Goal { x, y, theta }) => {
+                let goal = Pose { x, y, theta };
+                if self.regulation && goal != self.goal {
+                    self.goal = goal;
+                    self.lift_restart = true;
+                }
+            }
+            Some(Target::Reference {
+                reference,
+                t0_s,
+                incarnation,
+            }) if !self.regulation => {
+                self.controller.set_reference(reference);
+                self.reference_resume = Some((incarnation, t0_s));
+            }
+            // A reference kept for a regulation law (another scenario): not used.
+            Some(Target::Reference { .. }) => {}
+        }
+        self.share_operating();
+        self
+    }
+
+    /// A plant restart leaves an active instance active instead of holding it (the choice for a
+    /// robot that must recover unattended; faults still latch).
+    pub fn resume_after_restart(mut self, resume: bool) -> Self {
+        self.resume_after_restart = resume;
+        self
+    }
+
+    /// The robot counts as at rest when both wheels turn slower than `rad_s` (a stop then
+    /// ends in `held`).
+    pub fn rest_wheel_speed(mut self, rad_s: f64) -> Self {
+        self.rest_wheel_speed = rad_s;
+        self
+    }
+
+    /// Takes faults raised by another thread from `input` (one relaxed load per cycle).
+    pub fn fault_input(mut self, input: std::sync::Arc<FaultInput>) -> Self {
+        self.fault_input = Some(input);
+        self
+    }
+
+    /// The operating state.
+    pub fn operating(&self) -> &Operating {
+        &self.operating
+    }
+
+    fn share_operating(&self) {
+        let c = &self.counters;
+        c.operating_state
+            .store(self.operating.state() as u32, Ordering::Relaxed);
+        c.fault_cause
+            .store(self.operating.cause() as u32, Ordering::Relaxed);
+        c.state_reason
+            .store(self.operating.reason() as u32, Ordering::Relaxed);
+    }
+
+    fn transitioned(&mut self, t: Option<Transition>, cycle: u64) {
+        if let Some(transition) = t {
+            let _ = self.out.events.push(Event::Operating {
+                cycle,
+                transition,
+                sim_time_s: self.last_sim_time_s,
+            });
+            self.share_operating();
+        }
     }
 
     /// The newest sample's plant incarnation is the one tracked; a new one (the plant
@@ -485,6 +748,7 @@ impl ControlCycle {
                 };
                 self.lift_restart = !s.has(StateSample::SIMULATED) || self.goal != origin;
                 self.last_seq = None;
+                self.mismatch_seen = false;
                 LoopCounters::bump(&self.counters.plant_restarts);
                 let _ = self.out.events.push(Event::PlantRestarted {
                     cycle,
@@ -493,8 +757,19 @@ impl ControlCycle {
                     incarnation: s.incarnation,
                     estimates_kept: self.keep_estimates_on_restart,
                 });
+                let t = self.operating.plant_restarted(self.resume_after_restart);
+                self.transitioned(t, cycle);
             }
             Some(_) => {}
+        }
+        if let Some((incarnation, t0_s)) = self.reference_resume.take() {
+            // A kept reference goes on with its own clock on the plant it started on; on any
+            // other plant its t = 0 is now.
+            self.reference_t0 = if incarnation == s.incarnation {
+                t0_s
+            } else {
+                s.sim_time_s
+            };
         }
         self.incarnation = Some(s.incarnation);
     }
@@ -664,24 +939,15 @@ impl ControlCycle {
                 let age = now.saturating_sub(s.t_pub_ns);
                 rec.set_state_age_ns(Some(age));
                 self.log.state = Some(s);
-                self.track_incarnation(&s, release.index);
-                self.last_seq = Some(s.seq);
-                self.last_t_pub_ns = s.t_pub_ns;
-                if let Some(what) = self.mismatch(&s) {
-                    let _ = self.out.events.push(Event::Mismatch { seq: s.seq, what });
-                    Flow::Mismatch
-                } else if s.has(StateSample::END_OF_RUN) {
-                    let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
-                    Flow::EndOfRun
-                } else if age > self.timing.max_state_age_ns {
-                    self.command_safe(io, &mut rec, s.seq, release, SafeCause::Stale(age));
-                    Flow::Continue
-                } else {
-                    self.handle_sample(io, &mut rec, &s, release);
-                    Flow::Continue
-                }
+                self.new_sample(io, &mut rec, &s, release, Some(age))
             }
             _ => {
+                // A fault raised outside latches even while no state comes (before the plant's
+                // first, or while it is gone).
+                if let Some(cause) = self.fault_input.as_ref().and_then(|f| f.get()) {
+                    let t = self.operating.fault(cause);
+                    self.transitioned(t, release.index);
+                }
                 match self.last_seq {
                     None => LoopCounters::bump(&self.counters.waiting_for_plant),
                     Some(last) => {
@@ -721,21 +987,92 @@ impl ControlCycle {
         LoopCounters::bump(&self.counters.cycles);
         self.poll_setpoints(io, index);
         rec.set_state_age_ns(Some(now.saturating_sub(s.t_pub_ns)));
-        self.track_incarnation(s, index);
-        self.last_seq = Some(s.seq);
-        self.last_t_pub_ns = s.t_pub_ns;
-        let flow = if let Some(what) = self.mismatch(s) {
-            let _ = self.out.events.push(Event::Mismatch { seq: s.seq, what });
-            Flow::Mismatch
-        } else if s.has(StateSample::END_OF_RUN) {
-            let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
-            Flow::EndOfRun
-        } else {
-            self.handle_sample(io, &mut rec, s, release);
-            Flow::Continue
-        };
+        let flow = self.new_sample(io, &mut rec, s, release, None);
         self.finish(rec);
         flow
+    }
+
+    /// A sample not handled yet (`age`: its age when the realtime cycle took it; lockstep
+    /// judges no age): the plant's identity and scenario, the end of its run, then the cycle.
+    fn new_sample<T: ControllerTransport>(
+        &mut self,
+        io: &mut T,
+        rec: &mut CycleRecord,
+        s: &StateSample,
+        release: Release,
+        age: Option<u64>,
+    ) -> Flow {
+        self.track_incarnation(s, release.index);
+        self.last_seq = Some(s.seq);
+        self.last_t_pub_ns = s.t_pub_ns;
+        if let Some(what) = self.mismatch(s) {
+            if !self.mismatch_seen {
+                self.mismatch_seen = true;
+                let _ = self.out.events.push(Event::Mismatch { seq: s.seq, what });
+            }
+            let t = self.operating.fault(FaultCause::ScenarioMismatch);
+            self.transitioned(t, release.index);
+        }
+        if s.has(StateSample::END_OF_RUN) {
+            if !s.has(StateSample::STOPPED_EARLY) {
+                let _ = self.out.events.push(Event::EndOfRun { seq: s.seq });
+                return Flow::EndOfRun;
+            }
+            // The plant stops before its run is over: its fault latches here too, and the
+            // controller waits for the next plant (nothing to answer: nobody applies it).
+            let fault = s.fault();
+            if let Some(cause) = fault {
+                let t = self.operating.fault(cause);
+                self.transitioned(t, release.index);
+            }
+            let _ = self.out.events.push(Event::PlantLeft {
+                cycle: release.index,
+                seq: s.seq,
+                fault,
+            });
+            return Flow::Continue;
+        }
+        match age {
+            Some(age) if age > self.timing.max_state_age_ns => {
+                self.command_safe(io, rec, s.seq, release, SafeCause::Stale(age))
+            }
+            _ => self.handle_sample(io, rec, s, release),
+        }
+        Flow::Continue
+    }
+
+    /// Whether `s` shows the robot at rest: the plant holds it ([`StateSample::STANDSTILL`]),
+    /// or both measured wheel speeds are below the rest speed.
+    fn is_at_rest(&self, s: &StateSample) -> bool {
+        if s.has(StateSample::STANDSTILL) {
+            return true;
+        }
+        let slow = |w: f64| w.is_finite() && w.abs() <= self.rest_wheel_speed;
+        s.has(StateSample::VALID_WHEELS) && slow(s.wheel_speed_r) && slow(s.wheel_speed_l)
+    }
+
+    /// The operating state's part of a new state: faults it reports or that were raised
+    /// outside, the end of a stop, a pending reset.
+    fn operate_on(&mut self, s: &StateSample, cycle: u64) {
+        let external = self.fault_input.as_ref().and_then(|f| f.get());
+        self.log.fault_input = external.map_or(0, |c| c as u32);
+        let reported = s.fault();
+        if let Some(cause) = reported.or(external) {
+            let t = self.operating.fault(cause);
+            self.transitioned(t, cycle);
+        }
+        let cause_present = reported.is_some() || external.is_some() || self.mismatch_seen;
+        self.at_rest = self.is_at_rest(s);
+        match self.operating.cycle(self.at_rest, cause_present) {
+            Some(Cycled::Transition(t)) | Some(Cycled::Reset(ResetOutcome::Cleared(t))) => {
+                self.transitioned(Some(t), cycle)
+            }
+            Some(Cycled::Reset(ResetOutcome::Failed(cause))) => {
+                LoopCounters::bump(&self.counters.resets_failed);
+                let _ = self.out.events.push(Event::ResetFailed { cycle, cause });
+            }
+            None => {}
+        }
     }
 
     fn finish(&mut self, mut rec: CycleRecord) {
@@ -815,6 +1152,7 @@ impl ControlCycle {
         release: Release,
     ) {
         self.last_sim_time_s = s.sim_time_s;
+        self.operate_on(s, release.index);
         if let Err(reason) = self.validity(s) {
             let _ = self.out.events.push(Event::Invalid {
                 cycle: release.index,
@@ -832,13 +1170,14 @@ impl ControlCycle {
                 seq: s.seq,
             });
         }
-        if self.safe_stop {
+        if !self.operating.law_applies() {
+            // Held, stopping or faulted: the law does not run, the plant holds the robot.
             self.publish(
                 io,
                 self.controller.safe_input(),
                 s.seq,
                 release,
-                ControlMode::SafeStop,
+                ControlMode::Hold,
                 0,
             );
             return;
@@ -967,6 +1306,11 @@ impl ControlCycle {
         flags: u32,
     ) {
         self.command_seq += 1;
+        let flags = if self.operating.reset_pending() {
+            flags | WheelTorqueCommand::RESET
+        } else {
+            flags
+        };
         let command = WheelTorqueCommand {
             seq: self.command_seq,
             answers_seq: answers,
@@ -996,57 +1340,79 @@ impl ControlCycle {
             self.counters
                 .last_setpoint_seq
                 .store(sp.seq, Ordering::Relaxed);
-            if self.apply_setpoint(&sp) {
-                let _ = self.out.events.push(Event::Setpoint {
-                    cycle,
-                    kind: sp.kind,
-                    setpoint: sp,
-                });
-            } else {
-                LoopCounters::bump(&self.counters.setpoints_rejected);
-                let _ = self.out.events.push(Event::SetpointRejected {
-                    cycle,
-                    kind: sp.kind,
-                    setpoint: sp,
-                });
+            match self.apply_setpoint(&sp, cycle) {
+                Ok(()) => {
+                    let _ = self.out.events.push(Event::Setpoint {
+                        cycle,
+                        kind: sp.kind,
+                        setpoint: sp,
+                        plant_time_s: self.last_sim_time_s,
+                        incarnation: self.incarnation.unwrap_or(0),
+                    });
+                }
+                Err(reason) => {
+                    LoopCounters::bump(&self.counters.setpoints_rejected);
+                    let _ = self.out.events.push(Event::SetpointRejected {
+                        cycle,
+                        kind: sp.kind,
+                        setpoint: sp,
+                        reason,
+                    });
+                }
             }
         }
     }
 
-    fn apply_setpoint(&mut self, sp: &Setpoint) -> bool {
+    /// Applies one setpoint. Goals and references change the target in any operating state
+    /// (they take effect at once only while `active`); stop, resume and reset are the
+    /// operator's commands to the operating state.
+    fn apply_setpoint(&mut self, sp: &Setpoint, cycle: u64) -> Result<(), SetpointRefusal> {
+        if sp.t_sent_ns < self.setpoints_from_ns {
+            return Err(SetpointRefusal::SentBeforeStart);
+        }
         if !sp.is_finite() {
-            return false;
+            return Err(SetpointRefusal::NotFinite);
         }
         let bounds = self.workspace.unwrap_or(DEFAULT_WORKSPACE);
-        match sp.setpoint_kind() {
-            Ok(SetpointKind::Goal)
-                if self.regulation && bounds.contains_position(sp.goal[0], sp.goal[1]) =>
-            {
+        let kind = sp
+            .setpoint_kind()
+            .map_err(|_| SetpointRefusal::UnknownKind)?;
+        match kind {
+            SetpointKind::Goal => {
+                if !self.regulation {
+                    return Err(SetpointRefusal::NotForThisLaw);
+                }
+                if !bounds.contains_position(sp.goal[0], sp.goal[1]) {
+                    return Err(SetpointRefusal::OutsideWorkspace);
+                }
                 let goal = Pose {
                     x: sp.goal[0],
                     y: sp.goal[1],
                     theta: sp.goal[2],
                 };
-                self.safe_stop = false;
                 if goal != self.goal {
                     // The lift restarts at the next sample, in the new goal frame; the same goal
                     // again keeps it (and the scenario's lifted start angles).
                     self.goal = goal;
                     self.lift_restart = true;
                 }
-                true
+                Ok(())
             }
-            Ok(SetpointKind::Reference)
-                if !self.regulation
-                    && bounds.contains(&PlantState {
-                        x: sp.reference[0],
-                        y: sp.reference[1],
-                        theta: 0.0,
-                        v: sp.reference[3],
-                        omega: sp.reference[4],
-                    }) =>
-            {
+            SetpointKind::Reference => {
+                if self.regulation {
+                    return Err(SetpointRefusal::NotForThisLaw);
+                }
                 let [x0, y0, theta0, v, omega] = sp.reference;
+                let state = PlantState {
+                    x: x0,
+                    y: y0,
+                    theta: 0.0,
+                    v,
+                    omega,
+                };
+                if !bounds.contains(&state) {
+                    return Err(SetpointRefusal::OutsideWorkspace);
+                }
                 self.controller.set_reference(Reference {
                     x0,
                     y0,
@@ -1055,14 +1421,32 @@ impl ControlCycle {
                     omega,
                 });
                 self.reference_t0 = self.last_sim_time_s;
-                self.safe_stop = false;
-                true
+                self.reference_resume = None;
+                Ok(())
             }
-            Ok(SetpointKind::Stop) => {
-                self.safe_stop = true;
-                true
+            SetpointKind::Stop => {
+                let t = self.operating.stop(self.at_rest);
+                self.transitioned(t, cycle);
+                Ok(())
             }
-            _ => false,
+            SetpointKind::Resume => match self.operating.resume() {
+                Ok(t) => {
+                    if t.is_some() {
+                        // The law starts its run again where the robot is now (it may have
+                        // moved while held), keeping its estimates and the target.
+                        self.controller.restart_from(&self.initial_controller, true);
+                        self.lift_restart = true;
+                    }
+                    self.transitioned(t, cycle);
+                    Ok(())
+                }
+                Err(Refusal::Faulted(cause)) => Err(SetpointRefusal::Faulted(cause)),
+            },
+            SetpointKind::Reset => {
+                self.operating.reset();
+                Ok(())
+            }
+            SetpointKind::Law | SetpointKind::Velocity => Err(SetpointRefusal::NotImplemented),
         }
     }
 }
@@ -1075,12 +1459,10 @@ enum SafeCause {
 /// How a run of the cycle ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ended {
-    /// The plant published its last sample.
+    /// The plant published the last sample of its run.
     EndOfRun,
     /// The shutdown flag was raised.
     Signal,
-    /// The plant runs another scenario or rate (a configuration error).
-    Mismatch,
 }
 
 impl Ended {
@@ -1088,10 +1470,18 @@ impl Ended {
         match flow {
             Flow::Continue => None,
             Flow::EndOfRun => Some(Ended::EndOfRun),
-            Flow::Mismatch => Some(Ended::Mismatch),
         }
     }
 }
+
+/// Cycles a reset waits for the fault's cause to go: one second of periods, at least 50.
+fn reset_window(period_ns: u64) -> u32 {
+    (1_000_000_000 / period_ns.max(1)).clamp(50, 100_000) as u32
+}
+
+/// Default [`ControlCycle::rest_wheel_speed`], rad/s: about two velocity steps of an X-series
+/// servo (0.229 rpm = 0.024 rad/s); a wheel of 33 mm then rolls below 1.7 mm/s.
+pub const DEFAULT_REST_WHEEL_SPEED: f64 = 0.05;
 
 /// The realtime run: releases on the absolute grid `k · period + release_offset`
 /// ([`Ticker`]: `clock_nanosleep(TIMER_ABSTIME)`), one [`ControlCycle::on_release`] each,

@@ -14,6 +14,7 @@
 //! | [`transport`] | the two traits a transport implements, [`Wake`](transport::Wake) | loop |
 //! | [`timing`] | period, release timing, listen guard, grid start | — |
 //! | [`controller`] | one control cycle: drain, check, step, clamp, publish, record; the realtime and lockstep runs | controller loop |
+//! | [`operating`] | the operating states (held, active, stopping, fault): whether the law's output is applied | controller loop |
 //! | [`plant`] | per-tick rules: fresh/late/missing commands, watchdog, end of run | plant loop |
 //! | [`plant_loop`] | the plant's clocks around the core: tick, publish, listen window | plant loop |
 //! | [`backend`] | the robot: trait, contract, simulator | plant loop |
@@ -50,6 +51,7 @@
 //!     realtime: false,
 //!     incarnation: 1,
 //!     limits: Default::default(),
+//!     latched_fault: None,
 //! };
 //! let mut core = PlantCore::new(cfg, backend, records, events, Arc::new(SharedStatus::default()));
 //! core.start().unwrap();
@@ -62,6 +64,7 @@ pub mod backend;
 pub mod command;
 pub mod conformance;
 pub mod controller;
+pub mod operating;
 pub mod plant;
 pub mod plant_loop;
 pub mod timing;

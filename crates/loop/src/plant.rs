@@ -40,11 +40,11 @@
 //! the clock: events for the log are small `Copy` values pushed through a
 //! [`Handoff`](rtdrive_rt::Handoff) ring, like the [`CycleRecord`]s.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use rtdrive_control::PlantInput;
-use rtdrive_ipc::{StateSample, WheelTorqueCommand};
+use rtdrive_ipc::{FaultCause, StateSample, WheelTorqueCommand};
 use rtdrive_rt::{CycleRecord, Producer, Release};
 use serde::Serialize;
 
@@ -74,6 +74,9 @@ pub struct CoreConfig {
     /// The scenario's `[limits]`: a command beyond them is refused (its controller clamps on its
     /// last line, so only a foreign or broken publisher sends one).
     pub limits: rtdrive_control::scenario::TorqueLimits,
+    /// A fault latched before this process started (kept in the instance's runtime directory):
+    /// the run starts faulted, with the drives off when the cause leaves no working drive.
+    pub latched_fault: Option<FaultCause>,
 }
 
 impl CoreConfig {
@@ -93,6 +96,7 @@ impl CoreConfig {
             realtime,
             incarnation: 1,
             limits: setup.limits,
+            latched_fault: None,
         }
     }
 }
@@ -144,6 +148,12 @@ pub struct Counters {
     /// The tick that ended the first period run under a fresh command: how many periods it
     /// took this plant to get control (after a restart: how fast control resumed).
     pub first_command_tick: Option<u64>,
+    /// Periods advanced with a latched fault (no command applied).
+    pub faulted_periods: u64,
+    /// Resets tried ([`WheelTorqueCommand::RESET`] with a fault latched), and those that
+    /// cleared it.
+    pub resets_tried: u64,
+    pub resets_cleared: u64,
     /// States published with an external pose ([`StateSample::POSE_EXTERNAL`]: a hardware
     /// bridge fed by `rtdrive/<instance>/pose`; always 0 for a simulator).
     pub external_pose_states: u64,
@@ -168,6 +178,14 @@ pub enum EndReason {
     Signal,
     /// A runtime fault (backend or IPC).
     Failed,
+}
+
+impl EndReason {
+    /// Whether the run itself is over (a controller ends with it), as opposed to this plant
+    /// process stopping early ([`StateSample::STOPPED_EARLY`]).
+    pub fn run_is_over(self) -> bool {
+        matches!(self, EndReason::Completed | EndReason::Diverged)
+    }
 }
 
 impl EndReason {
@@ -247,6 +265,31 @@ pub enum PlantEvent {
         /// The command's `seq`.
         seq: u64,
     },
+    /// A fault latched at `tick`: no command is applied until a reset clears it.
+    FaultLatched {
+        /// The tick (0: at start).
+        tick: u64,
+        /// Its cause.
+        cause: FaultCause,
+        /// The drives were switched off (stop category 0).
+        torque_off: bool,
+    },
+    /// An operator's reset cleared the latched fault at `tick`.
+    FaultCleared {
+        /// The tick.
+        tick: u64,
+        /// The cause that was latched.
+        cause: FaultCause,
+    },
+    /// A reset found the cause still present.
+    ResetFailed {
+        /// The tick.
+        tick: u64,
+        /// The cause still latched.
+        cause: FaultCause,
+        /// The backend's error, when enabling the drives failed.
+        error: Option<BackendError>,
+    },
     /// The run ended.
     Ended {
         /// Last published sequence number.
@@ -266,6 +309,8 @@ pub struct SharedStatus {
     sim_time_bits: AtomicU64,
     watchdog_active: AtomicBool,
     ended: AtomicBool,
+    fault: AtomicU32,
+    torque_off: AtomicBool,
 }
 
 /// A snapshot of [`SharedStatus`].
@@ -285,6 +330,10 @@ pub struct StatusSnapshot {
     pub watchdog_active: bool,
     /// The run is over.
     pub ended: bool,
+    /// The latched fault, if any.
+    pub fault: Option<FaultCause>,
+    /// The drives are without torque.
+    pub torque_off: bool,
 }
 
 impl SharedStatus {
@@ -298,6 +347,12 @@ impl SharedStatus {
             sim_time_s: f64::from_bits(self.sim_time_bits.load(Ordering::Relaxed)),
             watchdog_active: self.watchdog_active.load(Ordering::Relaxed),
             ended: self.ended.load(Ordering::Relaxed),
+            fault: match FaultCause::try_from(self.fault.load(Ordering::Relaxed)) {
+                Ok(FaultCause::None) => None,
+                Ok(c) => Some(c),
+                Err(_) => Some(FaultCause::DriveFault),
+            },
+            torque_off: self.torque_off.load(Ordering::Relaxed),
         }
     }
 }
@@ -343,6 +398,8 @@ pub enum TickChoice {
     Fresh,
     Held,
     WatchdogZero,
+    /// A fault is latched: the zero input, whatever the commands said.
+    Faulted,
 }
 
 /// What [`PlantCore::tick`] produced.
@@ -360,6 +417,8 @@ enum Choice {
     Fresh(PlantInput),
     Hold(PlantInput),
     Zero,
+    /// A latched fault: zero input (the commands are still counted as they came).
+    Faulted,
 }
 
 /// The plant loop's logic. See the [module docs](self).
@@ -404,7 +463,17 @@ pub struct PlantCore<B: PlantBackend> {
     end: Option<EndReason>,
     diverged_at: Option<f64>,
     first_tick_ns: Option<u64>,
+    /// The latched fault: no command is applied while it is set.
+    fault: Option<FaultCause>,
+    /// The drives are switched off (a fault that leaves no working drive).
+    torque_off: bool,
+    /// Period count at the last reset attempt (attempts are spaced by [`RESET_SPACING`]).
+    last_reset_attempt: Option<u64>,
 }
+
+/// Periods between two attempts of a pending reset (the controller asks every period for up
+/// to a second; a drive re-enabled on the bus must not be hammered).
+const RESET_SPACING: u64 = 100;
 
 impl<B: PlantBackend> PlantCore<B> {
     /// A core driving `backend`; `records`/`events` are the RT ends of the rings to the non-RT
@@ -465,6 +534,9 @@ impl<B: PlantBackend> PlantCore<B> {
             end: None,
             diverged_at: None,
             first_tick_ns: None,
+            fault: None,
+            torque_off: false,
+            last_reset_attempt: None,
         }
     }
 
@@ -474,16 +546,91 @@ impl<B: PlantBackend> PlantCore<B> {
         self.ticks = Some(ticks);
     }
 
-    /// Starts the backend (before tick 0).
+    /// Starts the backend (before tick 0). A fault latched before this start, or one the
+    /// backend finds at start, makes the run start faulted.
     pub fn start(&mut self) -> Result<(), BackendError> {
+        let latched = self.cfg.latched_fault;
         let ctx = StartContext {
             period: self.cfg.period,
             realtime: self.cfg.realtime,
+            torque_off: latched.is_some_and(FaultCause::leaves_no_drive),
         };
         self.sample = self.backend.start(&ctx)?;
         self.s = 0.0;
         self.started = true;
+        if let Some(cause) = latched.or_else(|| self.backend.fault()) {
+            self.latch(cause, 0);
+        }
         Ok(())
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<FaultCause> {
+        self.fault
+    }
+
+    /// Latches `cause`: no command applies until a reset clears it; a cause that leaves no
+    /// working drive switches the drives off (stop category 0).
+    fn latch(&mut self, cause: FaultCause, tick: u64) {
+        if self.fault.is_some() {
+            return;
+        }
+        self.fault = Some(cause);
+        self.fresh = None;
+        self.held = self.cfg.zero;
+        self.held_seq = 0;
+        if cause.leaves_no_drive() {
+            self.backend.disable();
+            self.torque_off = true;
+        } else {
+            self.backend.safe_stop();
+        }
+        self.events.push(PlantEvent::FaultLatched {
+            tick,
+            cause,
+            torque_off: self.torque_off,
+        });
+        self.share();
+    }
+
+    /// An operator's reset reached the plant: bring the drives back and clear the fault when its
+    /// cause is gone. Attempts are spaced by [`RESET_SPACING`] periods.
+    fn try_reset(&mut self) {
+        let Some(cause) = self.fault else { return };
+        let now = self.counters.periods;
+        if self
+            .last_reset_attempt
+            .is_some_and(|at| now < at + RESET_SPACING)
+        {
+            return;
+        }
+        self.last_reset_attempt = Some(now);
+        self.counters.resets_tried += 1;
+        let tick = self.published.unwrap_or(0);
+        if self.torque_off {
+            if let Err(e) = self.backend.enable() {
+                self.events.push(PlantEvent::ResetFailed {
+                    tick,
+                    cause,
+                    error: Some(e),
+                });
+                return;
+            }
+            self.torque_off = false;
+        }
+        if let Some(still) = self.backend.fault() {
+            self.events.push(PlantEvent::ResetFailed {
+                tick,
+                cause: still,
+                error: None,
+            });
+            self.share();
+            return;
+        }
+        self.fault = None;
+        self.counters.resets_cleared += 1;
+        self.events.push(PlantEvent::FaultCleared { tick, cause });
+        self.share();
     }
 
     /// The run's parameters.
@@ -622,6 +769,9 @@ impl<B: PlantBackend> PlantCore<B> {
                 },
             );
         }
+        if cmd.flags & WheelTorqueCommand::RESET != 0 {
+            self.try_reset();
+        }
         let input = match to_plant_input(cmd, self.info.inputs, self.cfg.zero) {
             Ok(u) if self.cfg.limits.enforce(u).1 => {
                 return self.invalid(cmd, CommandReject::BeyondLimits)
@@ -645,7 +795,7 @@ impl<B: PlantBackend> PlantCore<B> {
                         rec.set_end_to_end_ns(Some(t_recv_ns.saturating_sub(self.t_pub)));
                     }
                 }
-                if self.info.timing == CommandTiming::OnArrival {
+                if self.info.timing == CommandTiming::OnArrival && self.fault.is_none() {
                     self.backend.apply(&input)?;
                 }
                 return Ok(());
@@ -682,7 +832,7 @@ impl<B: PlantBackend> PlantCore<B> {
         self.held_seq = 0;
         self.events
             .push(PlantEvent::ControllerLeft { seq: cmd.seq });
-        if self.info.timing == CommandTiming::OnArrival {
+        if self.info.timing == CommandTiming::OnArrival && self.fault.is_none() {
             self.backend.apply(&self.cfg.zero)?;
         }
         Ok(())
@@ -702,8 +852,18 @@ impl<B: PlantBackend> PlantCore<B> {
         Ok(())
     }
 
-    /// The input for the period that just ended (steps 1 of the protocol).
+    /// The input for the period that just ended (steps 1 of the protocol); with a latched fault
+    /// the commands are counted as they came but the zero input applies.
     fn choose(&mut self, tick: u64) -> Choice {
+        let choice = self.choose_command(tick);
+        if self.fault.is_some() {
+            self.counters.faulted_periods += 1;
+            return Choice::Faulted;
+        }
+        choice
+    }
+
+    fn choose_command(&mut self, tick: u64) -> Choice {
         let timed_out = std::mem::take(&mut self.timed_out);
         if let Some(u) = self.fresh.take() {
             self.counters.commands += 1;
@@ -749,7 +909,7 @@ impl<B: PlantBackend> PlantCore<B> {
         let choice = self.choose(tick);
         let input = match choice {
             Choice::Fresh(u) | Choice::Hold(u) => u,
-            Choice::Zero => self.cfg.zero,
+            Choice::Zero | Choice::Faulted => self.cfg.zero,
         };
         if self.info.timing == CommandTiming::AtTick {
             self.backend.apply(&input)?;
@@ -767,6 +927,7 @@ impl<B: PlantBackend> PlantCore<B> {
                 Choice::Fresh(_) => (TickChoice::Fresh, self.held_seq),
                 Choice::Hold(_) => (TickChoice::Held, self.held_seq),
                 Choice::Zero => (TickChoice::WatchdogZero, 0),
+                Choice::Faulted => (TickChoice::Faulted, 0),
             };
             let (received_ns, end_to_end_ns) = match choice {
                 Choice::Fresh(_) => {
@@ -847,8 +1008,14 @@ impl<B: PlantBackend> PlantCore<B> {
             flags |= StateSample::POSE_EXTERNAL;
             self.counters.external_pose_states += 1;
         }
-        if end.is_some() {
+        if let Some(cause) = self.fault {
+            flags |= StateSample::fault_flags(cause);
+        }
+        if let Some(reason) = end {
             flags |= StateSample::END_OF_RUN;
+            if !reason.run_is_over() {
+                flags |= StateSample::STOPPED_EARLY;
+            }
             self.end = end;
         }
         Ok(Tick {
@@ -897,14 +1064,20 @@ impl<B: PlantBackend> PlantCore<B> {
 
     /// Ends the run at once after a fault (the backend can no longer be advanced): returns the
     /// final state to publish — the next seq at the next period's time, so the sequence stays
-    /// consistent, with `END_OF_RUN` and *no* validity flags (nothing was measured for that
-    /// time) — and leaves the robot safe. A signal ends the run through
-    /// [`request_end`](Self::request_end) instead.
-    pub fn finish(&mut self, reason: EndReason) -> StateSample {
+    /// consistent, with `END_OF_RUN` and `STOPPED_EARLY`, the fault's cause when it is one
+    /// (`fault`), and *no* validity flags (nothing was measured for that time) — and leaves the
+    /// robot safe. A signal ends the run through [`request_end`](Self::request_end) instead.
+    pub fn finish(&mut self, reason: EndReason, fault: Option<FaultCause>) -> StateSample {
         self.end = Some(reason);
+        if let Some(cause) = fault {
+            self.latch(cause, self.published.map_or(0, |s| s + 1));
+        }
         self.backend.shutdown();
         let seq = self.published.map_or(0, |s| s + 1);
-        let mut flags = StateSample::END_OF_RUN;
+        let mut flags = StateSample::END_OF_RUN | StateSample::STOPPED_EARLY;
+        if let Some(cause) = self.fault {
+            flags |= StateSample::fault_flags(cause);
+        }
         if self.info.simulated {
             flags |= StateSample::SIMULATED;
         }
@@ -945,6 +1118,9 @@ impl<B: PlantBackend> PlantCore<B> {
         s.sim_time_bits.store(self.s.to_bits(), Ordering::Relaxed);
         s.watchdog_active.store(self.tripped, Ordering::Relaxed);
         s.ended.store(self.end.is_some(), Ordering::Relaxed);
+        s.fault
+            .store(self.fault.map_or(0, |c| c as u32), Ordering::Relaxed);
+        s.torque_off.store(self.torque_off, Ordering::Relaxed);
     }
 }
 
@@ -995,6 +1171,7 @@ mod tests {
             realtime: true,
             incarnation: 1,
             limits: Default::default(),
+            latched_fault: None,
         };
         let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
         core.start().unwrap();
@@ -1081,6 +1258,189 @@ mod tests {
         fn safe_stop(&mut self) {
             self.sim.safe_stop()
         }
+    }
+
+    /// The simulator whose drives can be off, and whose `enable` fails `refuse` times first.
+    struct Drives {
+        sim: SimulatorBackend,
+        torque_off: bool,
+        started_torque_off: bool,
+        refuse: u32,
+        enables: u32,
+    }
+
+    impl PlantBackend for Drives {
+        fn name(&self) -> &'static str {
+            "drives"
+        }
+        fn info(&self) -> crate::backend::BackendInfo {
+            self.sim.info()
+        }
+        fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
+            self.torque_off = ctx.torque_off;
+            self.started_torque_off = ctx.torque_off;
+            self.sim.start(ctx)
+        }
+        fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
+            assert!(!self.torque_off || input.components() == [0.0, 0.0]);
+            self.sim.apply(input)
+        }
+        fn advance(&mut self, period: Period) -> Result<(), BackendError> {
+            self.sim.advance(period)
+        }
+        fn sample(&mut self) -> Result<Sample, BackendError> {
+            self.sim.sample()
+        }
+        fn safe_stop(&mut self) {
+            self.sim.safe_stop()
+        }
+        fn disable(&mut self) {
+            self.torque_off = true;
+            self.sim.safe_stop()
+        }
+        fn enable(&mut self) -> Result<(), BackendError> {
+            self.enables += 1;
+            if self.refuse > 0 {
+                self.refuse -= 1;
+                return Err(BackendError::Fault {
+                    axis: "right wheel: overload",
+                    code: 0x20,
+                    cause: FaultCause::ServoHardwareError,
+                });
+            }
+            self.torque_off = false;
+            Ok(())
+        }
+    }
+
+    fn faulted_rig(latched: FaultCause, refuse: u32) -> (PlantCore<Drives>, Consumer<PlantEvent>) {
+        let r = rig(1000, 1000);
+        let (rp, _rc) = Handoff::new(4096).unwrap().split();
+        let (ep, ec) = Handoff::new(64).unwrap().split();
+        let mut cfg = r.core.cfg;
+        cfg.latched_fault = Some(latched);
+        let backend = Drives {
+            sim: r.core.backend.clone(),
+            torque_off: false,
+            started_torque_off: false,
+            refuse,
+            enables: 0,
+        };
+        let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
+        core.start().unwrap();
+        (core, ec)
+    }
+
+    /// Ticks `core` at `index` and answers the state with a force of `force` (flags `flags`).
+    fn tick_and_answer(core: &mut PlantCore<Drives>, index: u64, force: f64, flags: u32) -> Tick {
+        let planned = 10 * P + index * P;
+        let t = core
+            .tick(&Release {
+                index,
+                planned_ns: planned,
+                actual_ns: planned,
+                skipped: 0,
+            })
+            .unwrap();
+        core.published(&t.sample, planned + 1_000);
+        let cmd = WheelTorqueCommand {
+            seq: index + 1,
+            answers_seq: t.sample.seq,
+            t_publish_ns: planned + 2_000,
+            u: [force, 0.0],
+            kind: CommandKind::ForceMoment as u32,
+            flags,
+            incarnation: 1,
+            ..Default::default()
+        };
+        core.on_command(&cmd, planned + 2_000, planned + P).unwrap();
+        t
+    }
+
+    #[test]
+    fn a_fault_latched_before_the_start_keeps_the_drives_off_and_applies_no_command_until_a_reset()
+    {
+        let (mut core, mut events) = faulted_rig(FaultCause::BusWatchdogTripped, 0);
+        assert!(
+            core.backend().started_torque_off,
+            "brought up without torque"
+        );
+        for k in 0..20 {
+            let t = tick_and_answer(&mut core, k, 3.0, 0);
+            assert_eq!(t.sample.fault(), Some(FaultCause::BusWatchdogTripped));
+            assert_eq!(t.sample.v, 0.0, "no command moved the robot");
+        }
+        let c = core.counters();
+        assert_eq!((c.commands, c.faulted_periods), (19, 19));
+        // The operator's reset reaches the plant: drives back, fault cleared, commands apply.
+        tick_and_answer(&mut core, 20, 0.0, WheelTorqueCommand::RESET);
+        assert_eq!(core.fault(), None);
+        assert!(!core.backend().torque_off);
+        for k in 21..30 {
+            tick_and_answer(&mut core, k, 3.0, 0);
+        }
+        let t = tick_and_answer(&mut core, 30, 3.0, 0);
+        assert_eq!(t.sample.fault(), None);
+        assert!(t.sample.v > 0.0, "commands apply again");
+        let mut seen = Vec::new();
+        events.drain(|e| seen.push(e));
+        assert!(matches!(
+            seen.as_slice(),
+            [
+                PlantEvent::FaultLatched {
+                    tick: 0,
+                    cause: FaultCause::BusWatchdogTripped,
+                    torque_off: true
+                },
+                PlantEvent::FaultCleared { .. }
+            ]
+        ));
+    }
+
+    #[test]
+    fn a_reset_that_cannot_bring_the_drives_back_keeps_the_fault_and_retries_only_after_its_spacing(
+    ) {
+        let (mut core, mut events) = faulted_rig(FaultCause::ServoHardwareError, 1);
+        tick_and_answer(&mut core, 0, 0.0, 0);
+        for k in 1..=RESET_SPACING {
+            tick_and_answer(&mut core, k, 0.0, WheelTorqueCommand::RESET);
+        }
+        assert_eq!(core.backend().enables, 1, "one attempt per spacing");
+        assert_eq!(core.fault(), Some(FaultCause::ServoHardwareError));
+        tick_and_answer(&mut core, RESET_SPACING + 1, 0.0, WheelTorqueCommand::RESET);
+        assert_eq!(core.backend().enables, 2);
+        assert_eq!(core.fault(), None);
+        let c = core.counters();
+        assert_eq!((c.resets_tried, c.resets_cleared), (2, 1));
+        let mut failed = 0;
+        events.drain(|e| failed += u32::from(matches!(e, PlantEvent::ResetFailed { .. })));
+        assert_eq!(failed, 1);
+    }
+
+    #[test]
+    fn a_run_ended_by_a_fault_or_a_signal_stops_early_and_a_completed_one_does_not() {
+        let mut r = rig(5, 3);
+        r.tick(0);
+        let last = r.core.finish(EndReason::Failed, Some(FaultCause::BusLost));
+        assert!(last.has(StateSample::END_OF_RUN | StateSample::STOPPED_EARLY));
+        assert_eq!(last.fault(), Some(FaultCause::BusLost));
+
+        let mut r = rig(5, 3);
+        r.tick(0);
+        r.core.request_end(EndReason::Signal);
+        let t = r.tick(1);
+        assert!(t
+            .sample
+            .has(StateSample::END_OF_RUN | StateSample::STOPPED_EARLY));
+        assert_eq!(t.sample.fault(), None);
+
+        let mut r = rig(2, 3);
+        for k in 0..2 {
+            r.tick(k);
+        }
+        let t = r.tick(2);
+        assert!(t.sample.has(StateSample::END_OF_RUN));
+        assert!(!t.sample.has(StateSample::STOPPED_EARLY), "the run is over");
     }
 
     #[test]
@@ -1417,7 +1777,7 @@ mod tests {
         let mut r = rig(100, 3);
         r.tick(0);
         r.tick(1);
-        let last = r.core.finish(EndReason::Failed);
+        let last = r.core.finish(EndReason::Failed, None);
         assert_eq!(last.seq, 2);
         assert!(last.has(StateSample::END_OF_RUN));
         assert!(!last.has(StateSample::VALID_POSE) && !last.has(StateSample::VALID_VELOCITY));
@@ -1510,6 +1870,7 @@ mod tests {
                 realtime: false,
                 incarnation: 1,
                 limits: setup.limits,
+                latched_fault: None,
             };
             let backend = SimulatorBackend::from_setup(&setup);
             let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));

@@ -34,7 +34,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use rtdrive_ipc::StateSample;
+use rtdrive_ipc::{FaultCause, StateSample};
 use rtdrive_rt::ticker::TickerError;
 use rtdrive_rt::{monotonic_now_ns, Release, Ticker};
 
@@ -139,12 +139,17 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
     }
 
     /// Ends the run at once after a fault: publishes the final `END_OF_RUN` state (see
-    /// [`PlantCore::finish`]) and leaves the robot safe.
-    pub fn finish(&mut self, reason: EndReason) -> Result<(), LoopError<T::Error>> {
+    /// [`PlantCore::finish`]; `fault`: the cause it latches, reported in that state) and leaves
+    /// the robot safe.
+    pub fn finish(
+        &mut self,
+        reason: EndReason,
+        fault: Option<FaultCause>,
+    ) -> Result<(), LoopError<T::Error>> {
         if self.core.end().is_some() {
             return Ok(());
         }
-        let last = self.core.finish(reason);
+        let last = self.core.finish(reason, fault);
         match self.publish(last) {
             Ok(()) => Ok(()),
             Err(e) => {
@@ -154,9 +159,10 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
         }
     }
 
-    /// Ends the run after a fault: best effort to tell the controller, robot safe in any case.
-    pub fn fail(&mut self) {
-        if self.core.end().is_none() && self.finish(EndReason::Failed).is_err() {
+    /// Ends the run after a failure: best effort to tell the controller (with `fault`, the cause
+    /// a backend's error latches), robot safe in any case.
+    pub fn fail(&mut self, fault: Option<FaultCause>) {
+        if self.core.end().is_none() && self.finish(EndReason::Failed, fault).is_err() {
             self.core.abandon(EndReason::Failed);
         }
     }

@@ -1,7 +1,8 @@
-//! A restarted plant (a new incarnation, its `seq` counting from 0 again) is controlled from
-//! its first sample: the cycle resets its sequence tracking, the law's run state and the
-//! reference clock, keeps the estimates unless told otherwise, and every command echoes the
-//! incarnation of the state it answers.
+//! A restarted plant (a new incarnation, its `seq` counting from 0 again): the cycle resets its
+//! sequence tracking, the law's run state and the reference clock, keeps the estimates unless
+//! told otherwise, and every command echoes the incarnation of the state it answers. With
+//! `resume_after_restart` (the unattended choice) it is controlled from its first sample; by
+//! default the instance is held until an operator resumes (`tests/operating_states.rs`).
 
 mod common;
 
@@ -42,9 +43,10 @@ fn feed(c: &mut ControlCycle, q: &mut Queue, states: impl IntoIterator<Item = St
 }
 
 #[test]
-fn a_restarted_plant_is_controlled_from_its_first_sample() {
+fn with_resume_after_restart_a_restarted_plant_is_controlled_from_its_first_sample() {
     let setup = setup_of("dynamic-adaptive");
-    let (mut c, counters, mut rx) = cycle_of("dynamic-adaptive");
+    let (c, counters, mut rx) = cycle_of("dynamic-adaptive");
+    let mut c = c.resume_after_restart(true);
     let now = monotonic_now_ns();
     let mut q = Queue::at(now);
     c.release_on_state(now);
@@ -114,7 +116,9 @@ fn a_restarted_plant_is_controlled_from_its_first_sample() {
 fn without_keeping_estimates_a_restart_runs_the_law_as_from_the_start() {
     let setup = setup_of("dynamic-adaptive");
     let (c, _, _) = cycle_of("dynamic-adaptive");
-    let mut c = c.keep_estimates_on_restart(false);
+    let mut c = c
+        .keep_estimates_on_restart(false)
+        .resume_after_restart(true);
     let now = monotonic_now_ns();
     let mut q = Queue::at(now);
     c.release_on_state(now);
@@ -159,7 +163,8 @@ fn the_reference_clock_starts_again_with_the_new_plant() {
     };
     // The reference the law sees at the first sample of `states`' last incarnation.
     let last_reference = |states: Vec<StateSample>| {
-        let (mut c, _, mut rx) = cycle_of("tracking-bounded-torque");
+        let (c, _, mut rx) = cycle_of("tracking-bounded-torque");
+        let mut c = c.resume_after_restart(true);
         let mut q = Queue::at(now);
         c.release_on_state(now);
         feed(&mut c, &mut q, states);

@@ -71,8 +71,8 @@ pub use reader::{
 };
 pub use schema::{
     CommandSent, ControllerStatusRecord, CycleTiming, Estimates, Event, EventKind, FrameTransform,
-    ModeSwitch, PlantStatusRecord, PlantTick, Pose, PoseInFrame, PosesInFrame, Quaternion,
-    SetpointRecord, StateReceived, Vector3,
+    ModeSwitch, OperatingTransition, PlantStatusRecord, PlantTick, Pose, PoseInFrame, PosesInFrame,
+    Quaternion, SetpointRecord, StateReceived, Vector3,
 };
 pub use topic::{Record, Topic};
 pub use writer::{

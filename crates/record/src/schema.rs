@@ -23,7 +23,9 @@
 //! Times are `CLOCK_MONOTONIC` nanoseconds (the clock both daemons share), which is also the
 //! MCAP log time; Foxglove `Timestamp`s carry the same instant split into seconds and nanos.
 
-use rtdrive_ipc::{ControllerStatus, PlantStatus, Setpoint, StateSample, WheelTorqueCommand};
+use rtdrive_ipc::{
+    ControllerStatus, OperatingState, PlantStatus, Setpoint, StateSample, WheelTorqueCommand,
+};
 
 pub use crate::descriptor::{Described, FieldSpec, MessageSpec};
 pub use prost_types::Timestamp;
@@ -134,6 +136,9 @@ proto_messages! {
         /// Cycle end − planned release, ns: what the cycle's deadline is judged on (0: the
         /// leaving command, sent outside a cycle).
         16 cycle_end_ns: u64 [uint64];
+        /// The fault raised outside the cycle that the cycle read (a `FaultCause` code, 0:
+        /// none): a replay feeds it back.
+        17 fault_input: u32 [uint32];
     }
 
     /// A setpoint as the controller received it. Topic `/rtdrive/controller/setpoint`.
@@ -168,6 +173,24 @@ proto_messages! {
         14 cycle: u64 [uint64];
         /// The controller applied it (false: rejected).
         15 applied: bool [bool];
+        /// When the sender sent it, `CLOCK_MONOTONIC` ns (0 in files before `Setpoint.v2`).
+        16 t_sent_ns: u64 [uint64];
+        /// Velocity command v.
+        17 vel_v: f64 [double, required];
+        /// Velocity command ω.
+        18 vel_omega: f64 [double, required];
+        /// A reset's pose x.
+        19 pose_x: f64 [double, required];
+        /// A reset's pose y.
+        20 pose_y: f64 [double, required];
+        /// A reset's pose θ.
+        21 pose_theta: f64 [double, required];
+        /// `Setpoint::flags`.
+        22 flags: u32 [uint32];
+        /// The sender's pid (0: not given).
+        23 sender_pid: u32 [uint32];
+        /// Why it was rejected (empty: applied).
+        24 reason: String [string];
     }
 
     /// [`ControllerStatus`], field for field. Topic `/rtdrive/controller/status`.
@@ -230,6 +253,14 @@ proto_messages! {
         28 law: u32 [uint32];
         /// Clock (0 realtime, 1 lockstep).
         29 clock: u32 [uint32];
+        /// `OperatingState` code.
+        30 operating_state: u32 [uint32];
+        /// Latched `FaultCause` code (0: none).
+        31 fault_cause: u32 [uint32];
+        /// `StateReason` code.
+        32 state_reason: u32 [uint32];
+        /// The operating state's name (`held`, `active`, `stopping`, `fault`).
+        33 operating_state_name: String [string];
     }
 
     /// [`PlantStatus`], field for field. Topic `/rtdrive/plant/status`.
@@ -266,6 +297,8 @@ proto_messages! {
         15 clock: u32 [uint32];
         /// The plant process's incarnation.
         16 incarnation: u32 [uint32];
+        /// Latched `FaultCause` code (0: none).
+        17 fault_cause: u32 [uint32];
     }
 
     /// The adaptive law's parameter estimates; absent fields are not estimated by the law.
@@ -285,6 +318,29 @@ proto_messages! {
         6 inertia: Option<f64> [double, optional];
         /// Index of the controller cycle after which these were the estimates.
         7 cycle: u64 [uint64];
+    }
+
+    /// The operating state changed (held, active, stopping, fault). Topic
+    /// `/rtdrive/controller/operating`.
+    message OperatingTransition = "rtdrive.OperatingTransition" in "rtdrive/OperatingTransition.proto" uses [] {
+        /// When the non-RT thread saw it, `CLOCK_MONOTONIC` ns.
+        1 t_ns: u64 [uint64];
+        /// Plant time of the newest state, s.
+        2 sim_time_s: f64 [double, required];
+        /// Previous `OperatingState` code.
+        3 from_state: u32 [uint32];
+        /// New `OperatingState` code.
+        4 to_state: u32 [uint32];
+        /// Previous state's name.
+        5 from_name: String [string];
+        /// New state's name.
+        6 to_name: String [string];
+        /// Why (`StateReason` name: `operator`, `fault`, `at_rest`, `plant_restarted`, …).
+        7 reason: String [string];
+        /// The latched fault's name (`none` outside `fault`).
+        8 cause: String [string];
+        /// Index of the controller cycle in which it happened.
+        9 cycle: u64 [uint64];
     }
 
     /// The controller changed mode. Topic `/rtdrive/controller/mode`.
@@ -357,6 +413,8 @@ proto_messages! {
         14 wake_lateness_ns: Option<u64> [uint64, optional];
         /// The bus round trip that measured the period's state, ns (a hardware bridge only).
         15 bus_rtt_ns: Option<u64> [uint64, optional];
+        /// A fault was latched: no command applied, the zero input held.
+        16 faulted: bool [bool];
     }
 
     /// `foxglove.Vector3`.
@@ -560,6 +618,7 @@ impl CommandSent {
             cycle: 0,
             clock_ns: 0,
             incarnation: command.incarnation,
+            fault_input: 0,
         }
     }
 
@@ -610,6 +669,15 @@ impl SetpointRecord {
             variant: setpoint.variant,
             cycle: 0,
             applied: true,
+            t_sent_ns: setpoint.t_sent_ns,
+            vel_v: setpoint.velocity[0],
+            vel_omega: setpoint.velocity[1],
+            pose_x: setpoint.pose[0],
+            pose_y: setpoint.pose[1],
+            pose_theta: setpoint.pose[2],
+            flags: setpoint.flags,
+            sender_pid: setpoint.sender_pid,
+            reason: String::new(),
         }
     }
 
@@ -628,6 +696,12 @@ impl SetpointRecord {
             kind: self.kind,
             law: self.law,
             variant: self.variant,
+            t_sent_ns: self.t_sent_ns,
+            velocity: [self.vel_v, self.vel_omega],
+            pose: [self.pose_x, self.pose_y, self.pose_theta],
+            flags: self.flags,
+            sender_pid: self.sender_pid,
+            reserved: 0,
         }
     }
 }
@@ -706,6 +780,13 @@ impl From<&ControllerStatus> for ControllerStatusRecord {
             flags: s.flags,
             law: s.law,
             clock: s.clock,
+            operating_state: s.operating_state,
+            fault_cause: s.fault_cause,
+            state_reason: s.state_reason,
+            operating_state_name: s
+                .operating()
+                .map_or("unknown", OperatingState::as_str)
+                .to_string(),
         }
     }
 }
@@ -744,6 +825,10 @@ impl From<&ControllerStatusRecord> for ControllerStatus {
             flags: r.flags,
             law: r.law,
             clock: r.clock,
+            operating_state: r.operating_state,
+            fault_cause: r.fault_cause,
+            state_reason: r.state_reason,
+            reserved: 0,
         }
     }
 }
@@ -767,6 +852,7 @@ impl From<&PlantStatus> for PlantStatusRecord {
             flags: s.flags,
             clock: s.clock,
             incarnation: s.incarnation,
+            fault_cause: s.fault_cause,
         }
     }
 }
@@ -790,6 +876,8 @@ impl From<&PlantStatusRecord> for PlantStatus {
             flags: r.flags,
             clock: r.clock,
             incarnation: r.incarnation,
+            fault_cause: r.fault_cause,
+            reserved: 0,
         }
     }
 }
@@ -833,6 +921,14 @@ pub enum EventKind {
     RunEnded,
     /// The plant restarted (a new incarnation); [`Event::reason`] names both.
     PlantRestarted,
+    /// A fault latched; [`Event::reason`] names its cause.
+    FaultLatched,
+    /// An operator's reset cleared a latched fault.
+    FaultCleared,
+    /// A reset found the fault's cause still present.
+    ResetFailed,
+    /// The plant stopped before its run was over (a signal, a fault).
+    PlantLeft,
     /// Any other kind (kept as written).
     Other(String),
 }
@@ -851,6 +947,10 @@ impl EventKind {
             Self::RunStarted => "run_started",
             Self::RunEnded => "run_ended",
             Self::PlantRestarted => "plant_restarted",
+            Self::FaultLatched => "fault_latched",
+            Self::FaultCleared => "fault_cleared",
+            Self::ResetFailed => "reset_failed",
+            Self::PlantLeft => "plant_left",
             Self::Other(s) => s,
         }
     }
@@ -868,6 +968,10 @@ impl EventKind {
             "run_started" => Self::RunStarted,
             "run_ended" => Self::RunEnded,
             "plant_restarted" => Self::PlantRestarted,
+            "fault_latched" => Self::FaultLatched,
+            "fault_cleared" => Self::FaultCleared,
+            "reset_failed" => Self::ResetFailed,
+            "plant_left" => Self::PlantLeft,
             other => Self::Other(other.to_string()),
         }
     }
@@ -924,6 +1028,11 @@ mod tests {
             EventKind::DeadlineMiss,
             EventKind::RunStarted,
             EventKind::RunEnded,
+            EventKind::PlantRestarted,
+            EventKind::FaultLatched,
+            EventKind::FaultCleared,
+            EventKind::ResetFailed,
+            EventKind::PlantLeft,
             EventKind::Other("custom".into()),
         ] {
             assert_eq!(EventKind::parse(kind.as_str()), kind);

@@ -111,6 +111,9 @@ topics! {
     /// [`ModeSwitch`] on `/rtdrive/controller/mode`.
     ModeSwitch(ModeSwitch) = "/rtdrive/controller/mode",
         log: |m| m.t_ns, publish: |m| m.t_ns;
+    /// [`OperatingTransition`] on `/rtdrive/controller/operating`.
+    Operating(OperatingTransition) = "/rtdrive/controller/operating",
+        log: |m| m.t_ns, publish: |m| m.t_ns;
     /// [`Event`] of the controller on `/rtdrive/controller/events`.
     ControllerEvent(Event) = "/rtdrive/controller/events",
         log: |m| m.t_ns, publish: |m| m.t_ns;

@@ -61,6 +61,12 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
         kind: 2,
         law: 4,
         variant: 1,
+        t_sent_ns: t + 11,
+        velocity: [-0.0, 0.25],
+        pose: [1.0, SUBNORMAL, -3.0],
+        flags: Setpoint::HAS_POSE,
+        sender_pid: 4242,
+        reserved: 0,
     };
     let cs = ControllerStatus {
         seq: 3,
@@ -120,6 +126,17 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
             cause: "stale".into(),
             seq: 7,
         }),
+        Record::Operating(OperatingTransition {
+            t_ns: t + 17,
+            sim_time_s: -0.0,
+            from_state: 1,
+            to_state: 3,
+            from_name: "active".into(),
+            to_name: "fault".into(),
+            reason: "fault".into(),
+            cause: "bus_watchdog_tripped".into(),
+            cycle: 7,
+        }),
         Record::ControllerEvent(
             Event::new(EventKind::InvalidState, t + 18, NEG_NAN)
                 .with_seq(7)
@@ -143,6 +160,7 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
             end_to_end_ns: 41_000,
             wake_lateness_ns: Some(u64::MAX),
             bus_rtt_ns: None,
+            faulted: true,
         }),
         Record::Reference(PosesInFrame {
             timestamp: Some(timestamp(t + 21)),
