@@ -52,6 +52,7 @@ pub mod dynamic;
 pub mod kinematic;
 pub mod plant;
 pub mod scenario;
+pub mod shaper;
 pub mod sim;
 pub mod tracking;
 
