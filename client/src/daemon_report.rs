@@ -281,7 +281,11 @@ pub fn run_summary(
             let r = reference.at(final_time);
             (r.x - final_state.x).hypot(r.y - final_state.y)
         }
-        _ => final_state.x.hypot(final_state.y),
+        // The goal in force at the last law step, as `rtdrive sim` measures it.
+        _ => {
+            let goal = setup.goals.pose(setup.goals.index_at(final_time - dt));
+            (final_state.x - goal.x).hypot(final_state.y - goal.y)
+        }
     };
     RunSummary {
         steps,
@@ -297,6 +301,11 @@ pub fn run_summary(
             .collect(),
         peaks: o.peaks,
         saturated_steps: o.saturated_steps,
+        // The daemons report neither; `rtdrive sim` of the same scenario does.
+        estimate_range: Default::default(),
+        on_bounds: Default::default(),
+        final_measured: None,
+        goals: Vec::new(),
     }
 }
 

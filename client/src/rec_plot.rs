@@ -18,7 +18,7 @@ use crate::replay::Prepared;
 use crate::Outcome;
 use anyhow::{Context, Result};
 use clap::Args;
-use rtdrive_control::sim::{Peaks, Row, RunSummary};
+use rtdrive_control::sim::{EstimateRanges, Peaks, Row, RunSummary};
 use rtdrive_record::{Record, RecordedMessage};
 use rtdrive_rt::cycle::MeasureHistogram;
 use std::path::PathBuf;
@@ -86,6 +86,7 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
     let mut switches = Vec::new();
     let (mut steps, mut saturated) = (0u64, 0u64);
     let mut last: Option<Row> = None;
+    let mut estimate_range = EstimateRanges::default();
     let report = prepared
         .run(
             |r| {
@@ -96,6 +97,7 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
                     switches.push((r.t, sw));
                 }
                 last = Some(*r);
+                estimate_range.update(&r.estimates);
                 plot.record(r);
             },
             &mut on_message,
@@ -117,6 +119,10 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
         switches,
         peaks,
         saturated_steps: saturated,
+        estimate_range,
+        on_bounds: last.map(|r| r.step.on_bounds).unwrap_or_default(),
+        final_measured: None,
+        goals: Vec::new(),
     };
     let png = args.out.join("run.png");
     let mut warnings = std::collections::BTreeSet::new();

@@ -9,12 +9,16 @@
 //!   the scenario's own units (the laws work in them, so the numbers need no conversion);
 //! * only values the loader accepts are written: each final estimate is checked by the
 //!   loader's own rule ([`EstimateKey::check`], the one [`Scenario::build`] applies), and one
-//!   it refuses (Î can end negative: the laws never project their estimates) is left out, with
-//!   the loader's reason, and the scenario's own value stays in its place;
+//!   it refuses (Î can end negative: the paper's laws never project their estimates) is left
+//!   out, with the loader's reason, and the scenario's own value stays in its place;
 //! * keys the law uses but does not estimate (the dynamic law's wheel radius and axle length)
 //!   keep the scenario's values, so the table is complete for the law;
 //! * numbers are written in the shortest form that reads back as the same `f64`, so a pasted
-//!   table gives the controller the very estimates the run ended with.
+//!   table gives the controller the very estimates the run ended with;
+//! * an estimate that sat on one of its `[adaptation]` bounds during the run (the projection held
+//!   it there, or, unprojected, it lay beyond) is named with the bound and for how long
+//!   ([`Calibration::with_on_bounds`]): the bound, not the data, set it, and such a calibration
+//!   is not to be trusted.
 //!
 //! This is pure: the controller daemon and `rtdrive sim` write [`Calibration::to_toml`] through
 //! `rtdrive_edge::files::write_calibration`; the client prints it.
@@ -32,8 +36,9 @@
 //! assert_eq!(c.omitted[0].reason, "estimate.inertia must be in (0, inf), got -0.5");
 //! ```
 
+use rtdrive_control::projection::{OnBounds, Parameter, Side};
 use rtdrive_control::scenario::{EstimateKey, LawKind, Scenario, Variant};
-use rtdrive_control::Estimates;
+use rtdrive_control::{Estimates, Setup};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -71,6 +76,22 @@ pub struct Omitted {
     pub reason: String,
 }
 
+/// An estimate that sat on one of its bounds during the run (SPEC §7.3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OnBound {
+    /// The estimate, in the law's own coordinate (`mass`, `1/wheel_radius`, …).
+    pub parameter: Parameter,
+    pub bound: Side,
+    /// The bound, in the law's coordinate.
+    pub value: f64,
+    /// Law steps it sat there, and the plant time they span.
+    pub steps: u64,
+    pub seconds: f64,
+    /// `true`: the projection held it at the bound; `false` (`adaptation.projection = false`):
+    /// it lay beyond the bound.
+    pub projected: bool,
+}
+
 /// The final estimates of a run as the `[estimate]` table of its scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
@@ -86,6 +107,9 @@ pub struct Calibration {
     pub table: Vec<Entry>,
     /// The final estimates left out, with the reason.
     pub omitted: Vec<Omitted>,
+    /// The estimates that sat on a bound during the run (empty: none did, or no bounds).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub on_bounds: Vec<OnBound>,
 }
 
 impl Calibration {
@@ -123,7 +147,59 @@ impl Calibration {
             steps,
             table,
             omitted,
+            on_bounds: Vec::new(),
         }
+    }
+
+    /// Adds the estimates that sat on their bounds: `counts` (a run's
+    /// [`OnBounds`](rtdrive_control::projection::OnBounds), from its last step) against the
+    /// bounds of `setup`, the scenario that ran.
+    pub fn with_on_bounds(mut self, setup: &Setup, counts: &OnBounds) -> Self {
+        let Some(a) = &setup.adaptation else {
+            return self;
+        };
+        for (i, b) in a.parameters.iter().enumerate() {
+            let Some(b) = b else { continue };
+            for (bound, value) in [(Side::Lower, b.lo), (Side::Upper, b.hi)] {
+                let steps = counts.steps(i, bound);
+                if steps > 0 {
+                    self.on_bounds.push(OnBound {
+                        parameter: b.parameter,
+                        bound,
+                        value,
+                        steps,
+                        seconds: steps as f64 / setup.rate_hz,
+                        projected: a.projection,
+                    });
+                }
+            }
+        }
+        self
+    }
+
+    /// One line per estimate that sat on a bound: `m̂ (mass) on its lower bound 1.0 for 12.5 s
+    /// (12500 of 60000 law steps), held there by the projection`.
+    pub fn on_bound_lines(&self) -> Vec<String> {
+        self.on_bounds
+            .iter()
+            .map(|o| {
+                let (at, how) = if o.projected {
+                    ("on", "held there by the projection")
+                } else {
+                    ("beyond", "not projected (adaptation.projection = false)")
+                };
+                format!(
+                    "{} ({}) {at} its {} bound {} for {} s ({} of {} law steps), {how}",
+                    o.parameter.symbol(),
+                    o.parameter.name(),
+                    o.bound.as_str(),
+                    short(o.value),
+                    o.seconds,
+                    o.steps,
+                    self.steps
+                )
+            })
+            .collect()
     }
 
     /// Whether the law estimates anything (the tracking law does not: it has nothing to write).
@@ -193,6 +269,13 @@ impl Calibration {
         if self.steps == 0 {
             s += "# No law step ran: these are the initial estimates.\n";
         }
+        if !self.on_bounds.is_empty() {
+            s += "# NOT TO BE TRUSTED: estimates sat on their [adaptation] bounds during the run, so the\n\
+                  # bounds, not the data, set them (SPEC §7.3):\n";
+            for line in self.on_bound_lines() {
+                let _ = writeln!(s, "#   {}", comment_safe(&line));
+            }
+        }
         if !self.omitted.is_empty() {
             s += "# Left out, as the loader refuses them (not physical):\n";
             for line in self.omitted_lines() {
@@ -243,6 +326,24 @@ pub fn toml_float(x: f64) -> String {
     format!("{x:?}")
 }
 
+/// `x` to six significant digits, without trailing zeros (a bound in a sentence).
+fn short(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let magnitude = x.abs().log10().floor();
+    if !(-4.0..15.0).contains(&magnitude) {
+        return format!("{x:.5e}");
+    }
+    let decimals = (5.0 - magnitude).max(0.0) as usize;
+    let s = format!("{x:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// `text` on one comment line: control characters (a newline in a path) become `?`.
 fn comment_safe(text: &str) -> String {
     text.chars()
@@ -258,6 +359,7 @@ mod tests {
     const DYNAMIC: &str = include_str!("../../../config/dynamic-adaptive.toml");
     const KINEMATIC: &str = include_str!("../../../config/parking-velocity-limits.toml");
     const ACTUATOR_SI: &str = include_str!("../../../config/dynamic-actuator-adaptive-si.toml");
+    const LONG_RUN: &str = include_str!("../../../config/long-run-regulation.toml");
 
     fn scenario(text: &str) -> Scenario {
         crate::load_str(text, "scenario.toml", &[] as &[&str])
@@ -419,6 +521,69 @@ mod tests {
                 assert_eq!(rest, s, "{file}");
             }
         }
+    }
+
+    #[test]
+    fn estimates_that_sat_on_their_bounds_are_named_with_the_bound_and_for_how_long() {
+        let loaded = crate::load_str(LONG_RUN, "long-run-regulation.toml", &[] as &[&str]).unwrap();
+        let end = Estimates {
+            wheel_radius: Some(0.045),
+            axle_length: Some(0.3),
+            mass: Some(1.5),
+            inertia: Some(0.01),
+        };
+        let plain = Calibration::new(&loaded.scenario, &loaded.source, &end, 3_600_000);
+        // The law's order: m̂, Î, R̂, (R/L)^.
+        let counts = OnBounds {
+            lower: [0, 37_458, 0, 0],
+            upper: [0, 9_470, 28_645, 0],
+        };
+        let c = plain.clone().with_on_bounds(&loaded.setup, &counts);
+        assert_eq!(
+            c.on_bound_lines(),
+            [
+                "Î (inertia) on its lower bound 0.01 for 37.458 s (37458 of 3600000 law steps), \
+                 held there by the projection",
+                "Î (inertia) on its upper bound 0.1 for 9.47 s (9470 of 3600000 law steps), held \
+                 there by the projection",
+                "R̂ (wheel_radius) on its upper bound 0.045 for 28.645 s (28645 of 3600000 law \
+                 steps), held there by the projection",
+            ]
+        );
+        let text = c.to_toml();
+        assert!(
+            text.contains(
+                "# NOT TO BE TRUSTED: estimates sat on their [adaptation] bounds during the run, so the\n\
+                 # bounds, not the data, set them (SPEC §7.3):\n\
+                 #   Î (inertia) on its lower bound 0.01 for 37.458 s"
+            ),
+            "{text}"
+        );
+        // The table itself is the same, and still loads.
+        assert_eq!(c.table, plain.table);
+        let pasted = paste_estimate_table(LONG_RUN, &text);
+        assert!(crate::load_str(&pasted, "p", &[] as &[&str]).is_ok());
+        // Unprojected, the same counts are steps beyond the bound.
+        let monitored = crate::load_str(LONG_RUN, "l", &["adaptation.projection=false"]).unwrap();
+        let c = Calibration::new(&monitored.scenario, "l", &end, 10).with_on_bounds(
+            &monitored.setup,
+            &OnBounds {
+                lower: [3, 0, 0, 0],
+                upper: [0; 4],
+            },
+        );
+        assert_eq!(
+            c.on_bound_lines(),
+            [
+                "m̂ (mass) beyond its lower bound 1 for 0.003 s (3 of 10 law steps), not projected \
+              (adaptation.projection = false)"
+            ]
+        );
+        // Nothing on a bound, or no bounds: nothing said, and no key in the JSON.
+        let none = plain.with_on_bounds(&loaded.setup, &OnBounds::default());
+        assert!(none.on_bounds.is_empty());
+        assert!(!serde_json::to_string(&none).unwrap().contains("on_bounds"));
+        assert!(!none.to_toml().contains("TRUSTED"));
     }
 
     #[test]

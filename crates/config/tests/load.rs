@@ -644,3 +644,343 @@ fn a_workspace_bounds_the_initial_state_and_the_reference() {
         "must be in (0, inf), got 0",
     );
 }
+
+fn long_run() -> PathBuf {
+    config_dir().join("long-run-regulation.toml")
+}
+
+/// `long-run-regulation.toml` with `from` replaced by `to` (which must exist).
+fn long_run_with(name: &str, from: &str, to: &str) -> PathBuf {
+    let text = std::fs::read_to_string(long_run()).unwrap();
+    assert!(text.contains(from), "long-run scenario has no `{from}`");
+    write_temp(name, &text.replacen(from, to, 1))
+}
+
+#[test]
+fn physical_bounds_are_converted_into_each_laws_coordinates() {
+    use rtdrive_control::projection::Parameter;
+    use rtdrive_control::scenario::EstimateKey;
+    let loaded = load(long_run()).unwrap();
+    let a = loaded.setup.adaptation.expect("[adaptation]");
+    assert!(a.projection);
+    assert_eq!(a.boundary_layer, 0.1);
+    let laws: Vec<_> = a
+        .parameters
+        .iter()
+        .map(|b| b.map(|b| (b.parameter, b.lo, b.hi)))
+        .collect();
+    // The actuator law estimates (m, I, R, R/L): R/L in [R_lo/L_hi, R_hi/L_lo].
+    assert_eq!(
+        laws,
+        [
+            Some((Parameter::Mass, 1.0, 4.0)),
+            Some((Parameter::Inertia, 0.01, 0.1)),
+            Some((Parameter::WheelRadius, 0.025, 0.045)),
+            Some((Parameter::WheelRadiusOverAxle, 0.025 / 0.4, 0.045 / 0.2)),
+        ]
+    );
+    // L̂ = R̂/(R/L)^ stays in the ratio of those intervals, wider than the one configured.
+    assert_eq!(a.configured(EstimateKey::AxleLength), Some((0.2, 0.4)));
+    assert_eq!(
+        a.estimate_bounds(EstimateKey::AxleLength),
+        Some((0.025 / (0.045 / 0.2), 0.045 / (0.025 / 0.4)))
+    );
+    assert_eq!(a.estimate_bounds(EstimateKey::Mass), Some((1.0, 4.0)));
+    // The kinematic law estimates (1/R, L/R).
+    let path = config_dir().join("parking-velocity-limits.toml");
+    let k = load_with_overrides(
+        &path,
+        &[
+            "adaptation.projection=true",
+            "adaptation.wheel_radius=[80.0, 200.0]",
+            "adaptation.axle_length=[100.0, 600.0]",
+        ],
+    )
+    .unwrap();
+    let a = k.setup.adaptation.unwrap();
+    let b = a.parameters[0].unwrap();
+    assert_eq!(
+        (b.parameter, b.lo, b.hi),
+        (Parameter::InverseWheelRadius, 1.0 / 200.0, 1.0 / 80.0)
+    );
+    let b = a.parameters[1].unwrap();
+    assert_eq!(
+        (b.parameter, b.lo, b.hi),
+        (Parameter::AxleOverWheelRadius, 100.0 / 200.0, 600.0 / 80.0)
+    );
+    assert!(a.parameters[2].is_none() && a.parameters[3].is_none());
+    assert_eq!(
+        a.estimate_bounds(EstimateKey::WheelRadius),
+        Some((1.0 / (1.0 / 80.0), 1.0 / (1.0 / 200.0)))
+    );
+}
+
+#[test]
+fn a_robot_outside_its_own_bounds_is_refused() {
+    let path = long_run();
+    assert_key_error(
+        load_with_overrides(&path, &["robot.mass=5"]).unwrap_err(),
+        &path,
+        "robot.mass",
+        "must lie inside its own bounds adaptation.mass = [1.0, 4.0] (the projection of the \
+         estimates assumes the true parameters inside them, SPEC §7.3), got 5.0",
+    );
+    // Monitoring only, the bounds still describe the robot.
+    assert_key_error(
+        load_with_overrides(&path, &["robot.inertia=0.2", "adaptation.projection=false"])
+            .unwrap_err(),
+        &path,
+        "robot.inertia",
+        "must lie inside its own bounds adaptation.inertia = [0.01, 0.1]",
+    );
+    // Inside the bounds but in the projection's boundary layer: the argument needs the inner set.
+    let err = load_with_overrides(&path, &["robot.mass=1.05"]).unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "robot.mass",
+        "the robot's mass = 1.05 lies outside [1.15, 3.85], its bounds [1.0, 4.0] less the \
+         projection's boundary layer (adaptation.boundary_layer = 0.1)",
+    );
+    assert!(
+        load_with_overrides(&path, &["robot.mass=1.05", "adaptation.projection=false"]).is_ok()
+    );
+    // A ratio the law estimates: R/L from the true R and L against its converted bounds.
+    let err = load_with_overrides(
+        &path,
+        &["robot.wheel_radius=0.044", "robot.axle_length=0.201"],
+    )
+    .unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "robot.axle_length",
+        "the robot's wheel_radius/axle_length = 0.2189054726368159 lies outside",
+    );
+}
+
+#[test]
+fn projected_estimates_must_start_inside_their_bounds() {
+    let path = long_run();
+    assert_key_error(
+        load_with_overrides(&path, &["estimate.mass=21"]).unwrap_err(),
+        &path,
+        "estimate.mass",
+        "must lie inside adaptation.mass = [1.0, 4.0]: projection = true keeps the estimates \
+         there, got 21.0",
+    );
+    // Unprojected, the bounds only watch.
+    assert!(
+        load_with_overrides(&path, &["estimate.mass=21", "adaptation.projection=false"]).is_ok()
+    );
+}
+
+#[test]
+fn adaptation_bounds_every_estimate_of_the_law_with_a_physical_interval() {
+    let path = long_run_with("no-inertia-bound.toml", "inertia = [0.01, 0.1]", "");
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "adaptation.inertia",
+        "missing: law `dynamic_actuator` estimates Î (inertia), and [adaptation] bounds every \
+         estimate of the law",
+    );
+    let path = long_run();
+    for (set, key, expected) in [
+        (
+            "adaptation.mass=[4.0, 1.0]",
+            "adaptation.mass",
+            "must be [lo, hi] with 0 < lo < hi (a physical interval), got [4.0, 1.0]",
+        ),
+        (
+            "adaptation.wheel_radius=[0.0, 0.04]",
+            "adaptation.wheel_radius",
+            "with 0 < lo < hi",
+        ),
+        (
+            "adaptation.boundary_layer=1",
+            "adaptation.boundary_layer",
+            "must be in (0, 1)",
+        ),
+        (
+            "adaptation.projection=maybe",
+            "adaptation.projection",
+            "expected a boolean",
+        ),
+    ] {
+        assert_key_error(
+            load_with_overrides(&path, &[set]).unwrap_err(),
+            &path,
+            key,
+            expected,
+        );
+    }
+    // Bounds that overflow in the law's coordinate (L/R of the kinematic law).
+    let path = config_dir().join("parking-velocity-limits.toml");
+    let err = load_with_overrides(
+        &path,
+        &[
+            "adaptation.projection=true",
+            "adaptation.wheel_radius=[1e-300, 1000.0]",
+            "adaptation.axle_length=[1.0, 1e300]",
+        ],
+    )
+    .unwrap_err();
+    assert_key_error(
+        err,
+        &path,
+        "adaptation.axle_length",
+        "do not convert into a finite interval",
+    );
+    // The table must say whether it projects.
+    let path = config_dir().join("dynamic-adaptive.toml");
+    assert_key_error(
+        load_with_overrides(&path, &["adaptation.mass=[1.0, 40.0]"]).unwrap_err(),
+        &path,
+        "adaptation.projection",
+        "missing",
+    );
+    // The tracking law has nothing to bound.
+    let path = demo_with(
+        "tracking-adaptation.toml",
+        "[limits]",
+        "[adaptation]\nprojection = true\n\n[limits]",
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "adaptation",
+        "law `tracking` estimates no parameters",
+    );
+}
+
+#[test]
+fn noise_is_seeded_and_bounded_by_the_range_of_what_it_blurs() {
+    let path = long_run();
+    let n = load(&path).unwrap().setup.noise.expect("[noise]");
+    assert_eq!((n.seed, n.encoder_steps), (25, Some(4096)));
+    assert_eq!((n.wheel_radius, n.axle_length), (0.033, 0.287));
+    for (set, key, expected) in [
+        (
+            "noise.position_std=3",
+            "noise.position_std",
+            "must be in [0, 2] ([workspace]), got 3",
+        ),
+        (
+            "noise.heading_std=-0.1",
+            "noise.heading_std",
+            "must be in [0, 3.14",
+        ),
+        (
+            "noise.encoder_steps=0",
+            "noise.encoder_steps",
+            "must be in [1, 4294967295] counts per wheel revolution, got 0",
+        ),
+        (
+            "noise.encoder_steps=-3",
+            "noise.encoder_steps",
+            "must be in [1, 4294967295] counts per wheel revolution, got -3",
+        ),
+        (
+            "noise.seed=-1",
+            "noise.seed",
+            "must be in [0, 9223372036854775807], got -1",
+        ),
+        (
+            "noise.wheel_speed_step=0",
+            "noise.wheel_speed_step",
+            "must be in (0, inf), got 0",
+        ),
+    ] {
+        assert_key_error(
+            load_with_overrides(&path, &[set]).unwrap_err(),
+            &path,
+            key,
+            expected,
+        );
+    }
+    let path = long_run_with("unseeded.toml", "seed = 25", "");
+    assert_key_error(load(&path).unwrap_err(), &path, "noise.seed", "missing");
+}
+
+#[test]
+fn goals_are_in_time_order_inside_the_workspace_and_for_regulation_only() {
+    let loaded = load(long_run()).unwrap();
+    let goals = loaded.setup.goals.goals();
+    assert_eq!(goals.len(), 11);
+    assert_eq!(
+        (goals[0].t, goals[0].pose.x, goals[0].pose.theta),
+        (300.0, 0.5, 0.5)
+    );
+    assert_eq!(loaded.setup.goal_tolerance, Some(0.01));
+    assert!(
+        loaded.setup.warnings.is_empty(),
+        "{:?}",
+        loaded.setup.warnings
+    );
+    // Ten minutes by --set: the goals after the end are named, not refused.
+    let short = load_with_overrides(long_run(), &["rate_hz=10000", "duration_s=600"]).unwrap();
+    assert!(
+        short.setup.warnings.iter().any(|w| w
+            .contains("10 of the 11 [[goals]] come at or after the run's end (duration_s = 600)")),
+        "{:?}",
+        short.setup.warnings
+    );
+    let path = long_run_with("goals-out-of-order.toml", "t = 600", "t = 200");
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "goals[1].t",
+        "must come after goals[0].t = 300: goals are listed in time order, got 200",
+    );
+    let path = long_run_with("goal-outside.toml", "x = 0.8", "x = 2.5");
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "goals[3].x",
+        "must be in [-2, 2] ([workspace]), got 2.5",
+    );
+    let path = long_run();
+    assert_key_error(
+        load_with_overrides(&path, &["goal_tolerance=0"]).unwrap_err(),
+        &path,
+        "goal_tolerance",
+        "must be in (0, inf), got 0",
+    );
+    let path = demo_with(
+        "tracking-goals.toml",
+        "[limits]",
+        "[[goals]]\nt = 1.0\nx = 1.0\ny = 0.0\ntheta = 0.0\n\n[limits]",
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "goals",
+        "law `tracking` follows its [reference]",
+    );
+}
+
+#[test]
+fn the_paper_scenarios_have_no_bounds_noise_or_goals_and_serialise_as_before() {
+    for file in [
+        "parking-velocity-limits.toml",
+        "parking-guaranteed-limits.toml",
+        "dynamic-adaptive.toml",
+        "dynamic-actuator-adaptive.toml",
+        "dynamic-actuator-adaptive-si.toml",
+        "tracking-bounded-torque.toml",
+    ] {
+        let loaded = load(config_dir().join(file)).unwrap();
+        let s = &loaded.setup;
+        assert!(s.adaptation.is_none() && s.noise.is_none(), "{file}");
+        assert!(s.goals.is_empty() && s.goal_tolerance.is_none(), "{file}");
+        // The digest of a scenario (its JSON) is that of a build without these tables.
+        let json = serde_json::to_string(&loaded.scenario).unwrap();
+        for key in ["adaptation", "noise", "goals", "goal_tolerance"] {
+            assert!(
+                !json.contains(&format!("\"{key}\"")),
+                "{file}: {key} in {json}"
+            );
+        }
+    }
+}

@@ -10,6 +10,7 @@ use crate::angles::{Lift, Polar, Pose};
 use crate::dynamic::{DynamicRegulator, DynamicState};
 use crate::kinematic::KinematicRegulator;
 use crate::plant::PlantInput;
+use crate::projection::OnBounds;
 use crate::tracking::{Reference, ReferenceState, Switch, Tracker, TrackingMode, TrackingState};
 
 /// What the controller measures at a sample: time, pose and body velocities (physical ν).
@@ -88,6 +89,9 @@ pub struct StepOutput {
     pub switch: Option<Switch>,
     /// The lifted polar state the law used (regulation).
     pub polar: Option<Polar>,
+    /// Steps each estimate has spent at its bounds so far, this step included (SPEC §7.3; all
+    /// zero without `[adaptation]`).
+    pub on_bounds: OnBounds,
 }
 
 /// The law a controller runs.
@@ -153,6 +157,7 @@ impl Controller {
                     reference: None,
                     switch: None,
                     polar: Some(q),
+                    on_bounds: k.on_bounds(),
                 }
             }
             Law::Dynamic(d) => {
@@ -182,6 +187,7 @@ impl Controller {
                     reference: None,
                     switch: None,
                     polar: Some(q),
+                    on_bounds: d.on_bounds(),
                 }
             }
             Law::Tracking { tracker, reference } => {
@@ -209,6 +215,7 @@ impl Controller {
                     reference: Some(r),
                     switch,
                     polar: None,
+                    on_bounds: OnBounds::default(),
                 }
             }
         }
@@ -267,6 +274,15 @@ impl Controller {
     pub fn set_reference(&mut self, new: Reference) {
         if let Law::Tracking { reference, .. } = &mut self.law {
             *reference = new;
+        }
+    }
+
+    /// Steps each estimate has spent at its bounds (the law's order; zero without bounds).
+    pub fn on_bounds(&self) -> OnBounds {
+        match &self.law {
+            Law::Kinematic(k) => k.on_bounds(),
+            Law::Dynamic(d) => d.on_bounds(),
+            Law::Tracking { .. } => OnBounds::default(),
         }
     }
 

@@ -4,11 +4,12 @@
 //! velocity error into a force/moment law, and adaptation estimates the unknown mass m and inertia
 //! I that the law needs. With actuator adaptation (§5) the controller also estimates R and R/L,
 //! which map body force and moment to wheel torques. The composite Lyapunov function includes
-//! every estimation error, so it decreases whatever the true parameters are. There is no
-//! projection: the proof does not need the estimates to stay positive, and §10 reproduces runs
-//! where Î turns negative.
+//! every estimation error, so it decreases whatever the true parameters are. The paper's law has
+//! no projection: the proof does not need the estimates to stay positive, and §10 reproduces runs
+//! where Î turns negative. A scenario may bound them ([`crate::projection`], SPEC §7.3).
 
 use crate::angles::{sinc2, sinc2_prime, Polar};
+use crate::projection::{OnBounds, Projection};
 use nalgebra::Vector2;
 
 /// Which form of the law runs.
@@ -71,6 +72,20 @@ pub struct DynamicOutput {
     pub rates: DynamicParams,
 }
 
+/// (m, I, R, R/L): the order of the dynamic law's estimates in its [`Projection`].
+fn as_array(p: &DynamicParams) -> [f64; 4] {
+    [p.mass, p.inertia, p.wheel_radius, p.wheel_radius_over_axle]
+}
+
+fn from_array(a: [f64; 4]) -> DynamicParams {
+    DynamicParams {
+        mass: a[0],
+        inertia: a[1],
+        wheel_radius: a[2],
+        wheel_radius_over_axle: a[3],
+    }
+}
+
 /// The dynamic regulator with its adaptation state.
 #[derive(Debug, Clone)]
 pub struct DynamicRegulator {
@@ -80,6 +95,8 @@ pub struct DynamicRegulator {
     estimate: DynamicParams,
     dt: f64,
     frozen: bool,
+    /// Bounds on (m̂, Î, R̂, (R/L)^), projected or monitored (SPEC §7.3); `None`: the paper's law.
+    projection: Option<Projection<4>>,
 }
 
 impl DynamicRegulator {
@@ -104,6 +121,36 @@ impl DynamicRegulator {
             },
             dt: 1.0 / rate_hz,
             frozen: false,
+            projection: None,
+        }
+    }
+
+    /// The same law with its estimates (m̂, Î, R̂, (R/L)^, in that order) bounded (SPEC §7.3).
+    pub fn with_projection(mut self, projection: Projection<4>) -> Self {
+        self.projection = Some(projection);
+        self
+    }
+
+    pub fn projection(&self) -> Option<&Projection<4>> {
+        self.projection.as_ref()
+    }
+
+    /// The steps each estimate spent at its bounds (empty without bounds).
+    pub fn on_bounds(&self) -> OnBounds {
+        self.projection
+            .as_ref()
+            .map_or_else(OnBounds::default, Projection::on_bounds)
+    }
+
+    /// The rates the estimates integrate at the current estimates when the law's rates are
+    /// `rates`: their projection when the law projects, `rates` themselves otherwise.
+    pub fn projected_rates(&self, rates: DynamicParams) -> DynamicParams {
+        match &self.projection {
+            Some(p) => {
+                let r = p.rates(&as_array(&self.estimate), &as_array(&rates));
+                from_array(r)
+            }
+            None => rates,
         }
     }
 
@@ -122,6 +169,9 @@ impl DynamicRegulator {
     /// Takes the estimate of `other`, a regulator of the same scenario.
     pub fn keep_estimate_of(&mut self, other: &DynamicRegulator) {
         self.estimate = other.estimate;
+        if let (Some(p), Some(o)) = (&mut self.projection, &other.projection) {
+            p.keep_counts_of(o);
+        }
     }
 
     /// The current estimates.
@@ -204,10 +254,19 @@ impl DynamicRegulator {
         let out = self.evaluate(s);
         if !self.frozen && s.polar.rho >= self.gains.adapt_min_rho {
             let (e, r, dt) = (&mut self.estimate, &out.rates, self.dt);
-            e.mass += dt * r.mass;
-            e.inertia += dt * r.inertia;
-            e.wheel_radius += dt * r.wheel_radius;
-            e.wheel_radius_over_axle += dt * r.wheel_radius_over_axle;
+            match &mut self.projection {
+                None => {
+                    e.mass += dt * r.mass;
+                    e.inertia += dt * r.inertia;
+                    e.wheel_radius += dt * r.wheel_radius;
+                    e.wheel_radius_over_axle += dt * r.wheel_radius_over_axle;
+                }
+                Some(p) => {
+                    let mut theta = as_array(e);
+                    p.integrate(&mut theta, &as_array(r), dt);
+                    *e = from_array(theta);
+                }
+            }
         }
         out
     }

@@ -7,6 +7,7 @@
 //! V = V1 + Σ γ_i η̃_i²/(2η_i) decreases whatever the true parameters are.
 
 use crate::angles::{sinc2, Polar};
+use crate::projection::{OnBounds, Projection};
 use core::f64::consts::PI;
 use nalgebra::Vector2;
 
@@ -94,6 +95,8 @@ pub struct KinematicRegulator {
     dt: f64,
     last_designed: Option<(f64, f64)>,
     frozen: bool,
+    /// Bounds on (η̂1, η̂2), projected or monitored (SPEC §7.3); `None`: the paper's law.
+    projection: Option<Projection<2>>,
 }
 
 impl KinematicRegulator {
@@ -117,6 +120,36 @@ impl KinematicRegulator {
             dt: 1.0 / rate_hz,
             last_designed: None,
             frozen: false,
+            projection: None,
+        }
+    }
+
+    /// The same law with its estimates (η̂1 = 1/R̂, η̂2 = L̂/R̂) bounded (SPEC §7.3).
+    pub fn with_projection(mut self, projection: Projection<2>) -> Self {
+        self.projection = Some(projection);
+        self
+    }
+
+    pub fn projection(&self) -> Option<&Projection<2>> {
+        self.projection.as_ref()
+    }
+
+    /// The steps each estimate spent at its bounds (empty without bounds).
+    pub fn on_bounds(&self) -> OnBounds {
+        self.projection
+            .as_ref()
+            .map_or_else(OnBounds::default, Projection::on_bounds)
+    }
+
+    /// The rate η̂ integrates at the current estimates when the law's rate is `rate`: the
+    /// projection of it when the law projects, `rate` itself otherwise (continuous time).
+    pub fn projected_rate(&self, rate: Vector2<f64>) -> Vector2<f64> {
+        match &self.projection {
+            Some(p) => {
+                let r = p.rates(&[self.eta_hat.x, self.eta_hat.y], &[rate.x, rate.y]);
+                Vector2::new(r[0], r[1])
+            }
+            None => rate,
         }
     }
 
@@ -136,6 +169,9 @@ impl KinematicRegulator {
     /// Takes the estimate (η̂) of `other`, a regulator of the same scenario.
     pub fn keep_estimate_of(&mut self, other: &KinematicRegulator) {
         self.eta_hat = other.eta_hat;
+        if let (Some(p), Some(o)) = (&mut self.projection, &other.projection) {
+            p.keep_counts_of(o);
+        }
     }
 
     /// The calibration a user reads: R̂ = 1/η̂1, L̂ = η̂2/η̂1.
@@ -194,7 +230,14 @@ impl KinematicRegulator {
         };
         let out = self.evaluate(q, mismatch);
         if !self.frozen {
-            self.eta_hat += out.eta_hat_rate * self.dt;
+            match &mut self.projection {
+                None => self.eta_hat += out.eta_hat_rate * self.dt,
+                Some(p) => {
+                    let mut eta = [self.eta_hat.x, self.eta_hat.y];
+                    p.integrate(&mut eta, &[out.eta_hat_rate.x, out.eta_hat_rate.y], self.dt);
+                    self.eta_hat = Vector2::new(eta[0], eta[1]);
+                }
+            }
         }
         self.last_designed = Some((out.nu_d, out.omega_d));
         out

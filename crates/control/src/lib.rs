@@ -12,6 +12,9 @@
 //!   hysteresis switch between them (6.4).
 //! * [`plant`] — the Cartesian unicycle (kinematic and dynamic), integrated by RK4.
 //! * [`delay`] — the loop delay (dead time) between a sample and its command taking effect.
+//! * [`projection`] — bounds on the estimates: the smooth projection operator and its clamp.
+//! * [`noise`] — measurement noise and encoder quantisation of the simulated robot.
+//! * [`goals`] — scripted goals of a regulation run, switched by plant time.
 //! * [`controller`] — one [`Controller`] that runs any law with the sampled-data order of
 //!   operations; [`scenario`] builds one from a configuration; [`sim`] runs it offline.
 //!
@@ -38,6 +41,10 @@
 //!     limits: LimitsSection { tau_v_max: Some(100.0), tau_omega_max: Some(50.0), ..Default::default() },
 //!     workspace: None, // [workspace]: only the default range bounds the inputs
 //!     timing: LoopSection::default(), // [loop]: no delay
+//!     adaptation: None, // [adaptation]: nothing to bound, this law estimates nothing
+//!     noise: None,      // [noise]: the controller measures the true state
+//!     goals: Vec::new(), // [[goals]]: regulation only
+//!     goal_tolerance: None,
 //! };
 //! let setup = scenario.build().expect("a valid scenario");
 //! let summary = sim::run(&setup, |_row| {});
@@ -49,8 +56,11 @@ pub mod angles;
 pub mod controller;
 pub mod delay;
 pub mod dynamic;
+pub mod goals;
 pub mod kinematic;
+pub mod noise;
 pub mod plant;
+pub mod projection;
 pub mod scenario;
 pub mod sim;
 pub mod tracking;

@@ -2,7 +2,9 @@
 //!
 //! A scenario names the law, its variant, the controller rate, the true robot, the controller's
 //! initial estimates, the initial state, the gains and the limits (keys follow SPEC symbols in
-//! snake_case). [`Scenario::build`] checks every value against its allowed range and returns a
+//! snake_case), and optionally bounds on the estimates and their projection (`[adaptation]`,
+//! SPEC §7.3), the measurement noise of the simulated robot (`[noise]`, §7.4) and the goals of a
+//! regulation run (`[[goals]]`, §7.5). [`Scenario::build`] checks every value against its allowed range and returns a
 //! [`Setup`]: a ready [`Controller`], the plant to drive, and the warnings a user should read
 //! (for example a ρ0 that cannot guarantee the velocity limits). Parsing files lives elsewhere;
 //! this module does no I/O.
@@ -11,11 +13,15 @@ use crate::angles::Polar;
 use crate::controller::{Controller, Law};
 use crate::delay::{LoopDelay, MAX_DELAY_PERIODS};
 use crate::dynamic::{DynamicGains, DynamicParams, DynamicRegulator, DynamicVariant};
+use crate::goals::{Goal, GoalSchedule};
 use crate::kinematic::{
     check_rho0, KinematicGains, KinematicRegulator, KinematicVariant, Rho0Verdict, WheelGeometry,
 };
+use crate::noise::MeasurementNoise;
 use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams};
+use crate::projection::{Parameter, ParameterBound, Projection, DEFAULT_BOUNDARY_LAYER};
 use crate::tracking::{d_max_rule, Reference, Tracker, TrackingGains, TrackingVariant};
+use core::f64::consts::PI;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
@@ -203,8 +209,8 @@ impl EstimateKey {
 
     /// The rule [`Scenario::build`] applies to `estimate.<key>` (every law that uses the key
     /// applies this one): the value as accepted, or the error the loader gives for it. A
-    /// physical parameter is finite and positive; the laws' estimates need not stay so (they
-    /// are never projected, SPEC §4.2).
+    /// physical parameter is finite and positive; the laws' estimates need not stay so (the
+    /// paper's laws never project them, SPEC §4.2; a scenario may, §7.3).
     pub fn check(self, value: f64) -> Result<f64, ScenarioError> {
         positive(value, self.key())
     }
@@ -366,6 +372,82 @@ pub struct Scenario {
     /// The `[loop]` table.
     #[serde(default, rename = "loop")]
     pub timing: LoopSection,
+    /// The `[adaptation]` table: bounds on the estimates and their projection (SPEC §7.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<AdaptationSection>,
+    /// The `[noise]` table: what the simulated robot's measurements add to the truth.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseSection>,
+    /// `[[goals]]`: the poses a regulation run is sent to, by plant time.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub goals: Vec<GoalSection>,
+    /// Distance to a goal within which it counts as reached (reports only; the laws have no
+    /// tolerance).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_tolerance: Option<f64>,
+}
+
+/// `[adaptation]`: physical bounds `[lo, hi]` on the estimates, in the scenario's units, and
+/// whether the law projects its estimates onto them (SPEC §7.3). The library converts them into
+/// the law's own coordinates (1/R and L/R, R and R/L). With `projection = false` the bounds are
+/// only monitored and reported.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptationSection {
+    /// Project the estimates onto the bounds (`false`: only monitor them).
+    pub projection: bool,
+    pub wheel_radius: Option<[f64; 2]>,
+    pub axle_length: Option<[f64; 2]>,
+    pub mass: Option<[f64; 2]>,
+    pub inertia: Option<[f64; 2]>,
+    /// Share of each interval's half-width the projection's boundary layer takes, in (0, 1)
+    /// (default [`DEFAULT_BOUNDARY_LAYER`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boundary_layer: Option<f64>,
+}
+
+impl AdaptationSection {
+    /// The bounds given for `key`.
+    pub fn get(&self, key: EstimateKey) -> Option<[f64; 2]> {
+        match key {
+            EstimateKey::WheelRadius => self.wheel_radius,
+            EstimateKey::AxleLength => self.axle_length,
+            EstimateKey::Mass => self.mass,
+            EstimateKey::Inertia => self.inertia,
+        }
+    }
+}
+
+/// `[noise]`: measurement noise and quantisation of the simulated robot ([`crate::noise`]); the
+/// plant daemon's simulator applies the same. Absent keys add nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseSection {
+    /// The seed, in [0, 2^63): equal seeds give equal runs.
+    pub seed: i64,
+    /// Standard deviation on x and y (length).
+    pub position_std: Option<f64>,
+    /// Standard deviation on θ, rad.
+    pub heading_std: Option<f64>,
+    /// Standard deviation on ν (length/s).
+    pub speed_std: Option<f64>,
+    /// Standard deviation on ω, rad/s.
+    pub yaw_rate_std: Option<f64>,
+    /// Encoder counts per wheel revolution, in [1, 2^32): the pose in the steps of encoder
+    /// odometry.
+    pub encoder_steps: Option<i64>,
+    /// The wheel speeds' unit, rad/s (e.g. 0.229 rpm = 0.023981 rad/s).
+    pub wheel_speed_step: Option<f64>,
+}
+
+/// One of `[[goals]]`: from plant time `t` on, regulate to (x, y, θ) (world frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalSection {
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
 }
 
 /// A value out of its allowed range, or missing, named by its dotted key.
@@ -515,12 +597,431 @@ pub struct Setup {
     pub delay: LoopDelay,
     /// What a user should know before trusting the run (e.g. unguaranteed limits).
     pub warnings: Vec<String>,
+    /// `[adaptation]` as validated: the bounds and whether the law projects onto them.
+    pub adaptation: Option<Adaptation>,
+    /// `[noise]` as validated: what the simulated robot's measurements add to the truth.
+    pub noise: Option<MeasurementNoise>,
+    /// `[[goals]]`: the goals by plant time (empty: the origin throughout).
+    pub goals: GoalSchedule,
+    /// `goal_tolerance`, if set.
+    pub goal_tolerance: Option<f64>,
+}
+
+/// A validated `[adaptation]` (SPEC §7.3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adaptation {
+    /// The law projects its estimates onto the bounds (`false`: it only monitors them).
+    pub projection: bool,
+    /// The boundary layer's share of each interval's half-width.
+    pub boundary_layer: f64,
+    /// The bounds as configured, by `[estimate]` key ([`EstimateKey::ALL`] order), in the
+    /// scenario's units.
+    pub configured: [Option<(f64, f64)>; 4],
+    /// The interval each estimate the law reports stays in when projected, by `[estimate]` key:
+    /// the configured one, except L̂ of the kinematic and actuator laws, which is a ratio of two
+    /// projected estimates (L̂ = η̂2/η̂1, R̂/(R/L)^) and so stays in the ratio of their intervals.
+    pub estimate_bounds: [Option<(f64, f64)>; 4],
+    /// The law's estimates in its own coordinates and order (the order of
+    /// [`OnBounds`](crate::projection::OnBounds)).
+    pub parameters: [Option<ParameterBound>; 4],
+}
+
+impl Adaptation {
+    /// The configured bounds of `key`.
+    pub fn configured(&self, key: EstimateKey) -> Option<(f64, f64)> {
+        self.configured[key as usize]
+    }
+
+    /// The interval the law's estimate of `key` stays in when projected.
+    pub fn estimate_bounds(&self, key: EstimateKey) -> Option<(f64, f64)> {
+        self.estimate_bounds[key as usize]
+    }
+}
+
+/// The `[estimate]` keys a law adapts.
+pub fn estimated_keys(law: LawKind) -> &'static [EstimateKey] {
+    match law {
+        LawKind::Kinematic => &[EstimateKey::WheelRadius, EstimateKey::AxleLength],
+        LawKind::Dynamic => &[EstimateKey::Mass, EstimateKey::Inertia],
+        LawKind::DynamicActuator => &EstimateKey::ALL,
+        LawKind::Tracking => &[],
+    }
+}
+
+impl RobotParams {
+    /// The true value of `key` (NaN where the scenario has none: mass and inertia of a
+    /// kinematic robot).
+    pub fn get(&self, key: EstimateKey) -> f64 {
+        match key {
+            EstimateKey::WheelRadius => self.wheel_radius,
+            EstimateKey::AxleLength => self.axle_length,
+            EstimateKey::Mass => self.mass,
+            EstimateKey::Inertia => self.inertia,
+        }
+    }
+}
+
+/// `[lo, hi]` with `0 < lo < hi`, both finite, or the error naming `key`.
+fn bound_pair(v: [f64; 2], key: &str) -> Result<(f64, f64), ScenarioError> {
+    let [lo, hi] = v;
+    if lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi {
+        Ok((lo, hi))
+    } else {
+        Err(err(
+            key,
+            format!(
+                "must be [lo, hi] with 0 < lo < hi (a physical interval), got [{lo:?}, {hi:?}]"
+            ),
+        ))
+    }
+}
+
+impl Scenario {
+    /// Validates `[adaptation]` against the law, the robot and the initial estimates, and
+    /// converts its bounds into the law's coordinates.
+    fn adaptation(
+        &self,
+        law: LawKind,
+        robot: &RobotParams,
+    ) -> Result<Option<Adaptation>, ScenarioError> {
+        let Some(a) = &self.adaptation else {
+            return Ok(None);
+        };
+        if law == LawKind::Tracking {
+            return Err(err(
+                "adaptation",
+                "law `tracking` estimates no parameters: remove the [adaptation] table",
+            ));
+        }
+        let boundary_layer = match a.boundary_layer {
+            None => DEFAULT_BOUNDARY_LAYER,
+            Some(v) if v.is_finite() && v > 0.0 && v < 1.0 => v,
+            Some(v) => {
+                return Err(err(
+                    "adaptation.boundary_layer",
+                    format!("must be in (0, 1) (a share of each interval's half-width), got {v:?}"),
+                ))
+            }
+        };
+        let key_of = |k: EstimateKey| format!("adaptation.{}", k.name());
+        let mut configured = [None; 4];
+        for k in EstimateKey::ALL {
+            if let Some(v) = a.get(k) {
+                configured[k as usize] = Some(bound_pair(v, &key_of(k))?);
+            }
+        }
+        for &k in estimated_keys(law) {
+            if configured[k as usize].is_none() {
+                return Err(err(
+                    &key_of(k),
+                    format!(
+                        "missing: law `{}` estimates {} ({}), and [adaptation] bounds every estimate \
+                            of the law: give its physical interval [lo, hi]",
+                        law.as_str(),
+                        k.symbol(),
+                        k.name()
+                    ),
+                ));
+            }
+        }
+        for k in EstimateKey::ALL {
+            let (Some((lo, hi)), truth) = (configured[k as usize], robot.get(k)) else {
+                continue;
+            };
+            if !truth.is_nan() && !(lo..=hi).contains(&truth) {
+                return Err(err(
+                    &format!("robot.{}", k.name()),
+                    format!(
+                        "must lie inside its own bounds {} = [{lo:?}, {hi:?}] (the projection of the \
+                            estimates assumes the true parameters inside them, SPEC §7.3), got {truth:?}",
+                        key_of(k)
+                    ),
+                ));
+            }
+        }
+        if a.projection {
+            for &k in estimated_keys(law) {
+                let (lo, hi) = configured[k as usize].expect("checked above");
+                if let Some(v) = self.estimate.get(k) {
+                    if !(lo..=hi).contains(&v) {
+                        return Err(err(
+                            k.key(),
+                            format!(
+                                "must lie inside {} = [{lo:?}, {hi:?}]: projection = true keeps the \
+                                    estimates there, got {v:?}",
+                                key_of(k)
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        let c = |k: EstimateKey| configured[k as usize].unwrap_or((f64::NAN, f64::NAN));
+        let bound = |p: Parameter, lo: f64, hi: f64| ParameterBound::new(p, lo, hi, boundary_layer);
+        let (r, l, m, i) = (
+            c(EstimateKey::WheelRadius),
+            c(EstimateKey::AxleLength),
+            c(EstimateKey::Mass),
+            c(EstimateKey::Inertia),
+        );
+        // The law's coordinates and the true values in them.
+        let (parameters, truths): ([Option<ParameterBound>; 4], [f64; 4]) = match law {
+            LawKind::Kinematic => (
+                [
+                    bound(Parameter::InverseWheelRadius, 1.0 / r.1, 1.0 / r.0),
+                    bound(Parameter::AxleOverWheelRadius, l.0 / r.1, l.1 / r.0),
+                    None,
+                    None,
+                ],
+                [
+                    1.0 / robot.wheel_radius,
+                    robot.axle_length / robot.wheel_radius,
+                    f64::NAN,
+                    f64::NAN,
+                ],
+            ),
+            LawKind::Dynamic => (
+                [
+                    bound(Parameter::Mass, m.0, m.1),
+                    bound(Parameter::Inertia, i.0, i.1),
+                    None,
+                    None,
+                ],
+                [robot.mass, robot.inertia, f64::NAN, f64::NAN],
+            ),
+            _ => (
+                [
+                    bound(Parameter::Mass, m.0, m.1),
+                    bound(Parameter::Inertia, i.0, i.1),
+                    bound(Parameter::WheelRadius, r.0, r.1),
+                    bound(Parameter::WheelRadiusOverAxle, r.0 / l.1, r.1 / l.0),
+                ],
+                [
+                    robot.mass,
+                    robot.inertia,
+                    robot.wheel_radius,
+                    robot.wheel_radius / robot.axle_length,
+                ],
+            ),
+        };
+        let needed = match law {
+            LawKind::Kinematic | LawKind::Dynamic => 2,
+            _ => 4,
+        };
+        if let Some(i) = (0..needed).find(|&i| parameters[i].is_none()) {
+            let keys = match (law, i) {
+                (LawKind::Kinematic, 0) => "adaptation.wheel_radius",
+                (LawKind::Kinematic, _) | (_, 3) => "adaptation.axle_length",
+                (_, 0) => "adaptation.mass",
+                (_, 1) => "adaptation.inertia",
+                _ => "adaptation.wheel_radius",
+            };
+            return Err(err(
+                keys,
+                "the bounds do not convert into a finite interval of the law's estimate \
+                 (1/R, L/R or R/L overflows): give physical bounds",
+            ));
+        }
+        if a.projection {
+            for (b, truth) in parameters.iter().zip(truths) {
+                let Some(b) = b else { continue };
+                let (lo, hi) = b.inner();
+                if !(lo..=hi).contains(&truth) {
+                    let robot_key = match b.parameter {
+                        Parameter::InverseWheelRadius | Parameter::WheelRadius => {
+                            "robot.wheel_radius"
+                        }
+                        Parameter::Mass => "robot.mass",
+                        Parameter::Inertia => "robot.inertia",
+                        _ => "robot.axle_length",
+                    };
+                    return Err(err(
+                        robot_key,
+                        format!(
+                            "the robot's {} = {truth:?} lies outside [{lo:?}, {hi:?}], its bounds [{:?}, {:?}] less \
+                             the projection's boundary layer (adaptation.boundary_layer = \
+                             {boundary_layer:?}): the projection's argument assumes the true \
+                             parameters there (SPEC §7.3); widen the bounds in [adaptation]",
+                            b.parameter.name(),
+                            b.lo,
+                            b.hi
+                        ),
+                    ));
+                }
+            }
+        }
+        let mut estimate_bounds = [None; 4];
+        let pair = |b: &Option<ParameterBound>| b.map(|b| (b.lo, b.hi));
+        match law {
+            LawKind::Kinematic => {
+                if let (Some((e1lo, e1hi)), Some((e2lo, e2hi))) =
+                    (pair(&parameters[0]), pair(&parameters[1]))
+                {
+                    // R̂ = 1/η̂1 and L̂ = η̂2/η̂1, as the law reports them.
+                    estimate_bounds[EstimateKey::WheelRadius as usize] =
+                        Some((1.0 / e1hi, 1.0 / e1lo));
+                    estimate_bounds[EstimateKey::AxleLength as usize] =
+                        Some((e2lo / e1hi, e2hi / e1lo));
+                }
+            }
+            LawKind::Dynamic => {
+                estimate_bounds[EstimateKey::Mass as usize] = pair(&parameters[0]);
+                estimate_bounds[EstimateKey::Inertia as usize] = pair(&parameters[1]);
+            }
+            _ => {
+                estimate_bounds[EstimateKey::Mass as usize] = pair(&parameters[0]);
+                estimate_bounds[EstimateKey::Inertia as usize] = pair(&parameters[1]);
+                estimate_bounds[EstimateKey::WheelRadius as usize] = pair(&parameters[2]);
+                if let (Some((rlo, rhi)), Some((qlo, qhi))) =
+                    (pair(&parameters[2]), pair(&parameters[3]))
+                {
+                    // L̂ = R̂/(R/L)^, as the law reports it.
+                    estimate_bounds[EstimateKey::AxleLength as usize] =
+                        Some((rlo / qhi, rhi / qlo));
+                }
+            }
+        }
+        Ok(Some(Adaptation {
+            projection: a.projection,
+            boundary_layer,
+            configured,
+            estimate_bounds,
+            parameters,
+        }))
+    }
+
+    /// Validates `[noise]`.
+    fn noise(
+        &self,
+        robot: &RobotParams,
+        bounds: &Workspace,
+        where_from: &str,
+    ) -> Result<Option<MeasurementNoise>, ScenarioError> {
+        let Some(n) = &self.noise else {
+            return Ok(None);
+        };
+        // A standard deviation beyond the range of the quantity it blurs is a typo.
+        let std = |v: Option<f64>, key: &str, max: f64, from: &str| match v {
+            None => Ok(0.0),
+            Some(v) if v.is_finite() && (0.0..=max).contains(&v) => Ok(v),
+            Some(v) => Err(err(key, format!("must be in [0, {max}] ({from}), got {v}"))),
+        };
+        let seed = u64::try_from(n.seed).map_err(|_| {
+            err(
+                "noise.seed",
+                format!("must be in [0, {}], got {}", i64::MAX, n.seed),
+            )
+        })?;
+        let mut m = MeasurementNoise::for_robot(robot, seed);
+        m.position_std = std(
+            n.position_std,
+            "noise.position_std",
+            bounds.position_max,
+            where_from,
+        )?;
+        m.heading_std = std(n.heading_std, "noise.heading_std", PI, "a heading")?;
+        m.speed_std = std(n.speed_std, "noise.speed_std", bounds.speed_max, where_from)?;
+        m.yaw_rate_std = std(
+            n.yaw_rate_std,
+            "noise.yaw_rate_std",
+            bounds.yaw_rate_max,
+            where_from,
+        )?;
+        m.encoder_steps = match n.encoder_steps {
+            None => None,
+            Some(c) => Some(u32::try_from(c).ok().filter(|&c| c >= 1).ok_or_else(|| {
+                err(
+                    "noise.encoder_steps",
+                    format!(
+                        "must be in [1, {}] counts per wheel revolution, got {c}",
+                        u32::MAX
+                    ),
+                )
+            })?),
+        };
+        m.wheel_speed_step = n
+            .wheel_speed_step
+            .map(|v| positive(v, "noise.wheel_speed_step"))
+            .transpose()?;
+        Ok(Some(m))
+    }
+
+    /// Validates `[[goals]]` and `goal_tolerance`.
+    fn goal_schedule(
+        &self,
+        law: LawKind,
+        bounds: &Workspace,
+        where_from: &str,
+        warnings: &mut Vec<String>,
+    ) -> Result<(Vec<Goal>, Option<f64>), ScenarioError> {
+        if law == LawKind::Tracking && !self.goals.is_empty() {
+            return Err(err(
+                "goals",
+                "law `tracking` follows its [reference]: [[goals]] are for the regulation laws",
+            ));
+        }
+        let mut goals = Vec::with_capacity(self.goals.len());
+        let mut previous: Option<f64> = None;
+        for (i, g) in self.goals.iter().enumerate() {
+            let key = |k: &str| format!("goals[{i}].{k}");
+            let t = non_negative(g.t, &key("t"))?;
+            if let Some(p) = previous.filter(|&p| t <= p) {
+                return Err(err(
+                    &key("t"),
+                    format!(
+                        "must come after goals[{}].t = {p}: goals are listed in time order, got {t}",
+                        i - 1
+                    ),
+                ));
+            }
+            previous = Some(t);
+            let x = within(
+                finite(g.x, &key("x"))?,
+                &key("x"),
+                bounds.position_max,
+                where_from,
+            )?;
+            let y = within(
+                finite(g.y, &key("y"))?,
+                &key("y"),
+                bounds.position_max,
+                where_from,
+            )?;
+            let theta = finite(g.theta, &key("theta"))?;
+            goals.push(Goal {
+                t,
+                pose: crate::angles::Pose { x, y, theta },
+            });
+        }
+        let late = goals.iter().filter(|g| g.t >= self.duration_s).count();
+        if late > 0 {
+            warnings.push(format!(
+                "goals: {late} of the {} [[goals]] come at or after the run's end (duration_s = {}) \
+                    and never come into force",
+                goals.len(),
+                self.duration_s
+            ));
+        }
+        let tolerance = self
+            .goal_tolerance
+            .map(|v| positive(v, "goal_tolerance"))
+            .transpose()?;
+        Ok((goals, tolerance))
+    }
 }
 
 impl Setup {
     /// Period in seconds.
     pub fn period(&self) -> f64 {
         1.0 / self.rate_hz
+    }
+
+    /// The state the scenario's simulator publishes first: the initial state, as measured
+    /// through `[noise]` at period 0 when there is noise.
+    pub fn first_sample(&self) -> PlantState {
+        self.noise.map_or(self.initial_state, |n| {
+            n.measure(0, &self.initial_state).state
+        })
     }
 }
 
@@ -660,7 +1161,7 @@ impl Scenario {
         let g = &self.gains;
         let i = &self.initial;
         let mut warnings = Vec::new();
-        let (controller, plant_model, initial_state) = match law {
+        let (mut controller, plant_model, initial_state) = match law {
             LawKind::Kinematic | LawKind::Dynamic | LawKind::DynamicActuator => {
                 let rho = non_negative(require(i.rho, "initial.rho", law)?, "initial.rho")?;
                 let phi = finite(require(i.phi, "initial.phi", law)?, "initial.phi")?;
@@ -908,6 +1409,26 @@ impl Scenario {
                 )
             }
         };
+        let adaptation = self.adaptation(law, &robot)?;
+        if let Some(a) = &adaptation {
+            if matches!(self.variant, Variant::Adaptive | Variant::AdaptiveQ) {
+                match controller.law_mut() {
+                    Law::Kinematic(k) => {
+                        let p = Projection::new([a.parameters[0], a.parameters[1]], a.projection);
+                        *k = k.clone().with_projection(p);
+                    }
+                    Law::Dynamic(d) => {
+                        *d = d
+                            .clone()
+                            .with_projection(Projection::new(a.parameters, a.projection));
+                    }
+                    Law::Tracking { .. } => {}
+                }
+            }
+        }
+        let noise = self.noise(&robot, &bounds, where_from)?;
+        let (goals, goal_tolerance) =
+            self.goal_schedule(law, &bounds, where_from, &mut warnings)?;
         let polar = law != LawKind::Tracking;
         let (kx, ky) = if polar {
             ("initial.rho", "initial.rho")
@@ -948,6 +1469,10 @@ impl Scenario {
             delay_us,
             delay,
             warnings,
+            adaptation,
+            noise,
+            goals: GoalSchedule::new(goals, 1.0 / rate_hz),
+            goal_tolerance,
         })
     }
 }

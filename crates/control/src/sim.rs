@@ -6,11 +6,20 @@
 //! ([`DelayLine`]). A run whose state turns non-finite or leaves every plausible range stops with
 //! `diverged_at` set instead of panicking: at too low a rate the sampled loop of a stiff scenario
 //! really does diverge (SPEC §10), and that is a result to report, not a crash.
+//!
+//! With `[noise]` the controller measures the state through [`MeasurementNoise`] (the plant
+//! daemon's simulator measures the same way), while the rows, the final pose and the goals are
+//! judged on the true state. With `[[goals]]` the goal in force changes by plant time
+//! ([`GoalSchedule`]) exactly as it does in the real-time control cycle.
 
+use crate::angles::{wrap, Pose};
 use crate::controller::{Estimates, Measurement, StepOutput};
 use crate::delay::DelayLine;
+use crate::goals::{in_goal_frame, GoalSchedule, ORIGIN};
+use crate::noise::MeasurementNoise;
 use crate::plant::{PlantInput, PlantState, Unicycle};
-use crate::scenario::Setup;
+use crate::projection::OnBounds;
+use crate::scenario::{EstimateKey, Setup};
 use crate::tracking::{Switch, TrackingMode};
 
 /// One control period as recorded.
@@ -18,7 +27,8 @@ use crate::tracking::{Switch, TrackingMode};
 pub struct Row {
     /// Sample time t_k.
     pub t: f64,
-    /// The plant state measured at t_k.
+    /// The plant state at t_k: the true state in the offline simulator, the sample received in
+    /// the real-time control cycle (the same unless the scenario has `[noise]`).
     pub state: PlantState,
     /// Wheel speeds of the state.
     pub wheel_speeds: (f64, f64),
@@ -77,6 +87,69 @@ impl Peaks {
     }
 }
 
+/// The smallest and largest value of each estimate over a run (the initial one included), by
+/// `[estimate]` key ([`EstimateKey::ALL`] order); `None` where the law has no such estimate.
+/// NaN values are skipped (the final estimates show a non-finite one).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EstimateRanges {
+    pub ranges: [Option<(f64, f64)>; 4],
+}
+
+impl EstimateRanges {
+    /// Folds one set of estimates in.
+    pub fn update(&mut self, e: &Estimates) {
+        for (k, range) in EstimateKey::ALL.into_iter().zip(&mut self.ranges) {
+            if let Some(v) = e.get(k).filter(|v| !v.is_nan()) {
+                *range = Some(range.map_or((v, v), |(lo, hi)| (lo.min(v), hi.max(v))));
+            }
+        }
+    }
+
+    /// The range of `key`.
+    pub fn get(&self, key: EstimateKey) -> Option<(f64, f64)> {
+        self.ranges[key as usize]
+    }
+}
+
+/// How a run did at one goal: the interval of plant time it was in force, judged on the true
+/// pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalOutcome {
+    /// When the goal came into force (0 for the scenario's own goal, the origin).
+    pub t: f64,
+    pub goal: Pose,
+    /// The first sample within `goal_tolerance` of it (`None`: never, or no tolerance set).
+    pub reached_at: Option<f64>,
+    /// Distance to it when the next goal came, or at the end of the run.
+    pub error_at_end: f64,
+    /// Heading error (wrapped) then, rad.
+    pub heading_error_at_end: f64,
+}
+
+impl GoalOutcome {
+    fn new(t: f64, goal: Pose) -> Self {
+        GoalOutcome {
+            t,
+            goal,
+            reached_at: None,
+            error_at_end: f64::NAN,
+            heading_error_at_end: f64::NAN,
+        }
+    }
+
+    fn observe(&mut self, t: f64, s: &PlantState, tolerance: Option<f64>) {
+        let d = (s.x - self.goal.x).hypot(s.y - self.goal.y);
+        if self.reached_at.is_none() && tolerance.is_some_and(|tol| d <= tol) {
+            self.reached_at = Some(t);
+        }
+    }
+
+    fn close(&mut self, s: &PlantState) {
+        self.error_at_end = (s.x - self.goal.x).hypot(s.y - self.goal.y);
+        self.heading_error_at_end = wrap(s.theta - self.goal.theta);
+    }
+}
+
 /// The outcome of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunSummary {
@@ -92,6 +165,15 @@ pub struct RunSummary {
     pub switches: Vec<(f64, Switch)>,
     pub peaks: Peaks,
     pub saturated_steps: u64,
+    /// Each estimate's smallest and largest value over the run.
+    pub estimate_range: EstimateRanges,
+    /// Steps each estimate spent at its bounds (the law's order; zero without `[adaptation]`).
+    pub on_bounds: OnBounds,
+    /// With `[noise]`: what the plant measured of the final state (what a plant publishes as
+    /// its last sample), beside the true [`final_state`](Self::final_state).
+    pub final_measured: Option<PlantState>,
+    /// With `[[goals]]`: one entry per goal that came into force, the origin first.
+    pub goals: Vec<GoalOutcome>,
 }
 
 /// How far beyond its start a state may go before the run counts as diverged: a factor on the
@@ -111,6 +193,11 @@ pub fn diverged(s: &PlantState, scale: f64) -> bool {
     !s.is_finite() || s.x.abs().max(s.y.abs()) > scale || s.v.abs() > scale || s.omega.abs() > scale
 }
 
+/// What the controller measures of the true state `s` at period `k`.
+fn measured(noise: &Option<MeasurementNoise>, k: u64, s: PlantState) -> PlantState {
+    noise.as_ref().map_or(s, |n| n.measure(k, &s).state)
+}
+
 /// Runs a scenario; `on_row` sees every period.
 pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     let mut controller = setup.controller.clone();
@@ -124,17 +211,59 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     let mut saturated_steps = 0;
     let mut diverged_at = None;
     let mut steps = 0;
+    let mut estimate_range = EstimateRanges::default();
+    estimate_range.update(&controller.estimates());
+    // Scripted goals: the control cycle's order (ControlCycle::handle_sample): consult the
+    // schedule by the sample's time, measure in the goal frame, restart the lift on a new goal.
+    let mut schedule: GoalSchedule = setup.goals.clone();
+    let scripted = !schedule.is_empty();
+    let mut goal = ORIGIN;
+    let mut goals = Vec::new();
+    if scripted {
+        goals.push(GoalOutcome::new(0.0, ORIGIN));
+    }
     for k in 0..setup.steps {
         let t = k as f64 * dt;
         let state = plant.state();
-        let m = Measurement {
-            t,
-            x: state.x,
-            y: state.y,
-            theta: state.theta,
-            v: state.v,
-            omega: state.omega,
+        let seen = measured(&setup.noise, k, state);
+        let mut restart_lift = false;
+        if let Some(next) = schedule.update(t) {
+            if next != goal {
+                goal = next;
+                restart_lift = true;
+                if let Some(last) = goals.last_mut() {
+                    last.close(&state);
+                }
+                goals.push(GoalOutcome::new(t, goal));
+            }
+        }
+        let m = if scripted {
+            let p = in_goal_frame(&goal, seen.x, seen.y, seen.theta);
+            Measurement {
+                t,
+                x: p.x,
+                y: p.y,
+                theta: p.theta,
+                v: seen.v,
+                omega: seen.omega,
+            }
+        } else {
+            Measurement {
+                t,
+                x: seen.x,
+                y: seen.y,
+                theta: seen.theta,
+                v: seen.v,
+                omega: seen.omega,
+            }
         };
+        if restart_lift {
+            controller.restart_lift(Pose {
+                x: m.x,
+                y: m.y,
+                theta: m.theta,
+            });
+        }
         let step = controller.step(&m);
         let (applied, saturated) = setup.limits.enforce(step.input);
         if let Some(sw) = step.switch {
@@ -153,7 +282,11 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
             estimates: controller.estimates(),
         };
         peaks.update(&row);
+        estimate_range.update(&row.estimates);
         saturated_steps += saturated as u64;
+        if let Some(g) = goals.last_mut() {
+            g.observe(t, &state, setup.goal_tolerance);
+        }
         on_row(&row);
         if line.advance(&mut plant, dt).is_err() {
             // Setup pairs every law with a plant that takes its input; unreachable by design.
@@ -173,8 +306,13 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
             let r = reference.at(final_time);
             (r.x - fs.x).hypot(r.y - fs.y)
         }
+        _ if scripted => (fs.x - goal.x).hypot(fs.y - goal.y),
         _ => fs.x.hypot(fs.y),
     };
+    if let Some(g) = goals.last_mut() {
+        g.observe(final_time, &fs, setup.goal_tolerance);
+        g.close(&fs);
+    }
     RunSummary {
         steps,
         final_time,
@@ -185,6 +323,10 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
         switches,
         peaks,
         saturated_steps,
+        estimate_range,
+        on_bounds: controller.on_bounds(),
+        final_measured: setup.noise.map(|n| n.measure(steps, &fs).state),
+        goals,
     }
 }
 

@@ -1,11 +1,13 @@
-//! Every law's `step`, the limit enforcement and the plant period (with or without a loop delay)
+//! Every law's `step` (the projected update of `[adaptation]` included), the limit enforcement,
+//! the plant period (with or without a loop delay), the measurement noise and the goal schedule
 //! allocate nothing: they run inside the real-time cycle. A counting global allocator proves it.
 
 mod common;
 
 use common::repo_path;
 use rtdrive_control::delay::{DelayLine, LoopDelay};
-use rtdrive_control::scenario::{Scenario, Variant};
+use rtdrive_control::goals::in_goal_frame;
+use rtdrive_control::scenario::{AdaptationSection, Scenario, Variant};
 use rtdrive_control::{Measurement, Unicycle};
 use rtdrive_rt::alloc_counter::{count_allocations, CountingAllocator};
 
@@ -34,6 +36,9 @@ fn law_steps_and_plant_periods_allocate_nothing() {
         ("dynamic-actuator-adaptive-si.toml", None),
         ("tracking-bounded-torque.toml", Some(Variant::Switching)),
         ("tracking-bounded-torque.toml", Some(Variant::Backstepping)),
+        // Projected estimates (SPEC §7.3).
+        ("dynamixel-regulation.toml", None),
+        ("long-run-regulation.toml", None),
     ];
     assert!(
         count_allocations(|| drop(Vec::<u8>::with_capacity(16))) > 0,
@@ -89,6 +94,71 @@ fn law_steps_and_plant_periods_allocate_nothing() {
         assert_eq!(allocations, 0, "{file} {variant:?} delayed");
         if setup.variant == Variant::Switching {
             assert_eq!(switches, 1, "the switching path ran too");
+        }
+    }
+}
+
+/// The projected update where it acts: estimates that sit on their bounds for most of the run,
+/// measured through noise and encoder steps, sent to a new goal every second, in the order of
+/// `sim::run` (and of the control cycle).
+#[test]
+fn projected_steps_noisy_measurements_and_goal_switches_allocate_nothing() {
+    let mut kinematic = scenario("parking-velocity-limits.toml", None);
+    // Bounds tight around 6.1's truth (R 100, L 500) while the estimates start at (190, 150):
+    // the projection holds them from the first step.
+    kinematic.estimate.wheel_radius = Some(120.0);
+    kinematic.estimate.axle_length = Some(400.0);
+    kinematic.adaptation = Some(AdaptationSection {
+        projection: true,
+        wheel_radius: Some([80.0, 120.0]),
+        axle_length: Some([400.0, 600.0]),
+        mass: None,
+        inertia: None,
+        boundary_layer: None,
+    });
+    let mut long_run = scenario("long-run-regulation.toml", None);
+    for (i, g) in long_run.goals.iter_mut().enumerate() {
+        g.t = 1.0 + i as f64;
+    }
+    for s in [kinematic, long_run] {
+        let setup = s.build().unwrap();
+        let mut controller = setup.controller.clone();
+        let mut plant = Unicycle::new(setup.robot, setup.plant_model, setup.initial_state);
+        let mut goals = setup.goals.clone();
+        let mut goal = rtdrive_control::goals::ORIGIN;
+        let dt = setup.period();
+        let mut switched = 0;
+        let allocations = count_allocations(|| {
+            for k in 0..12_000u64 {
+                let t = k as f64 * dt;
+                let truth = plant.state();
+                let seen = setup.noise.map_or(truth, |n| n.measure(k, &truth).state);
+                if let Some(g) = goals.update(t).filter(|g| *g != goal) {
+                    goal = g;
+                    switched += 1;
+                    let p = in_goal_frame(&goal, seen.x, seen.y, seen.theta);
+                    controller.restart_lift(p);
+                }
+                let p = in_goal_frame(&goal, seen.x, seen.y, seen.theta);
+                let m = Measurement {
+                    t,
+                    x: p.x,
+                    y: p.y,
+                    theta: p.theta,
+                    v: seen.v,
+                    omega: seen.omega,
+                };
+                let (input, _) = setup.limits.enforce(controller.step(&m).input);
+                let _ = std::hint::black_box(controller.estimates());
+                plant.advance(&input, dt).unwrap();
+            }
+        });
+        assert_eq!(allocations, 0, "{}", setup.name);
+        let held: u64 = controller.on_bounds().lower.iter().sum::<u64>()
+            + controller.on_bounds().upper.iter().sum::<u64>();
+        assert!(held > 0, "{}: the projection never acted", setup.name);
+        if !setup.goals.is_empty() {
+            assert!(switched >= 10, "{}: {switched} goal switches", setup.name);
         }
     }
 }

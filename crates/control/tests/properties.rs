@@ -10,6 +10,7 @@ use rtdrive_control::dynamic::{DynamicParams, DynamicRegulator, DynamicState, Dy
 use rtdrive_control::kinematic::{
     k_of_lambda, v1, KinematicRegulator, KinematicVariant, WheelGeometry,
 };
+use rtdrive_control::projection::{Parameter, ParameterBound, Projection};
 use rtdrive_control::scenario::{Scenario, Variant};
 use rtdrive_control::sim;
 use rtdrive_control::tracking::errata::TrackerForm;
@@ -749,5 +750,283 @@ fn estimates_hold_inside_the_adaptation_dead_zone_and_move_outside_it() {
     assert_eq!(
         e.wheel_radius,
         est.wheel_radius + 1e-3 * out.rates.wheel_radius
+    );
+}
+
+// SPEC §7.3: the smooth projection never increases the composite V's derivative, at random
+// states with the estimates on, in and just inside the boundary layer, whenever the true
+// parameters lie in the bounds' inner set; with the truth outside the bounds it can (the
+// assumption is needed).
+
+const LAYER: f64 = 0.1;
+
+fn bound(parameter: Parameter, lo: f64, hi: f64) -> ParameterBound {
+    ParameterBound::new(parameter, lo, hi, LAYER).unwrap()
+}
+
+/// An estimate on a bound, in the boundary layer, or just inside the inner set, on either side.
+fn near_the_boundary(rng: &mut Rng, b: &ParameterBound) -> f64 {
+    let (c, r, a) = (0.5 * (b.lo + b.hi), 0.5 * (b.hi - b.lo), 1.0 - LAYER);
+    let side = if rng.unit() < 0.5 { -1.0 } else { 1.0 };
+    let u = match rng.below(4) {
+        0 => 1.0,
+        // f uniform in (0, 1): |θ − c|/r = sqrt(a² + f (1 − a²)).
+        1 | 2 => (a * a + rng.range(0.0, 1.0) * (1.0 - a * a)).sqrt(),
+        _ => a * (1.0 - 1e-3 * rng.unit()),
+    };
+    c + side * r * u
+}
+
+/// The closed-loop field at a point, the law's closed-form V' and the projection's term.
+type ProjectedField<const N: usize> = ([f64; N], f64, f64);
+
+/// One law's check: `field` gives, at a random point x (estimates placed by
+/// `near_the_boundary`), the closed-loop vector field with the projected estimate rates, the
+/// unprojected closed form V' and the projection's own term Σ w_i θ̃_i (Proj_i − τ_i).
+/// Asserts the identity V' = closed form + projection term at every point (a finite difference of
+/// V along the field); returns how many points had the projection strictly lower V', and at how
+/// many it raised V' above the unprojected law's.
+fn projected_derivative_check<const N: usize>(
+    what: &str,
+    samples: usize,
+    point: &mut dyn FnMut(&mut Rng) -> [f64; N],
+    field: &dyn Fn(&[f64; N]) -> ProjectedField<N>,
+    v: &dyn Fn(&[f64; N]) -> f64,
+    seed: u64,
+) -> (usize, usize) {
+    let mut rng = Rng::new(seed);
+    let (mut lowered, mut raised) = (0, 0);
+    for _ in 0..samples {
+        let x0 = point(&mut rng);
+        let (f, closed, correction) = field(&x0);
+        let h = step_for(&f, &x0);
+        let fd = rate_along(&v, &f, &x0, h);
+        // V is quadratic along the line, so the difference has no truncation error, only the
+        // rounding of V over the step: with the estimates on a bound, far from the truth, V is
+        // large (6.1's γ1 is 1.6e8) and that floor exceeds 1e-6 of the terms.
+        let rounding = 64.0 * f64::EPSILON * v(&x0).abs() / h;
+        let scale = term_scale(v, &f, &x0, h).max(rounding * 1e6);
+        assert!(
+            agrees(fd, closed + correction, scale),
+            "{what} at {x0:?}: fd {fd}, closed form {closed} + projection term {correction} (scale {scale}, h {h})"
+        );
+        // Raised: the projection's term positive, or the measured V' above the law's own.
+        if correction > 0.0 || fd > closed + 1e-6 * scale.max(closed.abs()) {
+            raised += 1;
+        }
+        lowered += (correction < 0.0) as usize;
+    }
+    (lowered, raised)
+}
+
+/// The kinematic law (6.1) with bounds on η = (1/R, L/R); `truth` is the robot.
+fn kinematic_projection(truth: WheelGeometry, seed: u64) -> (usize, usize) {
+    // R in [60, 250], L in [100, 800]: 6.1's truth (100, 500) is deep inside.
+    let bounds = [
+        bound(Parameter::InverseWheelRadius, 1.0 / 250.0, 1.0 / 60.0),
+        bound(Parameter::AxleOverWheelRadius, 100.0 / 250.0, 800.0 / 60.0),
+    ];
+    let make = |x: &[f64; 5]| {
+        let mut law = KinematicRegulator::new(
+            gains_61(),
+            KinematicVariant::Adaptive,
+            R61_EST,
+            truth,
+            1000.0,
+        )
+        .with_projection(Projection::new([Some(bounds[0]), Some(bounds[1])], true));
+        law.set_eta_hat(Vector2::new(x[3], x[4]));
+        law
+    };
+    let polar = |x: &[f64; 5]| Polar {
+        rho: x[0],
+        phi: x[1],
+        beta: x[2],
+    };
+    let eta = truth.eta();
+    let gamma = gains_61().gamma;
+    let field = |x: &[f64; 5]| {
+        let law = make(x);
+        let q = polar(x);
+        let out = law.evaluate(q, None);
+        let rate = out.eta_hat_rate;
+        let projected = law.projected_rate(rate);
+        let nu = truth.wheel_radius * x[3] * out.nu_d;
+        let omega = truth.wheel_radius / truth.axle_length * x[4] * out.omega_d;
+        let (s, c) = q.beta.sin_cos();
+        let f = [
+            -nu * c,
+            nu * s / q.rho,
+            nu * s / q.rho - omega,
+            projected.x,
+            projected.y,
+        ];
+        let correction = gamma.x / eta.x * (x[3] - eta.x) * (projected.x - rate.x)
+            + gamma.y / eta.y * (x[4] - eta.y) * (projected.y - rate.y);
+        (f, law.lyapunov_rate(q, None), correction)
+    };
+    let v = |x: &[f64; 5]| make(x).lyapunov(polar(x), truth);
+    let mut point = |rng: &mut Rng| {
+        [
+            rng.range(1.0, 400.0),
+            rng.range(-PI, PI),
+            rng.range(-PI, PI),
+            near_the_boundary(rng, &bounds[0]),
+            near_the_boundary(rng, &bounds[1]),
+        ]
+    };
+    projected_derivative_check("kinematic", SAMPLES, &mut point, &field, &v, seed)
+}
+
+/// The dynamic law (6.2, or 6.3 with `actuator`) with bounds on (m, I[, R, R/L]).
+fn dynamic_projection(actuator: bool, truth: DynamicParams, seed: u64) -> (usize, usize) {
+    let bounds = [
+        bound(Parameter::Mass, 2.0, 50.0),
+        bound(Parameter::Inertia, 0.2, 5.0),
+        bound(Parameter::WheelRadius, 50.0, 200.0),
+        bound(Parameter::WheelRadiusOverAxle, 0.1, 0.4),
+    ];
+    let gains = gains_62(actuator);
+    let projection = Projection::new(
+        if actuator {
+            bounds.map(Some)
+        } else {
+            [Some(bounds[0]), Some(bounds[1]), None, None]
+        },
+        true,
+    );
+    let make = |x: &[f64; 9]| {
+        let est = DynamicParams {
+            mass: x[5],
+            inertia: x[6],
+            wheel_radius: x[7],
+            wheel_radius_over_axle: x[8],
+        };
+        DynamicRegulator::new(
+            gains,
+            DynamicVariant::Adaptive,
+            actuator,
+            est,
+            truth,
+            1000.0,
+        )
+        .with_projection(projection)
+    };
+    let state = |x: &[f64; 9]| DynamicState {
+        polar: Polar {
+            rho: x[0],
+            phi: x[1],
+            beta: x[2],
+        },
+        v: x[3],
+        omega: x[4],
+    };
+    let field = |x: &[f64; 9]| {
+        let law = make(x);
+        let s = state(x);
+        let out = law.evaluate(s);
+        let p = law.projected_rates(out.rates);
+        // The robot applies the true actuator map to the commanded wheel torques.
+        let force = (out.tau_r + out.tau_l) / truth.wheel_radius;
+        let moment = (out.tau_r - out.tau_l) / (2.0 * truth.wheel_radius_over_axle);
+        let (sb, cb) = s.polar.beta.sin_cos();
+        let rho = s.polar.rho;
+        let f = [
+            -rho * s.v * cb,
+            s.v * sb,
+            s.v * sb - s.omega,
+            s.v * s.v * cb + force / (rho * truth.mass),
+            moment / truth.inertia,
+            p.mass,
+            p.inertia,
+            p.wheel_radius,
+            p.wheel_radius_over_axle,
+        ];
+        let r = out.rates;
+        let mut correction = gains.gamma_d.x * (x[5] - truth.mass) * (p.mass - r.mass)
+            + gains.gamma_d.y * (x[6] - truth.inertia) * (p.inertia - r.inertia);
+        if actuator {
+            correction += gains.gamma_a.x / truth.wheel_radius
+                * (x[7] - truth.wheel_radius)
+                * (p.wheel_radius - r.wheel_radius)
+                + gains.gamma_a.y / truth.wheel_radius_over_axle
+                    * (x[8] - truth.wheel_radius_over_axle)
+                    * (p.wheel_radius_over_axle - r.wheel_radius_over_axle);
+        }
+        (f, law.lyapunov_rate(s), correction)
+    };
+    let v = |x: &[f64; 9]| make(x).lyapunov(state(x), truth);
+    let mut point = |rng: &mut Rng| {
+        [
+            rng.range(0.5, 40.0),
+            rng.range(-PI, PI),
+            rng.range(-PI, PI),
+            rng.range(-2.0, 2.0),
+            rng.range(-3.0, 3.0),
+            near_the_boundary(rng, &bounds[0]),
+            near_the_boundary(rng, &bounds[1]),
+            if actuator {
+                near_the_boundary(rng, &bounds[2])
+            } else {
+                truth.wheel_radius
+            },
+            if actuator {
+                near_the_boundary(rng, &bounds[3])
+            } else {
+                truth.wheel_radius_over_axle
+            },
+        ]
+    };
+    let what = if actuator {
+        "dynamic_actuator"
+    } else {
+        "dynamic"
+    };
+    projected_derivative_check(what, SAMPLES, &mut point, &field, &v, seed)
+}
+
+#[test]
+fn the_projection_never_raises_the_lyapunov_derivative_on_or_near_the_bounds() {
+    // The estimates sit on or next to a bound at every point: about half the law's rates point
+    // outward there and are curtailed.
+    let checks = [
+        ("kinematic", kinematic_projection(R61, 71)),
+        ("dynamic", dynamic_projection(false, TRUTH_62, 72)),
+        ("dynamic_actuator", dynamic_projection(true, TRUTH_62, 73)),
+    ];
+    for (what, (lowered, raised)) in checks {
+        assert_eq!(
+            raised, 0,
+            "{what}: the projection raised V' at {raised} points"
+        );
+        assert!(
+            lowered > SAMPLES / 5,
+            "{what}: the projection acted at only {lowered} of {SAMPLES} points"
+        );
+    }
+}
+
+#[test]
+fn with_the_truth_outside_the_bounds_the_projection_can_raise_the_lyapunov_derivative() {
+    // The negative control of the argument's assumption: robots heavier than the upper bound on
+    // m̂ (50) and with a wheel radius below the lower bound on 1/R̂'s range. An estimate held at
+    // the bound while the law pushes it toward the truth makes θ̃ (Proj − τ) positive.
+    let heavy = DynamicParams {
+        mass: 80.0,
+        ..TRUTH_62
+    };
+    let (_, raised) = dynamic_projection(false, heavy, 74);
+    assert!(
+        raised > 0,
+        "dynamic: V' never rose with the truth outside the bounds"
+    );
+    let small_wheels = WheelGeometry {
+        wheel_radius: 40.0,
+        axle_length: 200.0,
+    };
+    let (_, raised) = kinematic_projection(small_wheels, 75);
+    assert!(
+        raised > 0,
+        "kinematic: V' never rose with the truth outside the bounds"
     );
 }

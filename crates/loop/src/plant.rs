@@ -1479,6 +1479,10 @@ mod tests {
             timing: LoopSection {
                 delay_us: Some(delay_us),
             },
+            adaptation: None,
+            noise: None,
+            goals: Vec::new(),
+            goal_tolerance: None,
         }
         .build()
         .unwrap()
