@@ -305,6 +305,10 @@ impl Recorder {
             &scenario.source,
             &estimates,
             report.counters.steps,
+        )
+        .with_on_bounds(
+            &scenario.setup,
+            &self.last_row.map(|r| r.step.on_bounds).unwrap_or_default(),
         );
         log_estimates(&calibration);
         let mut calibration_error = None;
@@ -402,6 +406,12 @@ fn log_estimates(c: &Calibration) {
     );
     for line in c.omitted_lines() {
         crate::log!("warning: {}: {line}", calibration::FILE_NAME);
+    }
+    for line in c.on_bound_lines() {
+        crate::log!(
+            "warning: {}: not to be trusted: {line}",
+            calibration::FILE_NAME
+        );
     }
 }
 

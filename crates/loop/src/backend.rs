@@ -55,6 +55,7 @@
 //!   publishes a final state and exits with a runtime failure.
 
 use rtdrive_control::delay::{DelayLine, LoopDelay};
+use rtdrive_control::noise::MeasurementNoise;
 use rtdrive_control::plant::{InputMismatch, PlantModel};
 use rtdrive_control::{PlantInput, PlantState, RobotParams, Unicycle};
 use rtdrive_ipc::StateSample;
@@ -280,10 +281,14 @@ pub trait PlantBackend {
 /// The simulated robot: [`rtdrive_control::Unicycle`] (kinematic or dynamic), integrated by RK4
 /// exactly as the offline simulator does, including the scenario's loop delay (SPEC §7.1): the
 /// input applied at a tick acts from `delay` after it, through the same
-/// [`DelayLine`] the offline simulator uses. `safe_stop` is not delayed.
+/// [`DelayLine`] the offline simulator uses. `safe_stop` is not delayed. With the scenario's
+/// `[noise]` its samples are measurements of the state ([`MeasurementNoise`], period by period),
+/// as the offline simulator's controller sees them.
 #[derive(Debug, Clone)]
 pub struct SimulatorBackend {
     plant: Unicycle,
+    /// What a sample adds to the true state (`None`: the state itself).
+    noise: Option<MeasurementNoise>,
     initial: PlantState,
     /// The inputs applied at the last ticks (the newest held over the coming period), and which
     /// of them act when; before any `apply`, the zero of the model's input.
@@ -309,6 +314,7 @@ impl SimulatorBackend {
     ) -> Self {
         SimulatorBackend {
             plant: Unicycle::new(robot, model, initial),
+            noise: None,
             initial,
             line: DelayLine::new(delay, Self::zero_of(model)),
             periods: 0,
@@ -317,14 +323,16 @@ impl SimulatorBackend {
         }
     }
 
-    /// The simulator of a validated scenario, with its loop delay.
+    /// The simulator of a validated scenario, with its loop delay and its measurement noise.
     pub fn from_setup(setup: &rtdrive_control::Setup) -> Self {
-        Self::with_delay(
+        let mut sim = Self::with_delay(
             setup.robot,
             setup.plant_model,
             setup.initial_state,
             setup.delay,
-        )
+        );
+        sim.noise = setup.noise;
+        sim
     }
 
     /// The model's own zero input.
@@ -418,11 +426,18 @@ impl PlantBackend for SimulatorBackend {
         if !self.started {
             return Err(BackendError::NotStarted);
         }
-        let (wr, wl) = self.plant.wheel_speeds();
+        let (state, (wr, wl)) = match &self.noise {
+            // The noise of the period, however often it is read.
+            Some(n) => {
+                let m = n.measure(self.periods, &self.plant.state());
+                (m.state, m.wheel_speeds)
+            }
+            None => (self.plant.state(), self.plant.wheel_speeds()),
+        };
         Ok(Sample {
             t_s: self.t_s,
             measured_ns: None,
-            state: self.plant.state(),
+            state,
             wheel_speeds: [wr, wl],
             validity: Validity::ALL,
             pose_external: false,

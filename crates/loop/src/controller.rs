@@ -23,6 +23,7 @@ use crate::command::{command_kind_of, control_mode_of};
 use crate::timing::{first_release, tick_of, LoopTiming};
 use crate::transport::{ControllerTransport, Wake};
 use rtdrive_control::angles::Pose;
+use rtdrive_control::goals::GoalSchedule;
 use rtdrive_control::scenario::{TorqueLimits, Workspace, DEFAULT_WORKSPACE};
 use rtdrive_control::sim::Row;
 use rtdrive_control::tracking::Reference;
@@ -345,6 +346,8 @@ pub struct ControlCycle {
     monitor: DeadlineMonitor,
     /// Goal pose of a regulation law (the laws regulate to the origin of the goal frame).
     goal: Pose,
+    /// The scenario's `[[goals]]`, consulted by plant time as `rtdrive sim` does.
+    goals: GoalSchedule,
     /// Plant time at which the current tracking reference started.
     reference_t0: f64,
     /// The plant incarnation the samples come from (`None` before the first).
@@ -394,6 +397,9 @@ impl ControlCycle {
             out,
         );
         cycle.workspace = setup.workspace;
+        cycle.goals = setup.goals.clone();
+        // A simulator with `[noise]` publishes its first state as measured.
+        cycle.initial = setup.first_sample();
         cycle
     }
 
@@ -429,6 +435,7 @@ impl ControlCycle {
                 y: 0.0,
                 theta: 0.0,
             },
+            goals: GoalSchedule::default(),
             reference_t0: 0.0,
             last_seq: None,
             last_t_pub_ns: 0,
@@ -844,6 +851,10 @@ impl ControlCycle {
             return;
         }
         let start = monotonic_now_ns();
+        if let Some(goal) = self.goals.update(s.sim_time_s).filter(|g| *g != self.goal) {
+            self.goal = goal;
+            self.lift_restart = true;
+        }
         let m = self.measurement(s);
         if self.lift_restart {
             self.lift_restart = false;
