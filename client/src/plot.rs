@@ -1,10 +1,12 @@
 //! The PNG plot of a run: the x-y trajectory (with the reference path for tracking) beside one
 //! panel per input channel over time, with the configured limits as dashed lines, in the manner
-//! of the paper's figures.
+//! of the paper's figures; for an adaptive law, a row below with one panel per estimate over the
+//! run, its `[adaptation]` bounds dashed.
 //!
-//! Rows are decimated while streaming so memory stays bounded however long the run: each input
-//! keeps a min/max per time bucket (about one per pixel column, so peaks survive), and each path
-//! keeps a point only after it has moved a minimum distance, thinned whenever it grows too long.
+//! Rows are decimated while streaming so memory stays bounded however long the run (an hour at
+//! 1 kHz is 3.6 million rows): each input and estimate keeps a min/max per time bucket (about one
+//! per pixel column, so peaks survive), and each path keeps a point only after it has moved a
+//! minimum distance, thinned whenever it grows too long.
 //!
 //! Text needs a TrueType font, found at run time (`RTDRIVE_FONT`, else a few standard paths such as
 //! Debian's `fonts-dejavu-core`) so the build needs no system font libraries; without one the plot
@@ -15,21 +17,24 @@ use anyhow::{Context, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use rtdrive_control::scenario::{LawKind, Setup};
+use rtdrive_control::scenario::{EstimateKey, LawKind, Setup};
 use rtdrive_control::sim::{Row, RunSummary};
 use rtdrive_record::channels::{self, Channel};
 use std::path::Path;
 
 const WIDTH: u32 = 1600;
 const HEIGHT: u32 = 900;
+/// Height of the row of estimate panels below (adaptive laws only).
+const ESTIMATES_HEIGHT: u32 = 380;
 /// Time buckets per input panel: about one per pixel column of a panel.
 const TIME_BUCKETS: u64 = 800;
 /// Most points a path keeps before it is thinned.
 const PATH_CAP: usize = 20_000;
 /// The registered plot font (shared with the benchmark plots, which register it).
 pub(crate) use rtdrive_plot::{load_font, FONT};
-/// Most input channels a law has.
+/// Most input channels a law has, and most estimates.
 const MAX_INPUTS: usize = 4;
+const MAX_ESTIMATES: usize = 4;
 
 /// Largest magnitude drawn: keeps axis ranges finite however far a diverged run went.
 const PLOT_MAX: f64 = 1e100;
@@ -102,6 +107,8 @@ impl PathDecimator {
 /// Collects what the plot needs from the rows of a run.
 pub struct PlotRecorder {
     inputs: &'static [Channel],
+    /// The estimates the law has, drawn after the inputs (their buckets' values follow).
+    estimates: Vec<EstimateKey>,
     planned_steps: u64,
     k: u64,
     buckets: Vec<Option<Bucket>>,
@@ -115,8 +122,13 @@ impl PlotRecorder {
         // Too fine a first step only costs thinning; too coarse would lose detail.
         let scale = s.x.hypot(s.y).max(1e-9);
         let tracking = setup.law == LawKind::Tracking;
+        let initial = setup.controller.estimates();
         PlotRecorder {
             inputs: channels::inputs(setup.law),
+            estimates: EstimateKey::ALL
+                .into_iter()
+                .filter(|k| initial.get(*k).is_some())
+                .collect(),
             planned_steps: setup.steps.max(1),
             k: 0,
             buckets: vec![None; TIME_BUCKETS.min(setup.steps.max(1)) as usize],
@@ -130,33 +142,41 @@ impl PlotRecorder {
         for (v, channel) in values.iter_mut().zip(self.inputs) {
             *v = (channel.value)(row);
         }
+        let mut estimates = [0.0; MAX_ESTIMATES];
+        for (v, key) in estimates.iter_mut().zip(&self.estimates) {
+            *v = row.estimates.get(*key).unwrap_or(f64::NAN);
+        }
         let reference = row.step.reference.map(|r| (r.x, r.y));
         self.record_point(
             row.t,
             (row.state.x, row.state.y),
             reference,
             &values[..self.inputs.len()],
+            &estimates[..self.estimates.len()],
         );
     }
 
     /// Records one period from its plotted values: time, position, the reference position (for
-    /// tracking) and the input channels in [`channels::inputs`] order.
+    /// tracking), the input channels in [`channels::inputs`] order and the estimates the law has
+    /// in `[estimate]` key order.
     pub fn record_point(
         &mut self,
         t: f64,
         position: (f64, f64),
         reference: Option<(f64, f64)>,
         inputs: &[f64],
+        estimates: &[f64],
     ) {
         let n = self.buckets.len() as u64;
         let index =
             ((self.k as u128 * n as u128 / self.planned_steps as u128) as u64).min(n - 1) as usize;
         self.k += 1;
+        let slots = self.inputs.len() + self.estimates.len();
         let bucket = self.buckets[index].get_or_insert_with(|| Bucket {
             t,
-            values: vec![None; self.inputs.len()],
+            values: vec![None; slots],
         });
-        for (slot, &x) in bucket.values.iter_mut().zip(inputs) {
+        for (slot, &x) in bucket.values.iter_mut().zip(inputs.iter().chain(estimates)) {
             if !x.is_finite() {
                 continue;
             }
@@ -215,8 +235,14 @@ impl PlotRecorder {
             .iter()
             .map(|c| column(c.name))
             .collect::<Result<_>>()?;
+        let estimates: Vec<usize> = self
+            .estimates
+            .iter()
+            .map(|k| column(&format!("est_{}", k.name())))
+            .collect::<Result<_>>()?;
         let mut rows = 0;
         let mut values = [0.0; MAX_INPUTS];
+        let mut estimate_values = [0.0; MAX_ESTIMATES];
         for (i, line) in lines.enumerate() {
             let line = line.with_context(|| format!("cannot read {}", path.display()))?;
             let fields: Vec<&str> = line.split(',').collect();
@@ -229,11 +255,20 @@ impl PlotRecorder {
             for (v, &c) in values.iter_mut().zip(&inputs) {
                 *v = get(c)?;
             }
+            for (v, &c) in estimate_values.iter_mut().zip(&estimates) {
+                *v = get(c)?;
+            }
             let r = match reference {
                 Some((a, b)) => Some((get(a)?, get(b)?)),
                 None => None,
             };
-            self.record_point(get(t)?, (get(x)?, get(y)?), r, &values[..inputs.len()]);
+            self.record_point(
+                get(t)?,
+                (get(x)?, get(y)?),
+                r,
+                &values[..inputs.len()],
+                &estimate_values[..estimates.len()],
+            );
             rows += 1;
         }
         Ok(rows)
@@ -258,7 +293,12 @@ impl PlotRecorder {
         let reference = self.reference.map(PathDecimator::finish);
         let buckets: Vec<Bucket> = self.buckets.into_iter().flatten().collect();
 
-        let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
+        let height = if self.estimates.is_empty() {
+            HEIGHT
+        } else {
+            HEIGHT + ESTIMATES_HEIGHT
+        };
+        let root = BitMapBackend::new(path, (WIDTH, height)).into_drawing_area();
         root.fill(&WHITE)?;
         let root = if text {
             let mut title = format!(
@@ -271,9 +311,22 @@ impl PlotRecorder {
             if let Some(t) = summary.diverged_at {
                 title.push_str(&format!(" — diverged at t = {t:.2} s"));
             }
+            match setup.adaptation {
+                Some(a) if a.projection => {
+                    title.push_str(", estimates projected onto their bounds")
+                }
+                Some(_) => title.push_str(", estimate bounds monitored, not projected"),
+                None => {}
+            }
             root.titled(&title, (FONT, 24))?
         } else {
             root
+        };
+        let (root, bottom) = if self.estimates.is_empty() {
+            (root.clone(), None)
+        } else {
+            let (top, bottom) = root.split_vertically(root.dim_in_pixel().1 - ESTIMATES_HEIGHT);
+            (top, Some(bottom))
         };
         let (left, right) = root.split_horizontally(HEIGHT as i32 - 40);
         draw_trajectory(&left, setup, summary, &robot, reference.as_deref(), text)?;
@@ -296,6 +349,43 @@ impl PlotRecorder {
                 last,
                 text,
             )?;
+        }
+        if let Some(bottom) = bottom {
+            let panels = bottom.split_evenly((1, self.estimates.len()));
+            for (j, (panel, key)) in panels.iter().zip(&self.estimates).enumerate() {
+                let i = self.inputs.len() + j;
+                let series: Vec<(f64, MinMax)> = buckets
+                    .iter()
+                    .filter_map(|b| b.values[i].map(|m| (b.t, m)))
+                    .collect();
+                let bounds = setup.adaptation.and_then(|a| a.estimate_bounds(*key));
+                let lo = series
+                    .iter()
+                    .map(|(_, m)| m.min)
+                    .fold(f64::INFINITY, f64::min);
+                let hi = series
+                    .iter()
+                    .map(|(_, m)| m.max)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let mut title = format!("{} {}", key.symbol(), key.name());
+                if lo <= hi {
+                    title.push_str(&format!(": {} to {}", num(lo), num(hi)));
+                }
+                if let Some((a, b)) = bounds {
+                    title.push_str(&format!(" in [{}, {}]", num(a), num(b)));
+                }
+                let lines: Vec<f64> = bounds.map_or(Vec::new(), |(a, b)| vec![a, b]);
+                draw_panel(
+                    panel,
+                    &title,
+                    key.symbol(),
+                    &series,
+                    &lines,
+                    t_end,
+                    true,
+                    text,
+                )?;
+            }
         }
         root.present()
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -361,6 +451,14 @@ fn draw_trajectory(
     } else {
         Some((0.0, 0.0))
     };
+    // Scripted goals that came into force within the run.
+    let scripted: Vec<(f64, f64)> = setup
+        .goals
+        .goals()
+        .iter()
+        .filter(|g| g.t < summary.final_time)
+        .map(|g| (g.pose.x, g.pose.y))
+        .collect();
     let reference_start = reference.and_then(|r| r.first().copied());
     let everything = robot
         .iter()
@@ -368,6 +466,7 @@ fn draw_trajectory(
         .copied()
         .chain([start, end])
         .chain(goal)
+        .chain(scripted.iter().copied())
         .filter(|&p| plottable(p));
     let ((x0, x1), (y0, y1)) = bounds(everything).unwrap_or(((-1.0, 1.0), (-1.0, 1.0)));
     let (x0, x1) = padded(x0, x1);
@@ -432,9 +531,18 @@ fn draw_trajectory(
         .label("start")
         .legend(|(x, y)| Circle::new((x + 10, y), 5, GREEN.filled()));
     if let Some(g) = goal {
+        let label = match (tracking, scripted.is_empty()) {
+            (true, _) => "reference at end",
+            (false, true) => "goal",
+            (false, false) => "goals",
+        };
         chart
-            .draw_series([Cross::new(g, 8, BLACK.stroke_width(2))])?
-            .label(if tracking { "reference at end" } else { "goal" })
+            .draw_series(
+                std::iter::once(g)
+                    .chain(scripted.iter().copied())
+                    .map(|g| Cross::new(g, 8, BLACK.stroke_width(2))),
+            )?
+            .label(label)
             .legend(|(x, y)| Cross::new((x + 10, y), 5, BLACK.stroke_width(2)));
     }
     if plottable(end) {
@@ -466,6 +574,41 @@ fn draw_channel(
     last: bool,
     text: bool,
 ) -> Result<()> {
+    let mut title = format!(
+        "{}   (max |{}| = {})",
+        channel.name,
+        channel.label,
+        num(peak)
+    );
+    if let Some(l) = limit {
+        title.push_str(&format!(", limit ±{}", num(l)));
+    }
+    let lines: Vec<f64> = limit.map_or(Vec::new(), |l| vec![l, -l]);
+    draw_panel(
+        area,
+        &title,
+        channel.label,
+        series,
+        &lines,
+        t_end,
+        last,
+        text,
+    )
+}
+
+/// One value over time: the min/max envelope of `series`, with dashed red lines at each of
+/// `lines` (limits or bounds), the time axis labelled when `last`.
+#[allow(clippy::too_many_arguments)]
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    title: &str,
+    y_label: &str,
+    series: &[(f64, MinMax)],
+    lines: &[f64],
+    t_end: f64,
+    last: bool,
+    text: bool,
+) -> Result<()> {
     let lo = series
         .iter()
         .map(|(_, m)| m.min)
@@ -475,23 +618,14 @@ fn draw_channel(
         .map(|(_, m)| m.max)
         .fold(f64::NEG_INFINITY, f64::max);
     let (mut lo, mut hi) = if lo <= hi { (lo, hi) } else { (-1.0, 1.0) };
-    if let Some(l) = limit {
-        lo = lo.min(-l);
+    for &l in lines {
+        lo = lo.min(l);
         hi = hi.max(l);
     }
     let (lo, hi) = padded(lo, hi);
 
     let area = if text {
-        let mut title = format!(
-            "{}   (max |{}| = {})",
-            channel.name,
-            channel.label,
-            num(peak)
-        );
-        if let Some(l) = limit {
-            title.push_str(&format!(", limit ±{}", num(l)));
-        }
-        area.titled(&title, (FONT, 16))?
+        area.titled(title, (FONT, 16))?
     } else {
         area.clone()
     };
@@ -511,7 +645,7 @@ fn draw_channel(
         .build_cartesian_2d(0.0..t_end, lo..hi)?;
     let mut mesh = chart.configure_mesh();
     if text {
-        mesh.y_desc(channel.label)
+        mesh.y_desc(y_label)
             .label_style((FONT, 13))
             .y_labels(5)
             .x_label_formatter(&|v| tick(*v))
@@ -536,15 +670,13 @@ fn draw_channel(
         }
     });
     chart.draw_series(LineSeries::new(envelope, BLUE.stroke_width(1)))?;
-    if let Some(l) = limit {
-        for y in [l, -l] {
-            chart.draw_series(DashedLineSeries::new(
-                [(0.0, y), (t_end, y)],
-                10,
-                6,
-                RED.stroke_width(2),
-            ))?;
-        }
+    for &y in lines {
+        chart.draw_series(DashedLineSeries::new(
+            [(0.0, y), (t_end, y)],
+            10,
+            6,
+            RED.stroke_width(2),
+        ))?;
     }
     Ok(())
 }

@@ -4,7 +4,7 @@
 
 use rtdrive_config::calibration::CalibrationReport;
 use rtdrive_control::scenario::{EstimateKey, Setup};
-use rtdrive_control::sim::{switch_label, RunSummary};
+use rtdrive_control::sim::{switch_label, GoalOutcome, RunSummary};
 use rtdrive_record::channels::{self, Channel};
 use serde::{Serialize, Serializer};
 use std::io::{self, Write};
@@ -26,6 +26,63 @@ pub struct Pose {
     pub theta: f64,
 }
 
+/// One estimate's range over a run beside its bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EstimateRange {
+    pub min: f64,
+    pub max: f64,
+    /// The interval the law keeps the estimate in when it projects (`[adaptation]`; for L̂ of
+    /// the kinematic and actuator laws the ratio of two projected intervals); `None` without
+    /// bounds.
+    pub bounds: Option<[f64; 2]>,
+    /// The interval as configured in `[adaptation]`.
+    pub configured: Option<[f64; 2]>,
+    /// Whether `[min, max]` lies inside `bounds` (`None` without bounds).
+    pub inside: Option<bool>,
+}
+
+/// Estimate ranges serialised as a JSON object in the `[estimate]` key order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ranges(pub Vec<(&'static str, EstimateRange)>);
+
+impl Serialize for Ranges {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(k, v)| (k, v)))
+    }
+}
+
+/// How the run did at one of its goals (`[[goals]]`), judged on the true pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GoalReport {
+    /// When the goal came into force (0: the scenario's own goal, the origin).
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    /// The first time within `goal_tolerance` of it.
+    pub reached_at: Option<f64>,
+    /// Distance to it when the next goal came, or at the end.
+    pub error_at_end: f64,
+    pub heading_error_at_end: f64,
+    /// `error_at_end <= goal_tolerance` (`None` without a tolerance).
+    pub within_tolerance: Option<bool>,
+}
+
+impl GoalReport {
+    fn new(g: &GoalOutcome, tolerance: Option<f64>) -> Self {
+        GoalReport {
+            t: g.t,
+            x: g.goal.x,
+            y: g.goal.y,
+            theta: g.goal.theta,
+            reached_at: g.reached_at,
+            error_at_end: g.error_at_end,
+            heading_error_at_end: g.heading_error_at_end,
+            within_tolerance: tolerance.map(|tol| g.error_at_end <= tol),
+        }
+    }
+}
+
 /// The outcome of `rtdrive sim`, as printed by `--json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
@@ -45,6 +102,20 @@ pub struct Report {
     /// Largest |value| per period of each input channel, then v and omega.
     pub max_abs: Named,
     pub estimates: Named,
+    /// Each estimate's minimum and maximum over the run beside its bounds (`rtdrive sim`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimate_range: Option<Ranges>,
+    /// `adaptation.projection`, when the scenario bounds its estimates.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub projection: Option<bool>,
+    /// With `[noise]`: the plant's measurement of the final state (`final` is the true one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_measured: Option<Pose>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal_tolerance: Option<f64>,
+    /// With `[[goals]]`: each goal that came into force, the origin first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goals: Option<Vec<GoalReport>>,
     pub diverged_at: Option<f64>,
     pub switches: Vec<(f64, String)>,
     pub saturated_steps: u64,
@@ -63,6 +134,25 @@ impl Report {
             .map(|c: &Channel| (c.name, (c.peak)(peaks)))
             .collect();
         let s = &summary.final_state;
+        let pair = |b: Option<(f64, f64)>| b.map(|(lo, hi)| [lo, hi]);
+        let ranges: Vec<(&'static str, EstimateRange)> = EstimateKey::ALL
+            .into_iter()
+            .filter_map(|k| {
+                let (min, max) = summary.estimate_range.get(k)?;
+                let a = setup.adaptation.as_ref();
+                let bounds = a.and_then(|a| a.estimate_bounds(k));
+                Some((
+                    k.name(),
+                    EstimateRange {
+                        min,
+                        max,
+                        bounds: pair(bounds),
+                        configured: pair(a.and_then(|a| a.configured(k))),
+                        inside: bounds.map(|(lo, hi)| lo <= min && max <= hi),
+                    },
+                ))
+            })
+            .collect();
         Report {
             scenario: setup.name.clone(),
             variant: setup.variant.as_str(),
@@ -79,6 +169,21 @@ impl Report {
             final_error: summary.final_error,
             max_abs: Named(max_abs),
             estimates: Named(summary.estimates.named().collect()),
+            estimate_range: (!ranges.is_empty()).then_some(Ranges(ranges)),
+            projection: setup.adaptation.map(|a| a.projection),
+            final_measured: summary.final_measured.map(|m| Pose {
+                x: m.x,
+                y: m.y,
+                theta: m.theta,
+            }),
+            goal_tolerance: setup.goal_tolerance,
+            goals: (!summary.goals.is_empty()).then(|| {
+                summary
+                    .goals
+                    .iter()
+                    .map(|g| GoalReport::new(g, setup.goal_tolerance))
+                    .collect()
+            }),
             diverged_at: summary.diverged_at,
             switches: summary
                 .switches
@@ -149,6 +254,63 @@ impl Report {
                 }
             }
         }
+        if let Some(ranges) = &self.estimate_range {
+            let how = match self.projection {
+                Some(true) => "projected onto its bounds",
+                Some(false) => "bounds monitored, not projected",
+                None => "no bounds",
+            };
+            writeln!(out, "range:       each estimate over the run ({how})")?;
+            for (name, r) in &ranges.0 {
+                let symbol = EstimateKey::from_name(name).map_or("", |k| k.symbol());
+                let bounds = match (r.bounds, r.inside) {
+                    (Some([lo, hi]), Some(inside)) => format!(
+                        "  bounds [{}, {}]: {}",
+                        num(lo),
+                        num(hi),
+                        if inside { "inside" } else { "LEFT THEM" }
+                    ),
+                    _ => String::new(),
+                };
+                writeln!(
+                    out,
+                    "  {} min {:<12} max {:<12}{bounds}",
+                    pad(&format!("{symbol} {name}"), 16),
+                    num(r.min),
+                    num(r.max)
+                )?;
+            }
+        }
+        if let Some(goals) = &self.goals {
+            let tol = self
+                .goal_tolerance
+                .map_or("no goal_tolerance".to_string(), |t| {
+                    let met = goals
+                        .iter()
+                        .filter(|g| g.within_tolerance == Some(true))
+                        .count();
+                    format!(
+                        "{met} of {} within goal_tolerance = {}",
+                        goals.len(),
+                        num(t)
+                    )
+                });
+            writeln!(out, "goals:       {tol}")?;
+            for g in goals {
+                writeln!(
+                    out,
+                    "  t = {:<9} goal ({}, {}, {}): error at its end {}, heading {} rad{}",
+                    num(g.t),
+                    num(g.x),
+                    num(g.y),
+                    num(g.theta),
+                    num(g.error_at_end),
+                    num(g.heading_error_at_end),
+                    g.reached_at
+                        .map_or(String::new(), |t| format!(", reached at {} s", num(t)))
+                )?;
+            }
+        }
         for (t, label) in &self.switches {
             writeln!(out, "switch:      t = {} s, {label}", num(*t))?;
         }
@@ -179,6 +341,9 @@ impl Report {
         }
         for line in c.calibration.omitted_lines() {
             writeln!(out, "  {line}")?;
+        }
+        for line in c.calibration.on_bound_lines() {
+            writeln!(out, "  not to be trusted: {line}")?;
         }
         Ok(())
     }

@@ -122,7 +122,8 @@ pub fn run(args: &SimArgs) -> Result<Outcome> {
         &loaded.source,
         &summary.estimates,
         summary.steps,
-    );
+    )
+    .with_on_bounds(setup, &summary.on_bounds);
     if calibration.has_estimates() {
         let file = match &args.estimates {
             Some(path) => {

@@ -226,6 +226,106 @@ fn lockstep_runs_with_a_loop_delay_equal_the_offline_simulator_bit_for_bit() {
     assert_ne!(finals[1], finals[2], "2.5 periods differ from 250 µs");
 }
 
+/// `text` with its `[[goals]]` replaced by `goals` (TOML), `from` replaced by `to`.
+fn with_goals(text: &str, goals: &str, edits: &[(&str, &str)]) -> String {
+    let mut text = match text.find("[[goals]]") {
+        Some(i) => text[..i].to_string(),
+        None => format!("{text}\n"),
+    };
+    for (from, to) in edits {
+        assert!(text.contains(from), "no `{from}`");
+        text = text.replacen(from, to, 1);
+    }
+    text + goals
+}
+
+/// `[noise]`, `[[goals]]` and `[adaptation]` over IPC: the plant daemon's simulator measures each
+/// period with the same seeded noise and encoder steps as `rtdrive sim`, however often it reads
+/// its sample, and the control cycle switches goals at the same samples, so a lockstep run still
+/// equals the offline simulator bit for bit: the estimates, the calibration (with the time each
+/// estimate sat on a bound), and the final pose the plant measured.
+#[test]
+fn lockstep_runs_with_noise_goals_and_projection_equal_the_offline_simulator_bit_for_bit() {
+    let _one = daemons();
+    let dir = temp_dir("noise-goals");
+    let goals = "[[goals]]\nt = 1.0\nx = 0.1\ny = 0.05\ntheta = 0.3\n\n\
+                 [[goals]]\nt = 2.0\nx = -0.05\ny = 0.1\ntheta = -0.5\n";
+    let long_run = std::fs::read_to_string(config("long-run-regulation.toml")).unwrap();
+    // Three seconds, two goals, the inertia bounds tight enough to be met (Î starts on one).
+    let dynamic = with_goals(
+        &long_run,
+        goals,
+        &[
+            ("duration_s = 3600", "duration_s = 3"),
+            ("inertia = [0.01, 0.1]", "inertia = [0.02, 0.04]"),
+        ],
+    );
+    // The kinematic law: wheel speeds on the kinematic plant, 1/R̂ and L̂/R̂ projected (6.1 in mm;
+    // its estimates move inward, away from the bounds they start on).
+    let parking = std::fs::read_to_string(config("parking-velocity-limits.toml")).unwrap();
+    let kinematic = with_goals(
+        &parking,
+        "[[goals]]\nt = 1.0\nx = 20.0\ny = -10.0\ntheta = 0.2\n",
+        &[
+            ("duration_s = 500", "duration_s = 2"),
+            (
+                "[limits]",
+                "[adaptation]\nprojection = true\nwheel_radius = [90.0, 190.0]\n\
+                 axle_length = [150.0, 600.0]\n\n[noise]\nseed = 3\nposition_std = 0.05\n\
+                 heading_std = 0.001\nencoder_steps = 4096\nwheel_speed_step = 0.024\n\n\
+                 [limits]",
+            ),
+        ],
+    );
+    for (name, text) in [("dynamic", dynamic), ("kinematic", kinematic)] {
+        let cfg = dir.join(format!("{name}.toml"));
+        std::fs::write(&cfg, &text).unwrap();
+        let out_dir = dir.join(format!("{name}-run"));
+        let out = lockstep_run_into(&cfg, &[], &instance(), Some(&out_dir));
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+        let run = last_json(&out);
+        let sim_file = dir.join(format!("{name}-sim.toml"));
+        let args = [
+            "sim",
+            cfg.to_str().unwrap(),
+            "--json",
+            "--estimates",
+            sim_file.to_str().unwrap(),
+        ];
+        let o = rtdrive(&args);
+        assert!(o.status.success(), "{name}: sim: {}", stderr(&o));
+        let reference: Value = serde_json::from_str(&stdout(&o)).unwrap();
+        for key in ["estimates", "switches", "steps", "diverged_at"] {
+            assert_eq!(run[key], reference[key], "{name}: {key} (run vs sim)");
+        }
+        // The plant publishes what it measures: its final state is the simulator's last
+        // measurement, not the truth.
+        assert_eq!(run["final"], reference["final_measured"], "{name}: final");
+        assert_ne!(run["final"], reference["final"], "{name}: the noise shows");
+        let goals = reference["goals"].as_array().unwrap();
+        assert!(goals.len() >= 2, "{name}: the goals came into force");
+        let on_bounds = &reference["calibration"]["on_bounds"];
+        let held = on_bounds.as_array().is_some_and(|a| !a.is_empty());
+        assert!(
+            held || name == "kinematic",
+            "{name}: no estimate met a bound"
+        );
+        let ranges = reference["estimate_range"].as_object().unwrap();
+        for (k, r) in ranges {
+            assert_eq!(r["inside"], true, "{name}: {k}");
+        }
+        // The calibration, byte for byte, says which estimates sat on a bound.
+        let from_run = std::fs::read_to_string(out_dir.join("estimates.toml")).unwrap();
+        let from_sim = std::fs::read_to_string(&sim_file).unwrap();
+        assert_eq!(from_run, from_sim, "{name}: estimates.toml, run vs sim");
+        assert_eq!(
+            from_run.contains("# NOT TO BE TRUSTED"),
+            held,
+            "{name}: {from_run}"
+        );
+    }
+}
+
 #[test]
 fn realtime_run_reports_every_histogram_and_consistent_counters() {
     let _one = daemons();

@@ -276,3 +276,176 @@ fn text_summary_names_the_estimates() {
     );
     assert!(stderr(&out).contains("warning: limits: configured rho0 = 660"));
 }
+
+fn sim_json(file: &str, sets: &[&str]) -> Value {
+    let cfg = config(file);
+    let mut args = vec!["sim", cfg.to_str().unwrap(), "--json"];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    let out = rtdrive(&args);
+    assert!(out.status.success(), "{file} {sets:?}: {}", stderr(&out));
+    serde_json::from_str(&stdout(&out)).unwrap()
+}
+
+/// The estimates of a report that left their bounds at some time: `(name, min, max, [lo, hi])`.
+fn estimates_outside(report: &Value) -> Vec<(String, f64, f64, Vec<f64>)> {
+    let ranges = report["estimate_range"]
+        .as_object()
+        .expect("estimate_range");
+    let mut out = Vec::new();
+    for (name, r) in ranges {
+        let (min, max) = (r["min"].as_f64().unwrap(), r["max"].as_f64().unwrap());
+        let bounds: Vec<f64> = r["bounds"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{name} has no bounds"))
+            .iter()
+            .map(|b| b.as_f64().unwrap())
+            .collect();
+        assert!(min <= max, "{name}");
+        if min < bounds[0] || max > bounds[1] {
+            out.push((name.clone(), min, max, bounds));
+        }
+    }
+    out
+}
+
+/// Done when of the projection: an hour at 1 kHz of `long-run-regulation.toml` (noise, encoder
+/// steps, twelve goals, parked between them) keeps every estimate inside its bounds throughout
+/// and reaches every goal within its tolerance; the same hour unprojected leaves the bounds.
+/// (The whole hour, not a shorter horizon: it simulates in about 2.5 s.)
+#[test]
+fn an_hour_of_the_long_run_keeps_the_estimates_inside_their_bounds_and_reaches_every_goal() {
+    let file = "long-run-regulation.toml";
+    let projected = sim_json(file, &[]);
+    assert_eq!(projected["steps"], 3_600_000, "the whole hour at 1 kHz");
+    assert_eq!(projected["duration_s"], 3600.0);
+    assert_eq!(projected["diverged_at"], Value::Null);
+    assert_eq!(projected["projection"], true);
+    let ranges = projected["estimate_range"].as_object().unwrap();
+    assert_eq!(ranges.len(), 4, "the actuator law estimates R̂, L̂, m̂, Î");
+    assert_eq!(estimates_outside(&projected), [], "projected");
+    for (name, r) in ranges {
+        assert_eq!(r["inside"], true, "{name}");
+        // Physical throughout: every estimate stayed positive.
+        assert!(r["min"].as_f64().unwrap() > 0.0, "{name}");
+    }
+    let tolerance = projected["goal_tolerance"].as_f64().unwrap();
+    let goals = projected["goals"].as_array().unwrap();
+    assert_eq!(goals.len(), 12, "the origin and the eleven [[goals]]");
+    for g in goals {
+        let error = g["error_at_end"].as_f64().unwrap();
+        assert!(error <= tolerance, "goal at t = {}: {error} m", g["t"]);
+        assert_eq!(g["within_tolerance"], true);
+        let reached = g["reached_at"].as_f64().expect("reached");
+        assert!(reached >= g["t"].as_f64().unwrap());
+    }
+    // Noisy measurements: the plant's last one differs from the truth, by about the noise.
+    let (truth, seen) = (&projected["final"], &projected["final_measured"]);
+    let dx = truth["x"].as_f64().unwrap() - seen["x"].as_f64().unwrap();
+    assert!(dx != 0.0 && dx.abs() < 1e-3, "measured final x off by {dx}");
+
+    let unprojected = sim_json(file, &["adaptation.projection=false"]);
+    assert_eq!(unprojected["steps"], 3_600_000);
+    assert_eq!(unprojected["projection"], false);
+    let left = estimates_outside(&unprojected);
+    println!("without projection, estimates outside their bounds: {left:?}");
+    assert!(
+        !left.is_empty(),
+        "without projection the estimates stayed inside their bounds: the scenario shows no drift"
+    );
+    // What the projection prevented: estimates of the wrong sign, and goals missed.
+    assert!(left.iter().any(|(_, min, _, _)| *min < 0.0), "{left:?}");
+    let calibration = &unprojected["calibration"]["on_bounds"];
+    assert!(
+        calibration.as_array().is_some_and(|a| !a.is_empty()),
+        "the calibration says the estimates left their bounds: {calibration}"
+    );
+}
+
+#[test]
+fn ten_minutes_of_the_long_run_at_10_khz_keep_the_estimates_inside_their_bounds() {
+    let sets = ["rate_hz=10000", "duration_s=600"];
+    let projected = sim_json("long-run-regulation.toml", &sets);
+    assert_eq!(projected["steps"], 6_000_000);
+    assert_eq!(estimates_outside(&projected), []);
+    let goals = projected["goals"].as_array().unwrap();
+    assert_eq!(goals.len(), 2, "the origin and the goal at 300 s");
+    assert!(
+        goals.iter().all(|g| g["within_tolerance"] == true),
+        "{goals:?}"
+    );
+    let unprojected = sim_json(
+        "long-run-regulation.toml",
+        &[sets[0], sets[1], "adaptation.projection=false"],
+    );
+    assert!(!estimates_outside(&unprojected).is_empty());
+}
+
+#[test]
+fn estimate_ranges_are_reported_with_or_without_bounds() {
+    // A paper scenario: ranges, no bounds, none of the other keys.
+    let r = sim_json("dynamic-adaptive.toml", &["duration_s=3"]);
+    let ranges = r["estimate_range"].as_object().unwrap();
+    let keys: Vec<&str> = ranges.keys().map(String::as_str).collect();
+    assert_eq!(keys.len(), 2);
+    let mass = &ranges["mass"];
+    assert_eq!(mass["bounds"], Value::Null);
+    assert_eq!(mass["inside"], Value::Null);
+    // The initial estimates (m̂ 21, Î 7) and the final ones lie in the ranges.
+    for (key, initial) in [("mass", 21.0), ("inertia", 7.0)] {
+        let (min, max) = (
+            ranges[key]["min"].as_f64().unwrap(),
+            ranges[key]["max"].as_f64().unwrap(),
+        );
+        let last = r["estimates"][key].as_f64().unwrap();
+        assert!(min <= initial && initial <= max, "{key}: {min} {max}");
+        assert!(min <= last && last <= max, "{key}: {min} {max} {last}");
+    }
+    assert!(
+        ranges["inertia"]["min"].as_f64().unwrap() < 0.0,
+        "Î turns negative in 6.2"
+    );
+    for key in ["projection", "final_measured", "goals", "goal_tolerance"] {
+        assert!(r.get(key).is_none(), "{key}");
+    }
+    // The tracking law estimates nothing.
+    let r = sim_json("tracking-bounded-torque.toml", &["duration_s=1"]);
+    assert!(r.get("estimate_range").is_none());
+    // A robot scenario with bounds: every estimate stays in them, and L̂ in the ratio of the
+    // projected intervals, wider than the one configured.
+    let r = sim_json("dynamixel-regulation.toml", &[]);
+    assert_eq!(estimates_outside(&r), []);
+    let l = &r["estimate_range"]["axle_length"];
+    assert_eq!(l["configured"], serde_json::json!([0.2, 0.4]));
+    assert!(l["bounds"][0].as_f64().unwrap() < 0.2 && l["bounds"][1].as_f64().unwrap() > 0.4);
+}
+
+/// The height of a PNG, from its IHDR chunk.
+fn png_height(bytes: &[u8]) -> u32 {
+    u32::from_be_bytes(bytes[20..24].try_into().unwrap())
+}
+
+#[test]
+fn the_plot_of_an_adaptive_law_draws_its_estimates_below_the_inputs() {
+    let dir = temp_dir();
+    for (file, height) in [
+        ("long-run-regulation.toml", 1280),
+        ("tracking-bounded-torque.toml", 900),
+    ] {
+        let png = dir.join(file.replace(".toml", ".png"));
+        let cfg = config(file);
+        let out = rtdrive(&[
+            "sim",
+            cfg.to_str().unwrap(),
+            "--set",
+            "duration_s=5",
+            "--plot",
+            png.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        assert_eq!(png_height(&bytes), height, "{file}");
+    }
+}
