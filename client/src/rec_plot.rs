@@ -101,7 +101,8 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
             &mut on_message,
         )
         .with_context(|| format!("cannot plot {}", args.file.display()))?;
-    if !report.exact() {
+    let incomplete = crate::replay::incomplete(&report);
+    if incomplete.is_none() && !report.exact() {
         eprintln!(
             "warning: the replay does not reproduce the recorded commands exactly (another build?); \
              run.png shows the recomputed rows"
@@ -150,6 +151,11 @@ pub fn run(args: &PlotArgs) -> Result<Outcome> {
     }
     for w in warnings {
         eprintln!("warning: {w}");
+    }
+    // Drawn from what was readable; a damaged file or one with no cycle is still an error.
+    if let Some(problem) = incomplete {
+        eprintln!("error: {problem}");
+        return Ok(Outcome::Failed);
     }
     Ok(Outcome::Success)
 }

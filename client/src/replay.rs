@@ -14,7 +14,7 @@
 //! have commanded on the same inputs — open loop: the recorded states are not what the robot
 //! would have done under the new commands.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use rtdrive_config::service::Clock;
 use rtdrive_control::sim::Row;
@@ -29,7 +29,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::{BadConfig, Outcome};
+use crate::Outcome;
 
 /// `rtdrive replay`.
 #[derive(Debug, Clone, Args)]
@@ -97,17 +97,36 @@ pub struct ReplayReport {
     pub channels: BTreeMap<String, Channel>,
     /// The recording was cut (a killed writer): only its complete chunks were replayed.
     pub truncated: Option<String>,
+    /// What of the recording was found damaged and skipped (one line), if anything: a replay
+    /// of a damaged file compared only what was readable, and is not bit-exact.
+    pub damaged: Option<String>,
+    /// Chunks skipped for a failed CRC, decompression or parse.
+    pub skipped_chunks: u64,
+    /// Cycles whose recorded command was compared with the replay's (or found missing on one
+    /// side).
+    pub compared_cycles: u64,
+    /// The last cycle of a truncated recording, which the cut may have split: not replayed.
+    pub cut_cycles: u64,
     /// How the replayed cycle ended (`end_of_run`, `mismatch`, or `recording_ended`).
     pub ended: String,
 }
 
 impl ReplayReport {
-    /// Every command and estimate came back bit for bit.
+    /// Every command and estimate came back bit for bit, of an undamaged recording, and at least
+    /// one cycle was compared.
     pub fn exact(&self) -> bool {
-        self.unmatched_commands == 0
+        self.complete()
+            && self.unmatched_commands == 0
             && self.command_header_mismatches == 0
             && self.out_of_order_records == 0
             && self.channels.values().all(|c| c.differing == 0)
+    }
+
+    /// The replay compared something, and everything the recording held: no cycle compared,
+    /// or a damaged recording (a chunk skipped in the middle, a CRC that fails), leaves nothing
+    /// to call exact. A torn tail (a killed writer) is the documented truncation, not damage.
+    pub fn complete(&self) -> bool {
+        self.damaged.is_none() && self.compared_cycles > 0
     }
 }
 
@@ -186,7 +205,6 @@ struct RunDescription {
     /// Setpoints by the cycle that polled them.
     setpoints: BTreeMap<u64, Vec<Setpoint>>,
     setpoint_count: u64,
-    truncated: Option<String>,
 }
 
 fn describe(file: &Path) -> Result<RunDescription> {
@@ -218,9 +236,18 @@ fn describe(file: &Path) -> Result<RunDescription> {
         }
         ControlFlow::Continue(())
     })
-    .with_context(|| format!("cannot read {}", file.display()))?;
-    d.truncated = summary.truncated;
+    .map_err(|e| read_error(file, e))?;
+    // Damage and truncation are reported by the second pass, which reads the same.
+    let _ = summary;
     Ok(d)
+}
+
+/// A read error as one line that names the file once.
+fn read_error(file: &Path, e: rtdrive_record::ReadError) -> anyhow::Error {
+    match e {
+        rtdrive_record::ReadError::Io { .. } => anyhow!("{e}"),
+        other => anyhow!("cannot read {}: {other}", file.display()),
+    }
 }
 
 /// Replays the recording `file` with the extra scenario `overrides`.
@@ -251,20 +278,30 @@ impl Prepared {
     pub fn open(file: &Path, overrides: &[String]) -> Result<Prepared> {
         let mut described = describe(file)?;
         let run = std::mem::take(&mut described.run);
+        // What the file itself holds is input, not configuration: a recording without a
+        // controller's run, or whose scenario or service does not load, is a file this build
+        // cannot replay (exit 1); only the operator's own --set is a usage error (exit 2).
         if run.is_empty() {
-            bail!(BadConfig(format!(
-            "{}: no controller recording in this file (no `rtdrive.run` metadata with role = controller)",
-            file.display()
-        )));
+            bail!(
+                "{}: no controller recording in this file (no `rtdrive.run` metadata with role = controller)",
+                file.display()
+            );
         }
         let scenario_text = described
             .scenario
             .take()
             .ok_or_else(|| anyhow!("{}: no scenario.toml attachment", file.display()))?;
-        let mut all_overrides = lines(run.get("scenario_overrides"));
-        all_overrides.extend(overrides.iter().cloned());
+        let recorded_overrides = lines(run.get("scenario_overrides"));
         let name = format!("{} (scenario.toml attachment)", file.display());
-        let scenario = rtdrive_config::load_str(&scenario_text, &name, &all_overrides)?;
+        let recorded = rtdrive_config::load_str(&scenario_text, &name, &recorded_overrides)
+            .map_err(|e| anyhow!("the recorded scenario does not load: {e}"))?;
+        let scenario = if overrides.is_empty() {
+            recorded
+        } else {
+            let mut all_overrides = recorded_overrides;
+            all_overrides.extend(overrides.iter().cloned());
+            rtdrive_config::load_str(&scenario_text, &name, &all_overrides)?
+        };
         let service_overrides = lines(run.get("service_overrides"));
         let service = match described.service.take() {
             Some(text) => {
@@ -275,9 +312,10 @@ impl Prepared {
                 std::fs::write(&p, text)?;
                 let s = rtdrive_config::load_service(Some(&p), &service_overrides);
                 let _ = std::fs::remove_dir_all(&dir);
-                s?
+                s.map_err(|e| anyhow!("the recorded service file does not load: {e}"))?
             }
-            None => rtdrive_config::load_service(None, &service_overrides)?,
+            None => rtdrive_config::load_service(None, &service_overrides)
+                .map_err(|e| anyhow!("the recorded service overrides do not load: {e}"))?,
         };
         let clock = match run.get("clock").map(String::as_str) {
             Some("lockstep") => Clock::Lockstep,
@@ -318,7 +356,6 @@ impl Prepared {
             clock: clock.as_str().into(),
             open_loop: !overrides.is_empty(),
             overrides,
-            truncated: described.truncated.take(),
             setpoints: described.setpoint_count,
             ended: "recording_ended".into(),
             ..Default::default()
@@ -355,7 +392,7 @@ impl Prepared {
             current: None,
             done: false,
         };
-        rtdrive_record::stream_file(&file, |item| {
+        let read = rtdrive_record::stream_file(&file, |item| {
             let Streamed::Message(m) = item else {
                 return ControlFlow::Continue(());
             };
@@ -369,9 +406,13 @@ impl Prepared {
             replayer.take(index, m.record, &mut on_row);
             ControlFlow::Continue(())
         })
-        .with_context(|| format!("cannot read {}", file.display()))?;
-        replayer.finish(&mut on_row);
-        Ok(replayer.report)
+        .map_err(|e| read_error(&file, e))?;
+        replayer.finish(&mut on_row, read.truncated.is_some());
+        let mut report = replayer.report;
+        report.truncated = read.truncated;
+        report.skipped_chunks = read.damage.skipped_chunks;
+        report.damaged = read.damage.is_damaged().then(|| read.damage.to_string());
+        Ok(report)
     }
 }
 
@@ -452,8 +493,17 @@ impl Replayer {
         }
     }
 
-    /// The end of the file: the last cycle gathered and any setpoint cycles after it.
-    fn finish(&mut self, on_row: &mut impl FnMut(&Row)) {
+    /// The end of the file: the last cycle gathered and any setpoint cycles after it. In a
+    /// file cut short by a killed writer the last cycle gathered may be cut too (its state in
+    /// the last complete chunk, its command in the torn one): it is not replayed, and neither
+    /// is anything after it.
+    fn finish(&mut self, on_row: &mut impl FnMut(&Row), truncated: bool) {
+        if truncated {
+            if self.current.take().is_some() {
+                self.report.cut_cycles += 1;
+            }
+            return;
+        }
         if let Some((i, input)) = self.current.take() {
             self.replay_cycle(i, input, on_row);
         }
@@ -509,6 +559,7 @@ impl Replayer {
         let recomputed = io.published.pop();
         report.recomputed_commands += u64::from(recomputed.is_some());
         io.published.clear();
+        report.compared_cycles += u64::from(input.command.is_some());
         match (&input.command, recomputed) {
             (Some(r), Some(c)) => {
                 let ch = &mut report.channels;
@@ -560,10 +611,32 @@ pub fn run(args: &ReplayArgs) -> Result<Outcome> {
     } else {
         print(&report);
     }
+    if let Some(problem) = incomplete(&report) {
+        eprintln!("error: {problem}");
+        return Ok(Outcome::Failed);
+    }
     Ok(if report.open_loop || report.exact() {
         Outcome::Success
     } else {
         Outcome::Failed
+    })
+}
+
+/// Why the replay of `r` cannot vouch for the recording (one line), if it cannot.
+pub fn incomplete(r: &ReplayReport) -> Option<String> {
+    if let Some(d) = &r.damaged {
+        return Some(format!(
+            "{}: the recording is damaged: {d}; only what was readable was replayed",
+            r.file.display()
+        ));
+    }
+    (r.compared_cycles == 0).then(|| {
+        format!(
+            "{}: no recorded cycle to compare ({} cycles, {} commands recorded)",
+            r.file.display(),
+            r.cycles,
+            r.recorded_commands
+        )
     })
 }
 
@@ -579,7 +652,17 @@ fn print(r: &ReplayReport) {
         r.recomputed_commands
     );
     if let Some(t) = &r.truncated {
-        println!("note: the recording is truncated ({t}); its complete chunks were replayed");
+        println!(
+            "note: the recording is truncated ({t}); its complete chunks were replayed{}",
+            if r.cut_cycles > 0 {
+                ", but for their last cycle, which the cut may have split"
+            } else {
+                ""
+            }
+        );
+    }
+    if let Some(d) = &r.damaged {
+        println!("the recording is damaged: {d}");
     }
     if r.open_loop {
         println!(
@@ -615,6 +698,10 @@ fn print(r: &ReplayReport) {
             "{}",
             if r.exact() {
                 "bit-exact: every command and estimate reproduced"
+            } else if r.damaged.is_some() {
+                "NOT bit-exact: the recording is damaged"
+            } else if r.compared_cycles == 0 {
+                "NOT bit-exact: no cycle compared"
             } else {
                 "NOT bit-exact"
             }

@@ -2492,3 +2492,280 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
         "good commands were applied: {applied:?}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// 8. Hostile recordings.
+
+/// How `rtdrive replay` or `rtdrive plot` ended on one file.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+enum Verdict {
+    /// Exit 0 (a replay: said bit-exact).
+    Ok,
+    /// Exit 1 with a one-line `error: …` on stderr.
+    Refused,
+    /// Anything else: another exit code, a signal (an abort), a panic, several lines, a hang.
+    Wrong(String),
+}
+
+/// Runs `rtdrive ARGS` for at most 60 s (a FIFO must never be waited on) and judges its end.
+fn judge(args: &[&str]) -> Verdict {
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = std::process::Command::new(common::bin_dir().join("rtdrive"))
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > until {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Verdict::Wrong("still running after 60 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let mut stderr = String::new();
+    use std::io::Read as _;
+    let _ = child.stderr.take().unwrap().read_to_string(&mut stderr);
+    if stderr.contains("panicked at") {
+        return Verdict::Wrong(format!("panicked: {stderr}"));
+    }
+    match (status.code(), status.signal()) {
+        (Some(0), _) => Verdict::Ok,
+        (Some(1), _) => {
+            let lines: Vec<&str> = stderr
+                .lines()
+                .filter(|l| !l.starts_with("warning:"))
+                .collect();
+            if lines.len() == 1 && lines[0].starts_with("error: ") {
+                Verdict::Refused
+            } else {
+                Verdict::Wrong(format!("exit 1 with {} error lines: {stderr}", lines.len()))
+            }
+        }
+        (code, signal) => Verdict::Wrong(format!("exit {code:?}, signal {signal:?}: {stderr}")),
+    }
+}
+
+/// Recordings as a hostile file, a failing disk and a killed writer leave them, given to
+/// `rtdrive replay` and `rtdrive plot`: the crafted length fields
+/// (`rtdrive_testkit::hostile::crafted`), files the Python `mcap` writer makes with foreign
+/// schemas (skipped without it), an empty file, a directory, a FIFO, truncations and bit flips
+/// of a short recording of the real daemons. In-process through the reader, every truncation
+/// point and 1 000 bit flips; through the binaries, every crafted, foreign and odd file and a
+/// sample of the cut and flipped ones. Each is refused with one `error:` line and exit 1, or
+/// replays bit-exact with exit 0 (a flip in the summary section, which holds no message; a cut
+/// that leaves a chunk of cycles: a torn tail is the documented truncation): never a panic, an
+/// abort or a wait.
+#[test]
+fn hostile_recordings_are_refused_with_one_line_errors_and_exit_1_never_a_panic_an_abort_or_a_wait()
+{
+    const FLIPS: usize = 1000;
+    const FLIPS_TO_THE_BINARY: usize = FLIPS;
+    const CUTS_TO_THE_BINARY: usize = 40;
+    let _one = daemons();
+    let dir = temp_dir("hostile-recordings");
+    let file = dir.join("short.mcap");
+    let cfg = config("dynamic-adaptive.toml");
+    let inst = instance();
+    let out = common::spawn_rtdrive(
+        &[
+            "run",
+            cfg.to_str().unwrap(),
+            "--clock",
+            "lockstep",
+            "--set",
+            "duration_s=0.05",
+            "--record",
+            file.to_str().unwrap(),
+            "--out",
+            dir.join("out").to_str().unwrap(),
+        ],
+        &inst,
+    )
+    .wait_with_output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&file).unwrap();
+    let full = rtdrive_record::read_bytes(&bytes).unwrap();
+    assert!(full.truncated.is_none() && !full.damage.is_damaged());
+    let replay_of = |p: &Path| judge(&["replay", p.to_str().unwrap()]);
+    assert_eq!(
+        replay_of(&file),
+        Verdict::Ok,
+        "the intact recording replays bit-exact"
+    );
+    // The data section ends where the footer says the summary starts.
+    let footer_at = bytes.len() - 8 - 9 - 20;
+    let data_end = u64::from_le_bytes(bytes[footer_at + 9..footer_at + 17].try_into().unwrap());
+
+    // In-process, through the reader: every truncation point and the bit flips.
+    let read = |b: &[u8]| {
+        std::panic::catch_unwind(|| {
+            rtdrive_record::read_bytes(b).map(|r| (r.damage.is_damaged(), r.truncated.is_some()))
+        })
+    };
+    let (mut panics, mut cut_damaged) = (0, 0);
+    for cut in 0..bytes.len() {
+        match read(&bytes[..cut]) {
+            Err(_) => panics += 1,
+            Ok(Ok((true, _))) => cut_damaged += 1,
+            _ => {}
+        }
+    }
+    let mut rng = Rng::new(seed());
+    let mut flips = Vec::new();
+    let (mut flips_caught, mut flips_after) = (0, 0);
+    for _ in 0..FLIPS {
+        let at = rng.below(bytes.len());
+        let mut f = bytes.clone();
+        f[at] ^= 1 << rng.below(8);
+        match read(&f) {
+            Err(_) => panics += 1,
+            Ok(Err(_)) | Ok(Ok((true, _))) => flips_caught += 1,
+            Ok(Ok((false, _))) => flips_after += 1,
+        }
+        flips.push((at, f));
+    }
+    summary!(
+        "hostile recordings in-process: {} truncation points of the {}-byte recording (damage \
+         reported for {cut_damaged}), {FLIPS} bit flips ({flips_caught} caught, {flips_after} \
+         after the {data_end}-byte data section read unchanged), panics {panics}",
+        bytes.len(),
+        bytes.len()
+    );
+    assert_eq!(panics, 0);
+    assert_eq!(cut_damaged, 0, "a torn file is not damaged");
+
+    // Through the binaries.
+    let mut files: Vec<(String, PathBuf, Verdict)> = Vec::new();
+    for c in rtdrive_testkit::hostile::crafted(rtdrive_record::RECORD_LENGTH_LIMIT) {
+        let p = dir.join(format!("crafted-{}.mcap", files.len()));
+        std::fs::write(&p, &c.bytes).unwrap();
+        files.push((format!("crafted: {}", c.name), p, Verdict::Refused));
+    }
+    let python = dir.join("python");
+    std::fs::create_dir_all(&python).unwrap();
+    let script = rtdrive_testkit::repo_path("crates/record/tests/python/foreign_recordings.py");
+    let py = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&python)
+        .arg(rtdrive_record::Topic::State.schema_name())
+        .output();
+    let mut python_files = 0;
+    match py {
+        Ok(o) if o.status.success() => {
+            for line in String::from_utf8_lossy(&o.stdout).lines() {
+                python_files += 1;
+                files.push((
+                    format!("python: {line}"),
+                    PathBuf::from(line),
+                    Verdict::Refused,
+                ));
+            }
+        }
+        _ => summary!(
+            "hostile recordings: the Python mcap writer is not installed: its files skipped"
+        ),
+    }
+    let empty = dir.join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let sub = dir.join("a-directory.mcap");
+    std::fs::create_dir_all(&sub).unwrap();
+    let fifo = dir.join("fifo.mcap");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    for (what, p) in [("empty file", empty), ("directory", sub), ("FIFO", fifo)] {
+        files.push((what.to_string(), p, Verdict::Refused));
+    }
+    let odd = files.len();
+    // Cuts: at every 1/CUTS of the data section (torn: bit-exact, noted), inside the header
+    // (refused), and in the summary (bit-exact).
+    // A cut replays bit-exact when a chunk with a command is left before it (a torn tail is the
+    // documented truncation), and is refused when none is (no cycle to compare).
+    let torn = |cut: usize| {
+        let commands = rtdrive_record::read_bytes(&bytes[..cut])
+            .map(|r| r.of(rtdrive_record::Topic::Command).count())
+            .unwrap_or(0);
+        if commands > 0 {
+            Verdict::Ok
+        } else {
+            Verdict::Refused
+        }
+    };
+    for k in 0..=CUTS_TO_THE_BINARY {
+        let cut = (bytes.len() * k / CUTS_TO_THE_BINARY).min(bytes.len() - 1);
+        let p = dir.join(format!("cut-{cut}.mcap"));
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        files.push((format!("cut at {cut}"), p, torn(cut)));
+    }
+    let cuts = files.len() - odd;
+    for (at, f) in flips.iter().step_by(FLIPS / FLIPS_TO_THE_BINARY) {
+        let p = dir.join(format!("flip-{at}.mcap"));
+        std::fs::write(&p, f).unwrap();
+        let expect = if (*at as u64) < data_end {
+            Verdict::Refused
+        } else {
+            Verdict::Ok
+        };
+        files.push((format!("flip at {at}"), p, expect));
+    }
+    let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
+    let mut problems = Vec::new();
+    let (mut bit_exact, mut refused) = (0, 0);
+    for (what, p, expect) in &files {
+        let got = replay_of(p);
+        match got {
+            Verdict::Ok => bit_exact += 1,
+            Verdict::Refused => refused += 1,
+            Verdict::Wrong(_) => {}
+        }
+        if got != *expect {
+            problems.push(format!("replay of {what}: {got:?}, expected {expect:?}"));
+        }
+        *outcomes
+            .entry(format!("{got:?}").chars().take(20).collect())
+            .or_default() += 1;
+    }
+    // rtdrive plot on the odd files and a few others.
+    let plots = dir.join("plots");
+    let mut plotted = 0;
+    for (what, p, expect) in files
+        .iter()
+        .take(odd)
+        .chain(files.iter().skip(odd).step_by(20))
+    {
+        plotted += 1;
+        let got = judge(&[
+            "plot",
+            p.to_str().unwrap(),
+            "--out",
+            plots.to_str().unwrap(),
+        ]);
+        if got != *expect {
+            problems.push(format!("plot of {what}: {got:?}, expected {expect:?}"));
+        }
+    }
+    summary!(
+        "hostile recordings to rtdrive replay: {} files ({} crafted, {python_files} from Python \
+         mcap, an empty file, a directory, a FIFO, {cuts} cuts, {} bit flips): {refused} refused \
+         with one error line and exit 1, {bit_exact} bit-exact with exit 0; rtdrive plot on \
+         {plotted}; panics, aborts, hangs and other ends {}",
+        files.len(),
+        odd - 3 - python_files,
+        files.len() - odd - cuts,
+        problems.len()
+    );
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

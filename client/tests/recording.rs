@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{assert_bit_exact, bin_dir, config, daemons, poll, replay, rtdrive, stderr};
+use common::{assert_bit_exact, bin_dir, config, daemons, poll, replay, rtdrive, stderr, stdout};
 use rtdrive_ipc::{
     open_node, ControllerStatus, IpcConfig, StatePublisher, StateSample, StatusSubscriber,
 };
@@ -341,6 +341,134 @@ fn sigterm_leaves_complete_files_and_sigkill_readable_ones() {
         "gaps in the ticks"
     );
     assert_eq!(ticks[0], 1);
+}
+
+/// A controller killed by SIGKILL leaves its last chunk torn: that tail is the documented
+/// truncation, so the file replays bit-exact with the truncation noted. The same file with one
+/// byte of its first chunk changed is damaged: the chunk is skipped and counted, the chunks
+/// after it are still read, and the replay is not bit-exact and exits 1 with one error line.
+#[test]
+fn a_recording_torn_by_sigkill_replays_bit_exact_and_one_with_a_bad_chunk_is_not() {
+    let _one = daemons();
+    let dir = temp_dir("torn");
+    let inst = instance();
+    let cfg = config("parking-velocity-limits.toml");
+    let file = dir.join("controller.mcap");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &[&long[..], &["--record", file.to_str().unwrap()]].concat(),
+        &dir,
+    );
+    let mut plant = spawn("rtdrive-plant", &cfg, &inst, &long, &dir);
+    // Past the first few 1 s flushes: several complete chunks.
+    wait_for_file(&file, 64 << 10);
+    std::thread::sleep(Duration::from_millis(2500));
+    unsafe { libc::kill(controller.id() as i32, libc::SIGKILL) };
+    let _ = wait_exit(&mut controller);
+    unsafe { libc::kill(plant.id() as i32, libc::SIGTERM) };
+    assert!(wait_exit(&mut plant).success());
+
+    let rec = read_file(&file).unwrap();
+    assert!(rec.truncated.is_some(), "a killed writer leaves no summary");
+    assert!(!rec.damage.is_damaged(), "{}", rec.damage);
+    let o = rtdrive(&["replay", file.to_str().unwrap()]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}\n{}", stderr(&o));
+    assert!(out.contains("note: the recording is truncated"), "{out}");
+    assert!(out.contains("bit-exact: every command"), "{out}");
+
+    // One byte of the second chunk's compressed data changed (the first declares the channels).
+    let bytes = std::fs::read(&file).unwrap();
+    let mut chunks = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push(at);
+        }
+        at += 9 + len;
+    }
+    assert!(chunks.len() >= 3, "{} chunks", chunks.len());
+    let mut damaged = bytes.clone();
+    damaged[chunks[1] + 9 + 200] ^= 0x20;
+    let bad = dir.join("damaged.mcap");
+    std::fs::write(&bad, &damaged).unwrap();
+    let d = read_file(&bad).unwrap();
+    assert_eq!(d.damage.skipped_chunks, 1, "{}", d.damage);
+    assert!(
+        count(&d, Topic::Command) > 0,
+        "the chunks after it are read"
+    );
+    let o = rtdrive(&["replay", bad.to_str().unwrap(), "--json"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(stdout(&o).lines().last().unwrap()).unwrap();
+    assert_eq!(v["skipped_chunks"], 1, "{v}");
+    assert!(v["compared_cycles"].as_u64().unwrap() > 0, "{v}");
+    let err = stderr(&o);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("error: ") && err.contains("the recording is damaged"),
+        "{err}"
+    );
+    let o = rtdrive(&["replay", bad.to_str().unwrap()]);
+    assert!(
+        stdout(&o).contains("NOT bit-exact: the recording is damaged"),
+        "{}",
+        stdout(&o)
+    );
+}
+
+/// Two instances started in the same second and recording into one directory (`[record]
+/// path`) leave a file each per daemon: their names carry the pid, and each is created with
+/// `O_EXCL`, never over another.
+#[test]
+fn two_starts_in_one_second_into_one_recording_directory_leave_a_file_each() {
+    let _one = daemons();
+    let dir = temp_dir("same-second");
+    let recordings = dir.join("recordings");
+    let cfg = config("dynamic-adaptive.toml");
+    let record = format!("record.path=\"{}\"", recordings.display());
+    let runs: Vec<Child> = (0..2)
+        .map(|k| {
+            let out = dir.join(format!("out{k}"));
+            Command::new(bin_dir().join("rtdrive"))
+                .args(["run", cfg.to_str().unwrap(), "--clock", "lockstep"])
+                .args(["--set", "duration_s=0.3", "--instance", &instance()])
+                .args(["--out", out.to_str().unwrap()])
+                .args(["--service-set", &root_arg(), "--service-set", &record])
+                .args(["--service-set", &prefix_arg()])
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for r in runs {
+        let o = r.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let mut names: Vec<String> = std::fs::read_dir(&recordings)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 4, "{names:?}");
+    for role in ["controller", "plant"] {
+        let of_role: Vec<&String> = names.iter().filter(|n| n.starts_with(role)).collect();
+        assert_eq!(of_role.len(), 2, "{names:?}");
+        let secs: Vec<&str> = of_role
+            .iter()
+            .map(|n| n.split('-').nth(1).unwrap())
+            .collect();
+        println!("{role}: {of_role:?} (same second: {})", secs[0] == secs[1]);
+    }
+    for n in &names {
+        let r = read_file(recordings.join(n)).unwrap();
+        assert!(r.truncated.is_none() && !r.damage.is_damaged(), "{n}");
+    }
 }
 
 /// A test publisher stands in for the plant: fresh states, NaN and out-of-range ones, a gap

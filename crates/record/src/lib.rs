@@ -18,7 +18,8 @@
 //! * [`topic`] — [`Topic`] (the channels, all under `/rtdrive/`) and [`Record`].
 //! * [`writer`] — [`Recorder`]: chunked zstd, streamed in place, size-capped rotation,
 //!   attachments and metadata for the run.
-//! * [`reader`] — [`read_file`], tolerant of truncation, and [`merge`].
+//! * [`reader`] — [`read_file`], tolerant of truncation, and [`merge`]; [`pull`] — the scan
+//!   under both, which trusts no length and no chunk of a file before checking it.
 //! * [`channels`] — the recorded input channels of each law, one table for the CSV, JSON
 //!   peaks, summaries and plots; [`csv`] — the streamed CSV of a run (`rtdrive sim --csv`, the
 //!   controller's `run.csv`).
@@ -60,14 +61,15 @@
 pub mod channels;
 pub mod csv;
 pub mod descriptor;
+pub mod pull;
 pub mod reader;
 pub mod schema;
 pub mod topic;
 pub mod writer;
 
 pub use reader::{
-    merge, read_bytes, read_file, stream_file, AttachmentRecord, MergeError, MergeSummary,
-    ReadError, RecordedMessage, Recording, StreamSummary, Streamed,
+    merge, read_bytes, read_file, stream_file, AttachmentRecord, Damage, MergeError, MergeSummary,
+    ReadError, RecordedMessage, Recording, StreamSummary, Streamed, RECORD_LENGTH_LIMIT,
 };
 pub use schema::{
     CommandSent, ControllerStatusRecord, CycleTiming, Estimates, Event, EventKind, FrameTransform,

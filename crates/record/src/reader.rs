@@ -5,6 +5,10 @@
 //! (the whole file is read anyway) and is what makes a file cut short by a SIGKILL readable:
 //! the scan stops at the first record that is incomplete — the chunk that was being written —
 //! and [`Recording::truncated`] says so, with every message of the complete chunks before it.
+//! A file is input from outside and is checked as such ([`crate::pull`]): lengths are bounded
+//! ([`RECORD_LENGTH_LIMIT`]), every chunk's CRC is checked before its records are used, a chunk
+//! that fails is skipped and counted and the read goes on after it ([`Recording::damage`]), and
+//! anything but a regular file is refused.
 //!
 //! [`merge`] combines the controller's and the plant's own recordings (each process records
 //! what it sees, on its own topics) into one file ordered by log time. Both use
@@ -15,6 +19,8 @@ use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+pub use crate::pull::{Damage, RECORD_LENGTH_LIMIT};
+use crate::pull::{End, Item, Pull, PullError, RawChannel};
 use crate::topic::{Record, Topic};
 use crate::writer::{Compression, RecorderOptions};
 
@@ -58,6 +64,8 @@ pub struct Recording {
     /// `Some(why)` when the file ends before its data section does (a killed writer): the
     /// messages are those of the complete chunks.
     pub truncated: Option<String>,
+    /// What was found damaged and skipped (nothing, for a complete or a torn file).
+    pub damage: Damage,
 }
 
 impl Recording {
@@ -88,9 +96,9 @@ pub enum ReadError {
         /// The cause.
         source: std::io::Error,
     },
-    /// The file is not an MCAP file (or its header is damaged).
+    /// The file is not an MCAP file (or its start is damaged): why.
     #[error("not an MCAP recording: {0}")]
-    NotMcap(mcap::McapError),
+    NotMcap(String),
     /// A message of a known topic does not decode with that topic's schema.
     #[error("message on {topic} at log time {log_time_ns} ns does not decode: {source}")]
     Decode {
@@ -127,12 +135,12 @@ pub enum MergeError {
         source: std::io::Error,
     },
     /// An input is not an MCAP file.
-    #[error("merge input {path} is not an MCAP recording: {source}")]
+    #[error("merge input {path} is not an MCAP recording: {why}")]
     NotMcap {
         /// The input.
         path: PathBuf,
-        /// The cause.
-        source: mcap::McapError,
+        /// Why.
+        why: String,
     },
     /// The output could not be created or written.
     #[error("cannot write merged recording {path}: {source}")]
@@ -159,6 +167,8 @@ pub struct MergeSummary {
     pub counts: BTreeMap<String, u64>,
     /// Inputs that were truncated (their complete chunks were merged).
     pub truncated_inputs: Vec<PathBuf>,
+    /// Inputs found damaged, and what was skipped of them (the rest was merged).
+    pub damaged_inputs: Vec<(PathBuf, Damage)>,
     /// Messages that came [`MERGE_WINDOW_NS`] of log time or more after a later one of their
     /// own input: written when met, so the output is not in log-time order there (the daemons
     /// never write such files: their disorder is one drain of the recorder's rings).
@@ -169,177 +179,62 @@ pub struct MergeSummary {
 /// merged in order: the merge holds this much of every input in memory, not the whole file.
 pub const MERGE_WINDOW_NS: u64 = 2_000_000_000;
 
-/// A channel as found in a file.
-#[derive(Debug, Clone)]
-struct RawChannel {
-    topic: String,
-    message_encoding: String,
-    metadata: BTreeMap<String, String>,
-    schema: Option<RawSchema>,
+/// Opens `path` for reading if it is a regular file, and its length. A FIFO, a directory or a
+/// device is refused with an error that says what it is, never opened for a blocking read (the
+/// open itself does not block: `O_NONBLOCK`, which a regular file ignores).
+pub(crate) fn open_regular(path: &Path) -> std::io::Result<(std::fs::File, u64)> {
+    use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_CLOEXEC)
+        .open(path)?;
+    let meta = file.metadata()?;
+    let kind = meta.file_type();
+    let what = if kind.is_file() {
+        return Ok((file, meta.len()));
+    } else if kind.is_dir() {
+        "a directory"
+    } else if kind.is_fifo() {
+        "a FIFO"
+    } else if kind.is_socket() {
+        "a socket"
+    } else if kind.is_char_device() {
+        "a character device"
+    } else if kind.is_block_device() {
+        "a block device"
+    } else {
+        "not a file"
+    };
+    Err(std::io::Error::new(
+        std::io::ErrorKind::InvalidInput,
+        format!("not a regular file (it is {what})"),
+    ))
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
-struct RawSchema {
-    name: String,
-    encoding: String,
-    data: Vec<u8>,
-}
-
-/// What a raw scan meets, in file order (messages only from the data section).
-enum Item<'a> {
-    Message {
-        header: mcap::records::MessageHeader,
-        channel: &'a RawChannel,
-        data: Cow<'a, [u8]>,
-    },
-    Attachment(AttachmentRecord),
-    Metadata(mcap::records::Metadata),
-}
-
-/// A recording read record by record from its start: the messages, attachments and metadata
-/// of its data section, one [`Pull::next`] at a time. Memory stays at one chunk whatever the
-/// file's size: the sans-I/O linear reader asks for the bytes it needs, and each chunk's CRC is
-/// checked before any of its records is handed out, so a chunk cut short by a killed writer
-/// yields nothing.
-struct Pull<R> {
+/// Scans the recording `src` (`len` bytes) from its start, calling `f` for every message,
+/// attachment and metadata record of the data section (see [`crate::pull`]) until `f` breaks.
+/// Returns how the scan ended (`None` if `f` broke) and what it found damaged.
+fn scan<R: std::io::Read + std::io::Seek, E>(
     src: R,
-    reader: mcap::sans_io::linear_reader::LinearReader,
-    schemas: HashMap<u16, RawSchema>,
-    channels: HashMap<u16, RawChannel>,
-    seen_header: bool,
-    /// Set at the end: `Some(reason)` if the data section was cut short.
-    end: Option<Option<String>>,
-}
-
-/// Why a [`Pull`] could not go on.
-enum PullError {
-    NotMcap(mcap::McapError),
-    Io(std::io::Error),
-}
-
-impl<R: std::io::Read> Pull<R> {
-    fn new(src: R) -> Self {
-        use mcap::sans_io::linear_reader::{LinearReader, LinearReaderOptions};
-        Pull {
-            src,
-            reader: LinearReader::new_with_options(
-                LinearReaderOptions::default().with_prevalidate_chunk_crcs(true),
-            ),
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            seen_header: false,
-            end: None,
-        }
-    }
-
-    /// `Some(reason)` once the read has ended early (cut short), `None` otherwise.
-    fn truncated(&self) -> Option<String> {
-        self.end.clone().flatten()
-    }
-
-    fn stop(&mut self, why: Option<String>) -> Result<Option<Item<'_>>, PullError> {
-        self.end = Some(why);
-        Ok(None)
-    }
-
-    /// The next message, attachment or metadata record; `None` at the end of the data section
-    /// (or where the file is cut short, see [`Pull::truncated`]).
-    fn next(&mut self) -> Result<Option<Item<'_>>, PullError> {
-        use mcap::records::Record as R;
-        use mcap::sans_io::linear_reader::LinearReadEvent;
-        if self.end.is_some() {
-            return Ok(None);
-        }
-        loop {
-            let event = match self.reader.next_event() {
-                None => return self.stop(Some("file ends without a data end record".into())),
-                Some(Err(e)) if !self.seen_header => return Err(PullError::NotMcap(e)),
-                Some(Err(e)) => return self.stop(Some(e.to_string())),
-                Some(Ok(LinearReadEvent::ReadRequest(need))) => {
-                    let buf = self.reader.insert(need);
-                    let n = loop {
-                        match self.src.read(buf) {
-                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                            other => break other.map_err(PullError::Io)?,
-                        }
-                    };
-                    self.reader.notify_read(n);
-                    continue;
-                }
-                Some(Ok(LinearReadEvent::Record { opcode, data })) => (opcode, data),
-            };
-            let record = match mcap::parse_record(event.0, event.1) {
-                Ok(r) => r,
-                Err(e) if !self.seen_header => return Err(PullError::NotMcap(e)),
-                Err(e) => {
-                    let why = e.to_string();
-                    return self.stop(Some(why));
-                }
-            };
-            match record {
-                R::Header(_) => self.seen_header = true,
-                R::Schema { header, data } => {
-                    let schema = RawSchema {
-                        name: header.name,
-                        encoding: header.encoding,
-                        data: data.into_owned(),
-                    };
-                    self.schemas.insert(header.id, schema);
-                }
-                R::Channel(c) => {
-                    let channel = RawChannel {
-                        topic: c.topic,
-                        message_encoding: c.message_encoding,
-                        metadata: c.metadata,
-                        schema: self.schemas.get(&c.schema_id).cloned(),
-                    };
-                    self.channels.insert(c.id, channel);
-                }
-                // A message on an undeclared channel cannot be interpreted; MCAP writers never
-                // produce one, and a damaged file is better read past it.
-                R::Message { header, data } if self.channels.contains_key(&header.channel_id) => {
-                    let data = Cow::Owned(data.into_owned());
-                    let channel = &self.channels[&header.channel_id];
-                    return Ok(Some(Item::Message {
-                        header,
-                        channel,
-                        data,
-                    }));
-                }
-                R::Attachment { header, data, .. } => {
-                    return Ok(Some(Item::Attachment(AttachmentRecord {
-                        name: header.name,
-                        media_type: header.media_type,
-                        data: data.into_owned(),
-                    })))
-                }
-                R::Metadata(m) => return Ok(Some(Item::Metadata(m))),
-                R::DataEnd(_) => return self.stop(None),
-                _ => {}
-            }
-        }
-    }
-}
-
-/// Scans the recording `src` from its start, calling `f` for every message, attachment and
-/// metadata record of the data section (see [`Pull`]) until `f` breaks. Returns `Some(reason)`
-/// if the data section is cut short.
-fn scan<E>(
-    src: impl std::io::Read,
+    len: u64,
     mut f: impl FnMut(Item<'_>) -> Result<std::ops::ControlFlow<()>, E>,
-    not_mcap: impl Fn(mcap::McapError) -> E,
+    not_mcap: impl Fn(String) -> E,
     io_error: impl Fn(std::io::Error) -> E,
-) -> Result<Option<String>, E> {
-    let mut pull = Pull::new(src);
+) -> Result<(Option<End>, Damage), E> {
+    let mut pull = match Pull::new(src, len) {
+        Ok(p) => p,
+        Err(PullError::NotMcap(why)) => return Err(not_mcap(why)),
+        Err(PullError::Io(e)) => return Err(io_error(e)),
+    };
     loop {
         match pull.next() {
             Ok(Some(item)) => {
                 if f(item)?.is_break() {
-                    return Ok(None);
+                    return Ok((None, pull.damage().clone()));
                 }
             }
-            Ok(None) => return Ok(pull.truncated()),
-            Err(PullError::NotMcap(e)) => return Err(not_mcap(e)),
+            Ok(None) => return Ok((pull.end().cloned(), pull.damage().clone())),
+            Err(PullError::NotMcap(why)) => return Err(not_mcap(why)),
             Err(PullError::Io(e)) => return Err(io_error(e)),
         }
     }
@@ -365,6 +260,8 @@ pub struct StreamSummary {
     pub unknown: u64,
     /// `Some(why)` when the file ends before its data section does (a killed writer).
     pub truncated: Option<String>,
+    /// What was found damaged and skipped up to where the read ended.
+    pub damage: Damage,
     /// The callback stopped the read early.
     pub stopped: bool,
 }
@@ -372,7 +269,8 @@ pub struct StreamSummary {
 /// Reads the recording at `path` record by record, handing each to `f` in file order without
 /// holding the file or its messages in memory (one chunk at a time): what a replay or a plot of
 /// a long run needs. `f` returns [`ControlFlow::Break`](std::ops::ControlFlow::Break) to stop.
-/// A file cut short is read up to its last complete chunk, as [`read_file`] does.
+/// A file cut short is read up to its last complete chunk, as [`read_file`] does; a damaged one
+/// without what is damaged ([`StreamSummary::damage`]). Anything but a regular file is refused.
 pub fn stream_file(
     path: impl AsRef<Path>,
     f: impl FnMut(Streamed) -> std::ops::ControlFlow<()>,
@@ -382,20 +280,22 @@ pub fn stream_file(
         path: path.to_path_buf(),
         source,
     };
-    let file = std::fs::File::open(path).map_err(io)?;
-    stream(file, f, io)
+    let (file, len) = open_regular(path).map_err(io)?;
+    stream(file, len, f, io)
 }
 
 fn stream(
-    src: impl std::io::Read,
+    src: impl std::io::Read + std::io::Seek,
+    len: u64,
     mut f: impl FnMut(Streamed) -> std::ops::ControlFlow<()>,
     io: impl Fn(std::io::Error) -> ReadError,
 ) -> Result<StreamSummary, ReadError> {
     use std::ops::ControlFlow;
     let mut summary = StreamSummary::default();
     let mut checked: HashMap<String, Option<Topic>> = HashMap::new();
-    let truncated = scan(
+    let (end, damage) = scan(
         src,
+        len,
         |item| {
             let flow = match item {
                 Item::Message {
@@ -438,7 +338,11 @@ fn stream(
         ReadError::NotMcap,
         io,
     )?;
-    summary.truncated = truncated;
+    summary.truncated = match end {
+        Some(End::Truncated(why)) => Some(why),
+        _ => None,
+    };
+    summary.damage = damage;
     Ok(summary)
 }
 
@@ -450,26 +354,30 @@ pub fn read_file(path: impl AsRef<Path>) -> Result<Recording, ReadError> {
         path: path.to_path_buf(),
         source,
     };
-    let file = std::fs::File::open(path).map_err(io)?;
-    collect(file, io)
+    let (file, len) = open_regular(path).map_err(io)?;
+    collect(file, len, io)
 }
 
 /// Reads a recording into typed messages. A file cut short (a killed writer) is read up to its
 /// last complete chunk, with [`Recording::truncated`] set.
 pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
-    collect(bytes, |source| ReadError::Io {
-        path: PathBuf::new(),
-        source,
+    collect(std::io::Cursor::new(bytes), bytes.len() as u64, |source| {
+        ReadError::Io {
+            path: PathBuf::new(),
+            source,
+        }
     })
 }
 
 fn collect(
-    src: impl std::io::Read,
+    src: impl std::io::Read + std::io::Seek,
+    len: u64,
     io: impl Fn(std::io::Error) -> ReadError,
 ) -> Result<Recording, ReadError> {
     let mut rec = Recording::default();
     let summary = stream(
         src,
+        len,
         |item| {
             match item {
                 Streamed::Message(m) => rec.messages.push(m),
@@ -483,6 +391,7 @@ fn collect(
     rec.counts = summary.counts;
     rec.unknown = summary.unknown;
     rec.truncated = summary.truncated;
+    rec.damage = summary.damage;
     Ok(rec)
 }
 
@@ -566,13 +475,21 @@ pub fn merge(
     let mut sources = Vec::with_capacity(inputs.len());
     for path in inputs {
         let path = path.as_ref();
-        let file = std::fs::File::open(path).map_err(|source| MergeError::Input {
+        let input = |source| MergeError::Input {
             path: path.to_path_buf(),
             source,
+        };
+        let (file, len) = open_regular(path).map_err(input)?;
+        let pull = Pull::new(file, len).map_err(|e| match e {
+            PullError::NotMcap(why) => MergeError::NotMcap {
+                path: path.to_path_buf(),
+                why,
+            },
+            PullError::Io(source) => input(source),
         })?;
         sources.push(Input {
             path,
-            pull: Pull::new(file),
+            pull,
             frontier: 0,
             read: 0,
             local: HashMap::new(),
@@ -660,9 +577,9 @@ pub fn merge(
     {
         let src = &mut sources[i];
         let item = src.pull.next().map_err(|e| match e {
-            PullError::NotMcap(source) => MergeError::NotMcap {
+            PullError::NotMcap(why) => MergeError::NotMcap {
                 path: src.path.to_path_buf(),
-                source,
+                why,
             },
             PullError::Io(source) => MergeError::Input {
                 path: src.path.to_path_buf(),
@@ -707,8 +624,16 @@ pub fn merge(
                 }));
             }
         }
-        if sources[i].frontier == u64::MAX && sources[i].pull.truncated().is_some() {
-            summary.truncated_inputs.push(sources[i].path.to_path_buf());
+        if sources[i].frontier == u64::MAX {
+            let s = &sources[i];
+            if s.pull.truncated().is_some() {
+                summary.truncated_inputs.push(s.path.to_path_buf());
+            }
+            if s.pull.damage().is_damaged() {
+                summary
+                    .damaged_inputs
+                    .push((s.path.to_path_buf(), s.pull.damage().clone()));
+            }
         }
         // Every input has been read a window past these: nothing earlier can still come.
         let horizon = sources

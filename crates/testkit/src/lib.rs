@@ -18,6 +18,9 @@
 //! * [`paste_estimate_table`] — a calibration's `[estimate]` table pasted into a scenario;
 //! * [`Rng`] — the seeded generator of the property and fuzz tests;
 //! * [`tmpfs::Tmpfs`] — a small disk a test can fill mid-run (root only);
+//! * [`hostile::crafted`] — MCAP files made to hurt a reader, with what it must make of each;
+//! * [`strace::trace_test`] — a test's own child under `strace`, to see which renames and
+//!   creations were followed by an `fsync` of their directory (skips without strace);
 //! * [`host::retry_if_disturbed`] — a wall-clock emulator test repeated, at most twice, only when
 //!   an independent probe shows the host stopped running the test meanwhile;
 //! * the counting allocator is `rtdrive_rt::alloc_counter` (a library module, because the
@@ -36,6 +39,8 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 pub mod host;
+pub mod hostile;
+pub mod strace;
 pub mod systemd;
 pub mod tmpfs;
 
