@@ -11,8 +11,9 @@
 mod common;
 
 use common::{
-    bin_dir, config, daemons, instance, ipc, ipc_args, poll, rtdrive, signal, spawn_daemon,
-    spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit, wait_status, with_ipc,
+    bin_dir, config, daemons, instance, ipc, ipc_args, poll, rtdrive, run_lockstep, signal,
+    spawn_daemon, spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit, wait_status,
+    with_ipc,
 };
 use rtdrive_ipc::{node_name, open_node, CommandSubscriber, Role, WheelTorqueCommand};
 use serde_json::Value;
@@ -836,6 +837,46 @@ fn a_run_csv_stays_under_its_cap_and_the_rows_left_out_are_counted() {
         log.contains("run.csv reached record.csv_max_bytes"),
         "{log}"
     );
+}
+
+/// A restart into the same `--out` does not truncate the run before: its `run.csv` (another
+/// law here, so another header: no appending) is kept whole as `run.previous.csv`.
+#[test]
+fn a_restart_into_the_same_out_keeps_the_previous_runs_csv_whole() {
+    let _one = daemons();
+    let dir = temp_dir("csv-restart");
+    let first = run_lockstep(
+        &config("tracking-bounded-torque.toml"),
+        &instance(),
+        1.0,
+        &dir,
+    );
+    assert!(first.status.success(), "{}", stderr(&first));
+    let before = std::fs::read_to_string(dir.join("run.csv")).unwrap();
+    let rows = before.lines().count() - 1;
+    assert!(rows >= 900, "{rows} rows");
+    let second = run_lockstep(&config("dynamic-adaptive.toml"), &instance(), 0.5, &dir);
+    assert!(second.status.success(), "{}", stderr(&second));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("run.previous.csv")).unwrap(),
+        before,
+        "the first run's CSV, whole"
+    );
+    let after = std::fs::read_to_string(dir.join("run.csv")).unwrap();
+    assert_ne!(
+        after.lines().next(),
+        before.lines().next(),
+        "another header"
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("controller.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        (after.lines().count() - 1) as u64,
+        report["counters"]["steps"].as_u64().unwrap()
+    );
+    let log = std::fs::read_to_string(dir.join("controller.log")).unwrap_or_default();
+    assert!(log.contains("kept the previous run's"), "{log}");
 }
 
 #[test]

@@ -98,6 +98,20 @@ impl Recorder {
         };
         let csv = match csv {
             Some((p, max_bytes)) => {
+                // A restart into the same --out keeps the run before (its header may differ:
+                // another law, so no appending).
+                match rtdrive_edge::files::keep_previous(p) {
+                    Ok(Some(kept)) => crate::log!(
+                        "kept the previous run's {} as {}",
+                        p.display(),
+                        kept.display()
+                    ),
+                    Ok(None) => {}
+                    Err(e) => crate::log!(
+                        "warning: cannot keep the previous {}: {e}; it is replaced",
+                        p.display()
+                    ),
+                }
                 let csv = CsvRecorder::create_with_buffer(p, setup, CSV_BUFFER_BYTES)
                     .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", p.display()))?;
                 Some(if max_bytes > 0 {

@@ -290,18 +290,13 @@ pub fn load_anchor(path: &Path) -> Result<Option<OdometryAnchor>, String> {
     Ok(Some(a))
 }
 
-/// Replaces the file at `path` with `a` (JSON, every f64 round-trips exactly): written to a
-/// temporary file in the same directory and renamed over it; the temporary file never stays.
+/// Replaces the file at `path` with `a` (JSON, every f64 round-trips exactly), atomically and
+/// durably ([`rtdrive_edge::files::write_bytes_atomically`]: a temporary file synced, renamed
+/// over it, the directory synced), so that a power cut leaves the last saved pose or the one
+/// before, never an empty file; the temporary file never stays.
 pub fn save_anchor(path: &Path, a: &OdometryAnchor) -> std::io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
     let text = serde_json::to_string(a).map_err(std::io::Error::other)?;
-    let written = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path));
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written
+    rtdrive_edge::files::write_bytes_atomically(path, text.as_bytes())
 }
 
 #[cfg(test)]

@@ -385,8 +385,13 @@ pub struct RecordSettings {
     /// Chunk compression of the recordings.
     pub compression: RecordCompression,
     /// Cap of the controller's per-period `run.csv` in `--out`, bytes (0: none): rows beyond
-    /// it are counted, not written, so a service cannot fill its disk with it.
+    /// it are counted, not written, so a service cannot fill its disk with it. The previous
+    /// run's file is kept beside it as `run.previous.csv`, capped alike.
     pub csv_max_bytes: u64,
+    /// `fsync` each recording at every time-based flush (once per second of log time), so
+    /// that a power cut loses at most that second rather than what the page cache held; its
+    /// cost is in BENCHMARKS.md ("Recording").
+    pub sync_on_flush: bool,
 }
 
 /// `[record] compression`.
@@ -411,6 +416,7 @@ impl Default for RecordSettings {
             pose_hz: 50.0,
             compression: RecordCompression::Zstd,
             csv_max_bytes: 256 << 20,
+            sync_on_flush: false,
         }
     }
 }

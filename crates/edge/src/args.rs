@@ -70,8 +70,11 @@ pub struct RunFiles {
 
 impl DaemonConfig {
     /// The MCAP file `role` records into: the configured path itself when it ends in `.mcap`,
-    /// else `<path>/<role>-<unix seconds>.mcap` (a directory, e.g. a systemd service's
-    /// `StateDirectory`: every start of the service gets its own file, none is overwritten).
+    /// else `<path>/<role>-<unix seconds>-<pid>.mcap` (a directory, e.g. a systemd service's
+    /// `StateDirectory`: every start of the service gets its own file). Two starts in one
+    /// second differ by their pid, and the recorder creates the file with `O_EXCL`
+    /// ([`crate::record::options`]: `create_new`), passing over a name that exists anyway (a
+    /// pid reused within the second, a clock set back), so none is ever overwritten.
     pub fn record_path(&self, role: &str) -> Option<PathBuf> {
         let p = self.record.as_ref()?;
         if !self.records_into_dir() {
@@ -80,7 +83,7 @@ impl DaemonConfig {
             let secs = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
-            Some(p.join(format!("{role}-{secs}.mcap")))
+            Some(p.join(format!("{role}-{secs}-{}.mcap", std::process::id())))
         }
     }
 }

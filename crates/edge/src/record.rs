@@ -57,6 +57,9 @@ pub fn options(cfg: &DaemonConfig, role: &str, path: &std::path::Path) -> Record
             max_total_bytes: r.max_total_bytes,
             family,
         }),
+        sync_on_flush: r.sync_on_flush,
+        // One file per start in a directory: never one over another's.
+        create_new: cfg.records_into_dir(),
         ..Default::default()
     }
 }
@@ -80,6 +83,12 @@ pub struct RecordingReport {
     /// CPU time (user + system) of the recording thread over the run, s: what recording costs.
     #[serde(default)]
     pub thread_cpu_s: Option<f64>,
+    /// `[record] sync_on_flush`: the syncs made (one per second of log time) and the time the
+    /// recording thread waited in them, s.
+    #[serde(default)]
+    pub flush_syncs: u64,
+    #[serde(default)]
+    pub flush_sync_s: f64,
 }
 
 impl RecordingReport {
@@ -98,6 +107,8 @@ impl RecordingReport {
             .map(|(k, v)| (k.to_string(), *v))
             .collect();
         self.bytes = summary.total_bytes();
+        self.flush_syncs = summary.flush_syncs;
+        self.flush_sync_s = summary.flush_sync_s;
     }
 }
 

@@ -652,10 +652,20 @@ pub fn merge(
     }
     writer.finish().map_err(mcap_err)?;
     let mut inner = writer.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|source| MergeError::Output {
+    let out_err = |source| MergeError::Output {
         path: output.to_path_buf(),
         source,
-    })?;
+    };
+    std::io::Write::flush(&mut inner).map_err(out_err)?;
+    // On disk, name and all, before the run says it is there.
+    inner.get_ref().sync_all().map_err(out_err)?;
+    let dir = match output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(out_err)?;
     Ok(summary)
 }
 

@@ -32,11 +32,20 @@
 //! runs in the calling thread (`compression_threads = 0`): zstd's worker threads would compete
 //! with the real-time threads on a two-core machine and hide the writer's CPU cost.
 //!
+//! Each new file's directory is synced right after the file is created, so that a power cut
+//! after its first synced chunk cannot lose the file's name (and with it the whole file).
+//!
 //! # Rotation
 //! With [`RecorderOptions::max_file_bytes`] the recorder finishes a file once it has reached
 //! the cap and continues in the next: `run.mcap`, `run-001.mcap`, `run-002.mcap`, … Each file
 //! is complete on its own: its channels, the run's attachments and metadata are written again.
 //! A file exceeds the cap by at most one chunk and its summary.
+//!
+//! # Never overwriting
+//! With [`RecorderOptions::create_new`] (the daemons' recordings into a directory) every file
+//! is created with `O_EXCL`: a name that exists — another start's, another process's — is
+//! passed over to the next rotation index (`run-001.mcap`, …), never opened, so no recording
+//! ever replaces another.
 //!
 //! # Retention
 //! With [`RecorderOptions::retention`] the recorder keeps the recordings of one family (the
@@ -86,6 +95,9 @@ pub struct RecorderOptions {
     pub max_file_bytes: Option<u64>,
     /// `fsync` the file at each time-based flush. Default false.
     pub sync_on_flush: bool,
+    /// Create every file with `O_EXCL`, passing over names that exist (see the module docs).
+    /// Default false: a file named by the caller is replaced.
+    pub create_new: bool,
     /// Delete the oldest recordings of a family to stay under a total size. Default: keep all.
     pub retention: Option<Retention>,
 }
@@ -160,6 +172,7 @@ impl Default for RecorderOptions {
             compression_level: 1,
             max_file_bytes: None,
             sync_on_flush: false,
+            create_new: false,
             retention: None,
         }
     }
@@ -306,7 +319,7 @@ pub struct FileSummary {
 }
 
 /// What [`Recorder::finish`] reports.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct RecordingSummary {
     /// Every file written, in order.
     pub files: Vec<FileSummary>,
@@ -315,6 +328,10 @@ pub struct RecordingSummary {
     /// Files the retention deleted (older recordings of the family, or this recording's own
     /// first files), oldest first.
     pub pruned: Vec<PathBuf>,
+    /// `fdatasync` calls of [`RecorderOptions::sync_on_flush`] (one per time-based flush).
+    pub flush_syncs: u64,
+    /// Time spent in them, s (the recording thread waits for the disk there).
+    pub flush_sync_s: f64,
 }
 
 impl RecordingSummary {
@@ -385,10 +402,22 @@ pub struct Recorder {
     pruned: Vec<PathBuf>,
     /// How many of them [`Recorder::newly_pruned`] has returned.
     pruned_reported: usize,
+    /// `sync_on_flush` syncs so far, and the time they took.
+    flush_syncs: u64,
+    flush_sync_ns: u64,
 }
 
 fn topic_index(topic: Topic) -> usize {
     topic as usize
+}
+
+/// `fsync`s the directory of `path`, so that the file's name survives a power cut.
+fn sync_dir(path: &Path) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir)?.sync_all()
 }
 
 /// The path of file `index` of a rotated recording: `run.mcap`, `run-001.mcap`, …
@@ -408,8 +437,9 @@ pub fn rotated_path(base: &Path, index: u32) -> PathBuf {
 }
 
 impl Recorder {
-    /// Creates (truncating) the recording at `path` and writes the run's attachments and
-    /// metadata.
+    /// Creates the recording at `path` (replacing a file there, or with
+    /// [`RecorderOptions::create_new`] passing over to the first free name) and writes the
+    /// run's attachments and metadata.
     pub fn create(
         path: impl AsRef<Path>,
         options: RecorderOptions,
@@ -430,13 +460,56 @@ impl Recorder {
             buf: Vec::with_capacity(512),
             pruned: Vec::new(),
             pruned_reported: 0,
+            flush_syncs: 0,
+            flush_sync_ns: 0,
         };
         recorder.file = Some(recorder.open(0)?);
         Ok(recorder)
     }
 
+    /// Creates file `index` of the recording, or with [`RecorderOptions::create_new`] the first
+    /// free one from `index` on (`self.index` follows), and syncs its directory.
+    fn create_file(&mut self, index: u32) -> Result<(PathBuf, File), CreateError> {
+        /// Names passed over at most: a directory of another process's files, not a race.
+        const MAX_TAKEN: u32 = 10_000;
+        for index in index..index.saturating_add(MAX_TAKEN) {
+            let path = rotated_path(&self.base, index);
+            let opened = if self.options.create_new {
+                std::fs::OpenOptions::new()
+                    .write(true)
+                    .create_new(true)
+                    .open(&path)
+            } else {
+                File::create(&path)
+            };
+            match opened {
+                Ok(file) => {
+                    sync_dir(&path).map_err(|source| CreateError::Io {
+                        path: path.clone(),
+                        source,
+                    })?;
+                    self.index = index;
+                    return Ok((path, file));
+                }
+                Err(e)
+                    if self.options.create_new && e.kind() == std::io::ErrorKind::AlreadyExists => {
+                }
+                Err(source) => return Err(CreateError::Io { path, source }),
+            }
+        }
+        Err(CreateError::Io {
+            path: rotated_path(&self.base, index),
+            source: std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                format!("this name and the next {MAX_TAKEN} rotation indices are all taken"),
+            ),
+        })
+    }
+
+    /// Opens file `index` of the recording, or with [`RecorderOptions::create_new`] the first
+    /// free one from `index` on (`self.index` follows).
     fn open(&mut self, index: u32) -> Result<OpenFile, CreateError> {
-        let path = rotated_path(&self.base, index);
+        let (path, file) = self.create_file(index)?;
         let io = |source| CreateError::Io {
             path: path.clone(),
             source,
@@ -456,7 +529,6 @@ impl Recorder {
                     })?;
             self.pruned.extend(pruned);
         }
-        let file = File::create(&path).map_err(io)?;
         let sync = file.try_clone().map_err(io)?;
         let written = Arc::new(AtomicU64::new(0));
         let compression = match self.options.compression {
@@ -632,7 +704,10 @@ impl Recorder {
         }
         if self.options.sync_on_flush {
             // A failed fsync shows again at finish(), which syncs too; keep recording.
+            let t = std::time::Instant::now();
             let _ = file.sync.sync_data();
+            self.flush_syncs += 1;
+            self.flush_sync_ns += t.elapsed().as_nanos() as u64;
         }
         Ok(())
     }
@@ -730,6 +805,8 @@ impl Recorder {
             files: std::mem::take(&mut self.done),
             counts,
             pruned: std::mem::take(&mut self.pruned),
+            flush_syncs: self.flush_syncs,
+            flush_sync_s: self.flush_sync_ns as f64 * 1e-9,
         })
     }
 }
