@@ -136,15 +136,18 @@ build() {
         echo "# /etc/rtdrive/service.toml: written once by the rtdrive package at its first install"
         echo "# from /usr/share/rtdrive/service.toml, with an iceoryx2 prefix of its own; upgrades never"
         echo "# touch it. Read by both units and by the client (rtdrive status --service this file)."
-        echo "# Only [ipc] root_path and prefix differ from the built-in defaults. docs/install.md."
+        echo "# Only [ipc] root_path, prefix and boot_prefix differ from the built-in defaults."
+        echo "# docs/install.md."
         echo "#"
         sed -e 's|^root_path = "/tmp/rtdrive/"   # iceoryx2'"'"'s files (absolute, <= 48 bytes)$|root_path = "/run/rtdrive/"   # the units'"'"' RuntimeDirectory; iceoryx2'"'"'s files (absolute, <= 48 bytes)|' \
-            -e 's|^prefix = "rtdrive_"           # prefix of every shared-memory object (<= 12 bytes)$|prefix = "@RTDRIVE_PREFIX@"    # drawn at install; prefix of every shared-memory object (<= 12 bytes)|' \
+            -e 's|^prefix = "rtdrive_"           # prefix of every shared-memory object (<= 12 bytes)$|prefix = "@RTDRIVE_PREFIX@"    # drawn at install; used only with boot_prefix = false (<= 12 bytes)|' \
+            -e 's|^boot_prefix = false           # true: draw|boot_prefix = true            # true: draw|' \
             config/service.toml
     } > "$svc"
     [ "$(grep -c '^root_path = "/run/rtdrive/"' "$svc")" = 1 ] &&
-        [ "$(grep -c '^prefix = "@RTDRIVE_PREFIX@"' "$svc")" = 1 ] ||
-        die "config/service.toml: its [ipc] root_path/prefix lines changed; update the sed in $0"
+        [ "$(grep -c '^prefix = "@RTDRIVE_PREFIX@"' "$svc")" = 1 ] &&
+        [ "$(grep -c '^boot_prefix = true ' "$svc")" = 1 ] ||
+        die "config/service.toml: its [ipc] root_path/prefix/boot_prefix lines changed; update the sed in $0"
     chmod 0644 "$svc"
 
     local s conffiles=""
@@ -412,10 +415,16 @@ in_namespace() {
     else
         bad "rtdrive status as root: exit $rc_other: $other"
     fi
-    local gm
+    # The prefix of this boot, drawn by the first daemon into the runtime directory.
+    local boot="" gm
+    boot=$(cut -d' ' -f1 /run/rtdrive/shm-prefix 2>/dev/null || true)
+    [[ "$boot" =~ ^rt[0-9a-f]{8}_$ ]] && [ "$boot" != "$prefix" ] || bad "boot prefix '$boot' (installation's $prefix)"
+    [ "$(stat -c '%a %U' /run/rtdrive/shm-prefix)" = "640 rtdrive" ] || bad "/run/rtdrive/shm-prefix: $(stat -c '%a %U:%G' /run/rtdrive/shm-prefix)"
+    t "boot prefix $boot in /run/rtdrive/shm-prefix ($(stat -c '%a %U:%G' /run/rtdrive/shm-prefix), /run/rtdrive $(stat -c '%a %U:%G' /run/rtdrive))"
     gm=$(ls /dev/shm | grep '_node\..*\.global_mgmt$' || true)
-    [ -n "$gm" ] && t "/dev/shm: $(ls /dev/shm | wc -l) objects, all named ${prefix}*: $( ls /dev/shm | grep -vc "^$prefix" | sed 's/^0$/yes/')" || bad "no global management file in /dev/shm"
+    [ -n "$gm" ] && t "/dev/shm: $(ls /dev/shm | wc -l) objects, all named ${boot}*: $( ls /dev/shm | grep -vc "^$boot" | sed 's/^0$/yes/')" || bad "no global management file in /dev/shm"
     [ -n "$gm" ] && t "iceoryx2's global management file: $(stat -c '%A %U:%G %n' "/dev/shm/$gm" | sed 's|/dev/shm/||')"
+    [ -n "$gm" ] && [ "$(stat -c '%a' "/dev/shm/$gm")" = 600 ] || bad "the global management file is not 0600"
     $as_rtdrive rtdrive stop --instance robot1 --service "$conf" > "$WORK/stop.log" 2>&1 || bad "rtdrive stop: $(cat "$WORK/stop.log")"
     local crc=0 prc=0
     wait "$NS_CPID" || crc=$?
@@ -444,8 +453,8 @@ in_namespace() {
 
     dpkg --purge rtdrive > "$WORK/purge.log" 2>&1 || { cat "$WORK/purge.log"; bad "dpkg --purge"; }
     [ ! -e "$conf" ] && [ ! -e /var/lib/rtdrive ] && [ ! -e /usr/bin/rtdrive ] || bad "purge left files: $(ls -d "$conf" /var/lib/rtdrive /usr/bin/rtdrive 2>/dev/null)"
-    [ -z "$(ls /dev/shm | grep "^$prefix" || true)" ] || bad "purge left /dev/shm/$prefix*"
-    t "purge: service file, /var/lib/rtdrive, /run/rtdrive and /dev/shm/$prefix* removed; /etc/rtdrive/robot1.toml kept: $( [ -f /etc/rtdrive/robot1.toml ] && echo yes || echo no)"
+    [ -z "$(ls /dev/shm | grep -e "^$prefix" -e "^${boot:-$prefix}" || true)" ] || bad "purge left /dev/shm/$prefix* or /dev/shm/$boot*"
+    t "purge: service file, /var/lib/rtdrive, /run/rtdrive and /dev/shm/$boot* removed; /etc/rtdrive/robot1.toml kept: $( [ -f /etc/rtdrive/robot1.toml ] && echo yes || echo no)"
     return "$fail"
 }
 

@@ -140,15 +140,19 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     let inst = format!("dxl{}-{name}", std::process::id());
     let root_path = format!("/tmp/rtdrive-dxl{}/", std::process::id());
     let root = format!("ipc.root_path={root_path}");
+    // A prefix of its own: iceoryx2's node-counter segment is one per prefix on the machine.
+    let prefix = format!("x{:x}_", std::process::id());
     let feed = spec.pose_feed.then(|| {
         let mut ipc = rtdrive_ipc::IpcConfig::for_instance(inst.clone());
         ipc.root_path = root_path.clone();
+        ipc.prefix = prefix.clone();
         emu.publish_pose(PoseFeed::new(ipc)).expect("pose feed")
     });
     let service = config("robot-dynamixel.toml");
     let s0 = setup.initial_state;
     let sets = [
         root,
+        format!("ipc.prefix={prefix}"),
         format!("plant.dynamixel.port=\"{}\"", emu.path()),
         format!("plant.dynamixel.baud={baud}"),
         format!(

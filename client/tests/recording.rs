@@ -24,6 +24,16 @@ fn root_arg() -> String {
     format!("ipc.root_path={}", root_path())
 }
 
+/// This test process's own prefix: iceoryx2's node-counter segment is one per prefix on the
+/// machine, whatever the root path.
+fn prefix() -> String {
+    format!("r{:x}_", std::process::id())
+}
+
+fn prefix_arg() -> String {
+    format!("ipc.prefix={}", prefix())
+}
+
 fn instance() -> String {
     static N: AtomicUsize = AtomicUsize::new(0);
     format!(
@@ -54,6 +64,7 @@ fn recorded_run(name: &str, cfg: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
     let file = dir.join("run.mcap");
     let inst = instance();
     let root = root_arg();
+    let prefix = prefix_arg();
     let cfg = config(cfg);
     let mut args = vec![
         "run",
@@ -66,6 +77,8 @@ fn recorded_run(name: &str, cfg: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
         &inst,
         "--service-set",
         &root,
+        "--service-set",
+        &prefix,
     ];
     args.extend(extra);
     let o = rtdrive(&args);
@@ -243,6 +256,7 @@ fn spawn(name: &str, cfg: &Path, inst: &str, extra: &[&str], dir: &Path) -> Chil
     Command::new(bin_dir().join(name))
         .args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
         .args(["--service-set", &root, "--out", dir.to_str().unwrap()])
+        .args(["--service-set", &prefix_arg()])
         .args(extra)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -489,6 +503,7 @@ fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     );
     let mut ipc = IpcConfig::for_instance(&inst);
     ipc.root_path = root_path();
+    ipc.prefix = prefix();
     let node = open_node(&ipc, "rtdrive-test-publisher").unwrap();
     let tx = StatePublisher::create(&node, &ipc).unwrap();
     let scenario = rtdrive_config::load_with_overrides(&cfg, &[] as &[&str]).unwrap();

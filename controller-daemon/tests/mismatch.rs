@@ -12,6 +12,7 @@ fn a_plant_with_another_scenario_digest_stops_the_controller_with_exit_2() {
     let root = format!("/tmp/rtdrive-mm{pid}/");
     let mut ipc = IpcConfig::for_instance(instance.clone());
     ipc.root_path = root.clone();
+    ipc.prefix = format!("mm{pid:x}_");
     let scenario = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../config/tracking-bounded-torque.toml"
@@ -26,6 +27,7 @@ fn a_plant_with_another_scenario_digest_stops_the_controller_with_exit_2() {
             "lockstep",
         ])
         .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+        .args(["--service-set", &format!("ipc.prefix=\"{}\"", ipc.prefix)])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();

@@ -40,11 +40,14 @@ impl Rig {
         let root = format!("/tmp/rtdrive-{tag}{pid}/");
         let mut ipc = IpcConfig::for_instance(instance.clone());
         ipc.root_path = root.clone();
+        // A prefix of its own: the node-counter segment is one per prefix on the machine.
+        ipc.prefix = format!("{tag}{pid:x}_").chars().take(12).collect();
         let log = std::env::temp_dir().join(format!("rtdrive-{tag}{pid}.log"));
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_rtdrive-controller"));
         cmd.args(["--scenario", SCENARIO, "--instance", &instance])
             .args(["--clock", "realtime"])
             .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+            .args(["--service-set", &format!("ipc.prefix=\"{}\"", ipc.prefix)])
             .args(args)
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()));
         for (k, v) in env {

@@ -107,6 +107,12 @@ pub fn load_str<S: AsRef<str>>(
 pub mod service;
 
 /// Loads a service file (`None`: the built-in defaults), with `KEY=VALUE` overrides.
+///
+/// With `[ipc] boot_prefix = true` the loaded `ipc.prefix` is this boot's, read from
+/// `<root_path>shm-prefix` when a daemon has drawn it (`rtdrive_ipc::boot_prefix`); otherwise,
+/// and whenever that file cannot be read by this user, the configured one is left (no daemon
+/// runs with it then, or this user may not act on them: the ownership check says so). Drawing
+/// it is the daemons' part (`rtdrive_edge::args::DaemonArgs::load`).
 pub fn load_service<S: AsRef<str>>(
     path: Option<&Path>,
     overrides: &[S],
@@ -137,5 +143,10 @@ pub fn load_service<S: AsRef<str>>(
     config
         .validate()
         .map_err(|(key, problem)| ConfigError::Key { file, key, problem })?;
+    let mut config = config;
+    // Read only: a client (or a replay) never draws a prefix; what it cannot read it leaves.
+    let _ = config
+        .ipc
+        .resolve_boot_prefix(rtdrive_ipc::BootPrefix::Read);
     Ok(config)
 }

@@ -103,6 +103,19 @@ impl DaemonArgs {
     pub fn load(&self) -> Result<DaemonConfig, ConfigError> {
         let scenario = load_with_overrides(&self.scenario, &self.overrides)?;
         let mut service = load_service(self.service.as_deref(), &self.service_overrides)?;
+        // This boot's shared-memory prefix, drawn by the first daemon to start (and by
+        // `rtdrive run`, which starts them) before anything is named after it.
+        service
+            .ipc
+            .resolve_boot_prefix(rtdrive_ipc::BootPrefix::Draw)
+            .map_err(|e| ConfigError::Key {
+                file: self.service.as_deref().map_or_else(
+                    || "<service defaults>".to_string(),
+                    |p| p.display().to_string(),
+                ),
+                key: "ipc.boot_prefix".into(),
+                problem: e.to_string(),
+            })?;
         if let Some(instance) = &self.instance {
             service.ipc.instance = instance.clone();
             service.ipc.validate().map_err(|e| ConfigError::Key {

@@ -21,9 +21,12 @@
 //! (`/dev/shm/<prefix><type hash>_node.<version>.global_mgmt`) with mode 0666 whatever the umask (`enable_global_access(true)` in its
 //! `src/node/global_management_segment.rs`), and it outlives every run. Another local user who
 //! pre-creates or overwrites it, or the root path, makes every later node creation fail with
-//! `UnableToGenerateUniqueNodeId` — or, worse, shares a namespace with rtdrive. A process that
-//! finds either owned by another user refuses to start and names the file and its owner, so
-//! the operator knows what to remove, rather than failing later inside iceoryx2.
+//! `UnableToGenerateUniqueNodeId` — or, worse, shares a namespace with rtdrive. So every node
+//! this crate opens restricts the segment to its user right after iceoryx2 made it
+//! ([`restrict_global_segments`], from [`crate::open_node`]), and a process that finds the
+//! segment or the root path owned by another user, or the segment still writable by others,
+//! refuses to start and names the file, its owner and the fix, so the operator knows what to
+//! remove, rather than failing later inside iceoryx2.
 
 use std::fs::{DirBuilder, File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -40,6 +43,10 @@ const SHM_DIR: &str = "/dev/shm";
 
 /// How long a loser waits for the holder to write its pid (it does so right after locking).
 const PID_WAIT: Duration = Duration::from_millis(200);
+
+/// How long a segment of ours that others may write is given to be restricted by the process
+/// that is creating it right now (it does so within microseconds) before it is refused.
+const RESTRICT_WAIT: Duration = Duration::from_millis(200);
 
 /// The exclusive claim of one instance's `role`, held until dropped or the process ends.
 #[derive(Debug)]
@@ -184,6 +191,34 @@ pub enum OwnershipError {
         /// Its permission bits.
         mode: u32,
     },
+    /// iceoryx2's node-counter segment may be written by other users.
+    #[error(
+        "{} may be written by other users (mode {mode:04o}): any of them could overwrite it and \
+         keep every rtdrive process from starting; it was left so by a crash while it was \
+         created, or by an rtdrive before this one (which restricts it to 0600 right after \
+         creating it): stop rtdrive's units, remove it (rm {}) and start again",
+        path.display(),
+        path.display()
+    )]
+    WritableSegment {
+        /// The segment.
+        path: PathBuf,
+        /// Its permission bits.
+        mode: u32,
+    },
+    /// The root path may be entered by other users while the prefix is drawn per boot.
+    #[error(
+        "{} may be entered by other users (mode {mode:04o}), and ipc.boot_prefix keeps the \
+         prefix in it: use a root_path only its owner and group may enter (chmod 0750; the units' \
+         RuntimeDirectory /run/rtdrive/ is made so)",
+        path.display()
+    )]
+    OpenRoot {
+        /// The directory.
+        path: PathBuf,
+        /// Its permission bits.
+        mode: u32,
+    },
     /// The root path may be written by any user.
     #[error(
         "{} is writable by every user (mode {mode:04o}): another user could pre-create iceoryx2's \
@@ -226,8 +261,10 @@ fn fix_for(path: &Path, owner: &str) -> String {
 }
 
 /// Checks that `config`'s root path and iceoryx2's node-counter segment in `/dev/shm` (each if
-/// it exists) belong to this process's effective user, and that the root path is not writable
-/// by every user.
+/// it exists) belong to this process's effective user, that the root path is not writable by
+/// every user (nor enterable, with [`IpcConfig::boot_prefix`]), and that the segment is not
+/// writable by other users (a segment being created right now is given [`RESTRICT_WAIT`] to be
+/// restricted by its creator).
 pub fn check_ownership(config: &IpcConfig) -> Result<(), OwnershipError> {
     let root = PathBuf::from(config.root_path()?);
     let io = |path: &Path, op, source| {
@@ -244,17 +281,90 @@ pub fn check_ownership(config: &IpcConfig) -> Result<(), OwnershipError> {
             if mode & 0o002 != 0 {
                 return Err(OwnershipError::WorldWritable { path: root, mode });
             }
+            if config.boot_prefix && mode & 0o007 != 0 {
+                return Err(OwnershipError::OpenRoot { path: root, mode });
+            }
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
         Err(e) => return Err(io(&root, "stat", e)),
     }
     for path in global_segments(config) {
-        match std::fs::symlink_metadata(&path) {
-            Ok(meta) => check_owner(&path, &meta)?,
-            // Removed between listing and looking: nothing to check.
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(io(&path, "stat", e)),
+        let until = Instant::now() + RESTRICT_WAIT;
+        loop {
+            match std::fs::symlink_metadata(&path) {
+                Ok(meta) => {
+                    check_owner(&path, &meta)?;
+                    let mode = meta.mode() & 0o7777;
+                    if mode & 0o022 == 0 {
+                        break;
+                    }
+                    if Instant::now() >= until {
+                        return Err(OwnershipError::WritableSegment { path, mode });
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+                // Removed between listing and looking: nothing to check.
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => break,
+                Err(e) => return Err(io(&path, "stat", e)),
+            }
         }
+    }
+    Ok(())
+}
+
+/// The name of the node-counter segment iceoryx2 0.10.0 makes, after the prefix: the SHA-1 of
+/// its storage type's name and the version (`the_global_segment_iceoryx2_creates_is_the_one_checked`
+/// holds it to what iceoryx2 creates). Known, it is restricted without listing `/dev/shm` first,
+/// which on a machine with many objects there took longer than the restriction itself.
+pub const GLOBAL_SEGMENT_SUFFIX: &str =
+    "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt";
+
+/// Restricts iceoryx2's node-counter segments of `config`'s prefix that belong to this user to
+/// mode 0600 (see the module docs): first the one of this iceoryx2 version, by its name, then
+/// any other the listing finds; a segment of another user, or one that is not a regular file,
+/// is left alone. [`crate::open_node`] calls it right after the segment is made.
+pub fn restrict_global_segments(config: &IpcConfig) -> Result<(), FileError> {
+    let known = PathBuf::from(format!(
+        "{SHM_DIR}/{}{GLOBAL_SEGMENT_SUFFIX}",
+        config.prefix
+    ));
+    restrict(&known)?;
+    for path in global_segments(config) {
+        if path != known {
+            restrict(&path)?;
+        }
+    }
+    Ok(())
+}
+
+/// Mode 0600 for the segment at `path` if it is this user's regular file and open to others.
+fn restrict(path: &Path) -> Result<(), FileError> {
+    let err = |op, source| FileError {
+        path: path.to_owned(),
+        op,
+        source,
+    };
+    let file = match OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK | libc::O_CLOEXEC)
+        .open(path)
+    {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        // Another user's, 0600: not ours to change (the ownership check names it).
+        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => return Ok(()),
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => return Ok(()),
+        Err(e) => return Err(err("open", e)),
+    };
+    let meta = file.metadata().map_err(|e| err("stat", e))?;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    if !meta.is_file() || meta.uid() != me || meta.mode() & 0o077 == 0 {
+        return Ok(());
+    }
+    // SAFETY: a valid open descriptor.
+    if unsafe { libc::fchmod(file.as_raw_fd(), 0o600) } != 0 {
+        return Err(err("chmod", std::io::Error::last_os_error()));
     }
     Ok(())
 }
@@ -332,6 +442,8 @@ mod tests {
     fn config(tag: &str) -> IpcConfig {
         let mut c = IpcConfig::for_instance(format!("claim-{tag}-{}", std::process::id()));
         c.root_path = format!("/tmp/rtdrive-claim-{tag}-{}/", std::process::id());
+        // This process's own node-counter segment (one per prefix on the machine).
+        c.prefix = format!("c{:x}_", std::process::id());
         c
     }
 
@@ -371,6 +483,11 @@ mod tests {
         let node = crate::open_node(&c, "rtdrive-bench-segment").unwrap();
         let found = global_segments(&c);
         assert_eq!(found.len(), 1, "{found:?}");
+        // The name restrict_global_segments tries first, before listing /dev/shm.
+        assert_eq!(
+            found[0].file_name().unwrap().to_str().unwrap(),
+            format!("{}{GLOBAL_SEGMENT_SUFFIX}", c.prefix)
+        );
         // A longer prefix that starts with this one is another namespace.
         let mut longer = c.clone();
         longer.prefix = format!("{}x", c.prefix);
@@ -378,6 +495,39 @@ mod tests {
         check_ownership(&c).unwrap();
         drop(node);
         let _ = std::fs::remove_file(&found[0]);
+        std::fs::remove_dir_all(&c.root_path).unwrap();
+    }
+
+    #[test]
+    fn a_node_leaves_the_global_segment_closed_to_other_users_and_one_left_open_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let mut c = config("restricted");
+        c.prefix = format!("r{:x}_", std::process::id());
+        let node = crate::open_node(&c, "rtdrive-bench-restricted").unwrap();
+        let segment = global_segments(&c).pop().expect("the segment");
+        let mode = std::fs::metadata(&segment).unwrap().mode() & 0o777;
+        assert_eq!(
+            mode, 0o600,
+            "iceoryx2 makes it 0666; open_node restricts it"
+        );
+        // Another node of the same user opens it as before.
+        drop(crate::open_node(&c, "rtdrive-bench-restricted2").unwrap());
+        // Left open (a crash between iceoryx2's creation and the restriction, an older rtdrive):
+        // refused at start, naming the file and the fix.
+        std::fs::set_permissions(&segment, std::fs::Permissions::from_mode(0o666)).unwrap();
+        let err = Claim::take(&c, Role::Controller).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(
+                err,
+                ClaimError::Ownership(OwnershipError::WritableSegment { mode: 0o666, .. })
+            ),
+            "{err:?}"
+        );
+        assert!(text.contains(segment.to_str().unwrap()), "{text}");
+        assert!(text.contains("remove it"), "{text}");
+        drop(node);
+        let _ = std::fs::remove_file(&segment);
         std::fs::remove_dir_all(&c.root_path).unwrap();
     }
 

@@ -57,6 +57,11 @@ pub struct IpcConfig {
     pub root_path: String,
     /// Prefix of every iceoryx2 file and shared-memory object, `[A-Za-z0-9_.-]{1,12}`.
     pub prefix: String,
+    /// Draw the prefix anew at every boot instead of using `prefix`: the first daemon to start
+    /// after a boot draws `rt<8 random hex digits>_` into `<root_path>shm-prefix`, and every
+    /// process of the installation uses that (see [`crate::boot_prefix`]). Needs a root path
+    /// of this user's that other users cannot enter (the units' `/run/rtdrive/`, mode 0750).
+    pub boot_prefix: bool,
     /// Queue depth of state subscribers (the controller's input).
     pub state_buffer: usize,
     /// Queue depth of command subscribers (the plant's input).
@@ -75,6 +80,7 @@ impl Default for IpcConfig {
             instance: "default".to_owned(),
             root_path: "/tmp/rtdrive/".to_owned(),
             prefix: "rtdrive_".to_owned(),
+            boot_prefix: false,
             state_buffer: qos::STATE.default_buffer,
             command_buffer: qos::COMMAND.default_buffer,
             iceoryx_signal_handling: false,
@@ -140,6 +146,20 @@ pub enum NodeError {
         name: String,
         /// The segments of the prefix found in `/dev/shm`.
         segments: Vec<std::path::PathBuf>,
+    },
+    /// The node-counter segment could not be restricted to this user.
+    #[error(
+        "cannot create iceoryx2 node {name:?}: cannot restrict its node-counter segment {} to \
+         this user (chmod 0600): {reason}",
+        path.display()
+    )]
+    Restrict {
+        /// The node name.
+        name: String,
+        /// The segment.
+        path: std::path::PathBuf,
+        /// The system's reason.
+        reason: String,
     },
     /// iceoryx2 could not create the node.
     #[error("cannot create iceoryx2 node {name:?} under {root_path:?}: {source}")]
@@ -333,6 +353,7 @@ pub fn open_node(config: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, N
     } else {
         SignalHandlingMode::Disabled
     };
+    restrict_global_segment(config, &iox_config, &node_name)?;
     NodeBuilder::new()
         .name(&node_name)
         .config(&iox_config)
@@ -349,6 +370,36 @@ pub fn open_node(config: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, N
                 source,
             },
         })
+}
+
+/// Opens, or creates, iceoryx2's node-counter segment of `config`'s prefix on its own — the
+/// first step of a node's creation — and closes it to other users (mode 0600) at once.
+///
+/// iceoryx2 0.10 creates that segment with mode 0666 whatever the umask (`enable_global_access`
+/// in its `GlobalManagementSegment`), so any local user could overwrite it and make every later
+/// node creation fail. The segment is made here through the same call iceoryx2 makes
+/// (`UniqueSystemId::generate` for a node, which only increments the counter once more), and
+/// restricted before the rest of the node is built: the segment is open to others only between
+/// iceoryx2's `fchmod` and this process's `chmod`, a few microseconds (docs/install.md,
+/// "Residual risk"). A process that opened it in that window keeps its descriptor; one that
+/// comes later is refused by the kernel. Every process of the installation runs as one user, so
+/// 0600 takes nothing from them. A segment of another user is left alone (the ownership check
+/// refuses it, see [`crate::check_ownership`]).
+fn restrict_global_segment(
+    config: &IpcConfig,
+    iox_config: &Config,
+    node_name: &NodeName,
+) -> Result<(), NodeError> {
+    use iceoryx2::prelude::ipc::Service;
+    use iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+    use iceoryx2::unique_id_generator::{Entity, UniqueIdGenerator};
+    // A failure here (an overwritten segment) is the node creation's to report.
+    let _ = UniqueSystemId::generate::<Service>(Entity::Node(node_name.clone()), iox_config);
+    crate::claim::restrict_global_segments(config).map_err(|e| NodeError::Restrict {
+        name: node_name.as_str().to_owned(),
+        path: e.path,
+        reason: e.source.to_string(),
+    })
 }
 
 #[cfg(test)]

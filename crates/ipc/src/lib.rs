@@ -25,7 +25,8 @@
 //!   iceoryx2 configuration built in code (no config file is looked up);
 //! * [`pubsub`] and [`event`]: typed publishers/subscribers and wake-ups;
 //! * [`discovery`]: "is instance X running?" for the client, and the clean-up of dead nodes;
-//! * [`claim`]: one daemon per instance and role, and the ownership of iceoryx2's files.
+//! * [`claim`]: one daemon per instance and role, and the ownership of iceoryx2's files;
+//! * [`boot_prefix`]: a shared-memory prefix drawn anew at every boot.
 //!
 //! ## Example
 //!
@@ -75,6 +76,7 @@
 
 #![deny(missing_docs)]
 
+pub mod boot_prefix;
 pub mod claim;
 pub mod config;
 pub mod discovery;
@@ -85,7 +87,10 @@ pub mod payload;
 pub mod pubsub;
 pub mod qos;
 
-pub use claim::{check_ownership, global_segments, Claim, ClaimError, OwnershipError};
+pub use boot_prefix::{BootPrefix, BootPrefixError, BOOT_PREFIX_FILE};
+pub use claim::{
+    check_ownership, global_segments, restrict_global_segments, Claim, ClaimError, OwnershipError,
+};
 pub use config::{open_node, ConfigError, IpcConfig, NodeError};
 pub use discovery::{
     instance_alive, list_processes, live_pid, remove_dead_nodes, role_alive, running_instances,

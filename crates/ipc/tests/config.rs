@@ -77,7 +77,7 @@ fn iceoryx_config_uses_our_root_and_prefix() {
         iox.global.root_path().as_bytes(),
         env.config.root_path.as_bytes()
     );
-    assert_eq!(iox.global.prefix.as_bytes(), b"rtdrive_");
+    assert_eq!(iox.global.prefix.as_bytes(), env.config.prefix.as_bytes());
     let node = open_node(&env.config, "rtdrive-client-iox").unwrap();
     assert_eq!(node.config().global.root_path(), iox.global.root_path());
     assert!(std::path::Path::new(&env.config.root_path)

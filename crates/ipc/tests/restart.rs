@@ -16,9 +16,15 @@ const CHILD_ENV: &str = "RTDRIVE_IPC_TEST_CRASH_CHILD";
 
 /// Child side: become the plant, publish once, exit without dropping anything.
 fn crash_child(spec: &str) -> ! {
-    let (instance, root_path) = spec.split_once('|').unwrap();
+    let mut parts = spec.split('|');
+    let (instance, root_path, prefix) = (
+        parts.next().unwrap(),
+        parts.next().unwrap(),
+        parts.next().unwrap(),
+    );
     let mut config = IpcConfig::for_instance(instance);
     config.root_path = root_path.to_owned();
+    config.prefix = prefix.to_owned();
     let instance = config.instance_name().unwrap();
     let node = open_node(&config, &node_name(Role::Plant, &instance)).unwrap();
     let tx = StatePublisher::create(&node, &config).unwrap();
@@ -50,7 +56,10 @@ fn crashed_publisher_is_replaced_after_restart() {
             "crashed_publisher_is_replaced_after_restart",
             "--nocapture",
         ])
-        .env(CHILD_ENV, format!("{}|{}", cfg.instance, cfg.root_path))
+        .env(
+            CHILD_ENV,
+            format!("{}|{}|{}", cfg.instance, cfg.root_path, cfg.prefix),
+        )
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()

@@ -161,7 +161,11 @@ impl Rng {
     }
 }
 
-/// A test's own iceoryx2 instance and root path; removes the root when dropped.
+/// A test's own iceoryx2 instance, root path and prefix; removes the root when dropped.
+///
+/// The prefix is the test process's own (`t<pid hex>_`): iceoryx2's node-counter segment in
+/// `/dev/shm` is one per prefix, whatever the root path, so a prefix shared with other test
+/// runs (or an older rtdrive) on the machine would be a file shared with them.
 ///
 /// Declare it before the nodes and ports of the test, so that it is dropped last.
 pub struct IsolatedIpc {
@@ -171,11 +175,12 @@ pub struct IsolatedIpc {
 
 impl IsolatedIpc {
     /// Instance `<tag>-<pid>`, root path `/tmp/rtdrive-t/<pid>-<tag>/` (at most 48 bytes, as
-    /// iceoryx2 requires: keep `tag` short).
+    /// iceoryx2 requires: keep `tag` short), prefix `t<pid hex>_`.
     pub fn new(tag: &str) -> Self {
         let pid = std::process::id();
         let mut config = IpcConfig::for_instance(format!("{tag}-{pid}"));
         config.root_path = format!("/tmp/rtdrive-t/{pid}-{tag}/");
+        config.prefix = format!("t{pid:x}_");
         assert!(
             config.root_path.len() <= 48,
             "root path {} is longer than 48 bytes: use a shorter tag",
@@ -194,6 +199,11 @@ impl IsolatedIpc {
     /// `--service-set ipc.root_path=…` for a daemon or client started by the test.
     pub fn root_path_arg(&self) -> String {
         format!("ipc.root_path={}", self.config.root_path)
+    }
+
+    /// `--service-set ipc.prefix=…` for a daemon or client started by the test.
+    pub fn prefix_arg(&self) -> String {
+        format!("ipc.prefix={}", self.config.prefix)
     }
 }
 

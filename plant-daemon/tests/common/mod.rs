@@ -53,6 +53,8 @@ impl Env {
             .arg(&self.ipc.instance)
             .arg("--service-set")
             .arg(format!("ipc.root_path={}", self.ipc.root_path))
+            .arg("--service-set")
+            .arg(format!("ipc.prefix={}", self.ipc.prefix))
             .arg("--out")
             .arg(out);
         for s in [
