@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{assert_bit_exact, config, daemons, replay, rtdrive, stderr, stdout};
+use common::{assert_bit_exact, bin_dir, config, daemons, replay, rtdrive, stderr, stdout};
 use rtdrive_control::PlantState;
 use rtdrive_dynamixel::emulator::{EmuStats, Emulator, EmulatorConfig, PoseFeed};
 use rtdrive_dynamixel::table;
@@ -533,4 +533,54 @@ fn a_restarted_bridge_starts_from_its_saved_odometry_where_the_robot_stands_not_
     assert!(off < 5e-3, "{off} m");
     assert!((s.theta - truth.theta).abs() < 0.02);
     });
+}
+
+/// A geofence that means something: a scenario without `[workspace]` run on the hardware
+/// backend is refused at start (exit 2) by `rtdrive run` and by each daemon, naming the scenario
+/// file and the key, before a port is opened; the shipped DYNAMIXEL scenarios have theirs.
+#[test]
+fn a_scenario_without_a_workspace_on_the_hardware_backend_is_refused_at_start_naming_file_and_key()
+{
+    let _one = daemons();
+    let paper = config("tracking-bounded-torque.toml");
+    let service = config("robot-dynamixel.toml");
+    let root = format!("ipc.root_path=/tmp/rtdrive-dxlfence{}/", std::process::id());
+    let port = "plant.dynamixel.port=\"/dev/null\"";
+    let check = |o: std::process::Output, what: &str| {
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+        assert!(
+            err.contains("tracking-bounded-torque.toml"),
+            "{what}: {err}"
+        );
+        assert!(err.contains("key `workspace`"), "{what}: {err}");
+        assert!(
+            err.contains("plant.backend = \"dynamixel\""),
+            "{what}: {err}"
+        );
+    };
+    let args = [
+        "run",
+        paper.to_str().unwrap(),
+        "--service",
+        service.to_str().unwrap(),
+        "--service-set",
+        &root,
+        "--service-set",
+        port,
+    ];
+    check(rtdrive(&args), "rtdrive run");
+    for daemon in ["rtdrive-controller", "rtdrive-plant"] {
+        let o = std::process::Command::new(bin_dir().join(daemon))
+            .args(["--scenario", paper.to_str().unwrap()])
+            .args(["--service", service.to_str().unwrap()])
+            .args(["--service-set", &root, "--service-set", port])
+            .output()
+            .unwrap();
+        check(o, daemon);
+    }
+    for s in [TRACKING, REGULATION] {
+        let (_, loaded) = scenario(s);
+        assert!(loaded.setup.workspace.is_some(), "{s} has its [workspace]");
+    }
 }

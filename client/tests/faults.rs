@@ -1517,10 +1517,13 @@ struct Case {
 /// timing check, output checks); a panic is caught and counted.
 fn load_as_daemons_do(path: &Path, service: bool) -> Result<bool, String> {
     let args = rtdrive_edge::args::DaemonArgs {
-        scenario: if service {
-            config("tracking-bounded-torque.toml")
-        } else {
-            path.to_path_buf()
+        // A hardware backend needs a scenario with a [workspace]: the DYNAMIXEL one.
+        scenario: match (service, path.file_name().and_then(|n| n.to_str())) {
+            (false, _) => path.to_path_buf(),
+            (true, Some(n)) if n.starts_with("robot-dynamixel") => {
+                config("dynamixel-tracking.toml")
+            }
+            (true, _) => config("tracking-bounded-torque.toml"),
         },
         service: service.then(|| path.to_path_buf()),
         instance: None,

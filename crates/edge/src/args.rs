@@ -5,7 +5,7 @@
 //! starts both from one scenario and one service file, and a mismatch between them (a different
 //! rate, another scenario) is then a configuration error rather than a silent drift.
 
-use rtdrive_config::service::{Clock, ServiceConfig};
+use rtdrive_config::service::{BackendKind, Clock, ServiceConfig};
 use rtdrive_config::{load_service, load_with_overrides, ConfigError, LoadedScenario};
 use std::path::PathBuf;
 
@@ -140,6 +140,7 @@ impl DaemonArgs {
                 key,
                 problem,
             })?;
+        check_geofence(&self.scenario, self.service.as_deref(), &scenario, &service)?;
         let read = |p: &std::path::Path| {
             std::fs::read_to_string(p).map_err(|error| ConfigError::Read {
                 file: p.display().to_string(),
@@ -175,6 +176,43 @@ impl DaemonArgs {
             files,
         })
     }
+}
+
+/// A scenario run on real hardware (any backend but the simulator) must name the robot's own
+/// range in `[workspace]`: the controller refuses every measured state, reference and goal
+/// outside it, and without one the default range (±1e6 in position, there only to catch a
+/// mistyped value) fences nothing a robot can reach. The paper's scenarios on the simulator
+/// keep it optional.
+fn check_geofence(
+    scenario_file: &std::path::Path,
+    service_file: Option<&std::path::Path>,
+    scenario: &LoadedScenario,
+    service: &ServiceConfig,
+) -> Result<(), ConfigError> {
+    let backend = service.plant.backend;
+    if backend == BackendKind::Simulator || scenario.setup.workspace.is_some() {
+        return Ok(());
+    }
+    let d = rtdrive_control::scenario::DEFAULT_WORKSPACE;
+    Err(ConfigError::Key {
+        file: scenario_file.display().to_string(),
+        key: "workspace".into(),
+        problem: format!(
+            "missing: a scenario run on a hardware backend (plant.backend = \"{}\" in {}) must \
+             have a [workspace] table (position_max, speed_max, yaw_rate_max: the robot's \
+             physical range, in the scenario's units), which the controller enforces on every \
+             state, reference and goal; the default range (|x|, |y| <= {}, |v| <= {}, |omega| \
+             <= {}) fences nothing a robot can reach",
+            backend.as_str(),
+            service_file.map_or_else(
+                || "the service defaults".to_string(),
+                |p| p.display().to_string()
+            ),
+            d.position_max,
+            d.speed_max,
+            d.yaw_rate_max
+        ),
+    })
 }
 
 /// Whether this process can create files in `dir` (or, if it does not exist yet, create it
@@ -258,14 +296,71 @@ mod tests {
             .unwrap();
         assert_eq!(p.parent(), Some(Path::new("rec")));
         let name = p.file_name().unwrap().to_str().unwrap();
-        let secs = name
+        let (secs, pid) = name
             .strip_prefix("controller-")
             .and_then(|n| n.strip_suffix(".mcap"))
+            .and_then(|n| n.split_once('-'))
             .unwrap();
         assert!(secs.parse::<u64>().unwrap() > 1_700_000_000, "{name}");
+        assert_eq!(pid.parse::<u32>().unwrap(), std::process::id(), "{name}");
+        // A member of the retention's family, and recorded without ever replacing a file.
+        let cfg = load(None, &["record.path=\"rec\""]);
+        let options = crate::record::options(&cfg, "controller", &p);
+        assert!(options.create_new);
+        assert!(options.retention.unwrap().is_member(name), "{name}");
+        assert!(
+            !crate::record::options(
+                &load(Some("/x/run.mcap"), &[]),
+                "c",
+                Path::new("/x/run.mcap")
+            )
+            .create_new
+        );
         // The run's files travel along verbatim for the attachments.
         let cfg = load(None, &[]);
         assert_eq!(cfg.files.scenario_name, "dynamic-adaptive.toml");
         assert!(cfg.files.scenario_text.contains("[gains]"));
+    }
+
+    fn load_on(scenario: &str, service: &str) -> Result<DaemonConfig, ConfigError> {
+        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        DaemonArgs {
+            scenario: config.join(scenario),
+            service: Some(config.join(service)),
+            instance: None,
+            overrides: vec![],
+            service_overrides: vec![],
+            clock: None,
+            out: None,
+            record: None,
+        }
+        .load()
+    }
+
+    #[test]
+    fn a_scenario_without_a_workspace_is_refused_on_a_hardware_backend_naming_the_file_and_key() {
+        let err = load_on("tracking-bounded-torque.toml", "robot-dynamixel.toml").unwrap_err();
+        assert_eq!(err.key(), Some("workspace"), "{err}");
+        assert!(
+            err.file().ends_with("tracking-bounded-torque.toml"),
+            "{err}"
+        );
+        let text = err.to_string();
+        assert!(text.contains("plant.backend = \"dynamixel\""), "{text}");
+        assert!(text.contains("robot-dynamixel.toml"), "{text}");
+        assert!(text.contains("[workspace]"), "{text}");
+        // The DYNAMIXEL scenarios have theirs; the paper's run on the simulator without one.
+        for s in ["dynamixel-tracking.toml", "dynamixel-regulation.toml"] {
+            let cfg = load_on(s, "robot-dynamixel.toml").unwrap();
+            assert!(cfg.scenario.setup.workspace.is_some(), "{s}");
+        }
+        for s in [
+            "tracking-bounded-torque.toml",
+            "dynamic-adaptive.toml",
+            "parking-velocity-limits.toml",
+        ] {
+            let cfg = load_on(s, "service.toml").unwrap();
+            assert!(cfg.scenario.setup.workspace.is_none(), "{s}");
+        }
     }
 }
