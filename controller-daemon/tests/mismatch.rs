@@ -17,6 +17,7 @@ fn a_plant_with_another_scenario_digest_latches_a_mismatch_fault_and_the_control
     let root = format!("/tmp/rtdrive-mm{pid}/");
     let mut ipc = IpcConfig::for_instance(instance.clone());
     ipc.root_path = root.clone();
+    ipc.prefix = format!("mm{pid:x}_");
     let scenario = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../config/tracking-bounded-torque.toml"
@@ -32,6 +33,7 @@ fn a_plant_with_another_scenario_digest_latches_a_mismatch_fault_and_the_control
             "realtime",
         ])
         .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
+        .args(["--service-set", &format!("ipc.prefix=\"{}\"", ipc.prefix)])
         .stderr(Stdio::from(std::fs::File::create(&log).unwrap()))
         .spawn()
         .unwrap();

@@ -42,6 +42,8 @@ impl Rig {
         let root = format!("/tmp/rtdrive-{tag}{pid}/");
         let mut ipc = IpcConfig::for_instance(instance.clone());
         ipc.root_path = root.clone();
+        // A prefix of its own: the node-counter segment is one per prefix on the machine.
+        ipc.prefix = format!("{tag}{pid:x}_").chars().take(12).collect();
         let log = std::env::temp_dir().join(format!("rtdrive-{tag}{pid}.log"));
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_rtdrive-controller"));
         cmd.args(["--scenario", SCENARIO, "--instance", &instance])
@@ -49,6 +51,7 @@ impl Rig {
             .args(["--service-set", &format!("ipc.root_path=\"{root}\"")])
             // The law's commands are what these tests look at: start active.
             .args(["--service-set", "controller.start=\"active\""])
+            .args(["--service-set", &format!("ipc.prefix=\"{}\"", ipc.prefix)])
             .args(args)
             .stderr(Stdio::from(std::fs::File::create(&log).unwrap()));
         for (k, v) in env {
