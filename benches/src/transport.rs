@@ -325,12 +325,15 @@ impl<Tx: Payload + Wire, Rx: Payload + Wire> Link<Tx, Rx> {
                 root_path,
                 node,
             } => {
+                // The product's real-time services: the two ends of a link are their own pair
+                // (one fixed pairing both know) on an instance of their own.
                 let config = IpcConfig {
                     instance: instance.clone(),
                     root_path: root_path.clone(),
                     prefix: "rtdbench_".into(),
                     ..IpcConfig::default()
-                };
+                }
+                .rt(rtdrive_ipc::Pairing(1));
                 let n = open_node(&config, node).map_err(ipc_err)?;
                 let tx = Publisher::<Tx>::create(&n, &config).map_err(ipc_err)?;
                 let rx = Subscriber::<Rx>::builder(&n, &config)

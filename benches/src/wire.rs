@@ -143,6 +143,7 @@ impl Wire for WheelTorqueCommand {
         field!(buf, WheelTorqueCommand, self, mode);
         field!(buf, WheelTorqueCommand, self, flags);
         field!(buf, WheelTorqueCommand, self, incarnation);
+        field!(buf, WheelTorqueCommand, self, origin);
     }
 
     fn decode(buf: &[u8]) -> Result<Self, WireError> {
@@ -163,6 +164,7 @@ impl Wire for WheelTorqueCommand {
             mode: u32_at(offset_of!(WheelTorqueCommand, mode)),
             flags: u32_at(offset_of!(WheelTorqueCommand, flags)),
             incarnation: u32_at(offset_of!(WheelTorqueCommand, incarnation)),
+            origin: u64_at(offset_of!(WheelTorqueCommand, origin)),
         })
     }
 }
@@ -221,10 +223,11 @@ mod tests {
             mode: 1,
             flags: WheelTorqueCommand::SATURATED,
             incarnation: 1,
+            origin: 0x0123_4567_89ab_cdef,
         };
         let mut buf = [0u8; MAX_SIZE];
         c.encode(&mut buf);
-        assert_eq!(WheelTorqueCommand::decode(&buf[..64]).unwrap(), c);
+        assert_eq!(WheelTorqueCommand::decode(&buf[..72]).unwrap(), c);
         assert_eq!(c.seq(), 3);
     }
 }

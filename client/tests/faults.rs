@@ -23,8 +23,8 @@ use common::{
 use rtdrive_control::PlantInput;
 use rtdrive_ipc::{
     live_pid, node_name, open_node, CommandKind, CommandPublisher, CommandSubscriber, ControlMode,
-    IpcConfig, IpcNode, Listener, PlantStatus, Role, ServiceKind, StatePublisher, StateSample,
-    StateSubscriber, StatusSubscriber, WheelTorqueCommand,
+    IpcConfig, IpcNode, Listener, Pairing, PlantStatus, Role, ServiceKind, StatePublisher,
+    StateSample, StateSubscriber, StatusSubscriber, WheelTorqueCommand,
 };
 use rtdrive_record::{
     read_file, CommandSent, EventKind, PlantTick, Record, Recording, StateReceived, Topic,
@@ -221,9 +221,37 @@ impl Watch {
         }
     }
 
-    /// A subscriber of the controller's commands.
+    /// A subscriber of the controller's commands (their telemetry copy).
     fn commands(&self) -> CommandSubscriber {
         CommandSubscriber::create(&self.node, &self.ipc).unwrap()
+    }
+
+    /// The pair's real-time config of the running controller (from its `pairing.json`): the test
+    /// plays the plant it pairs with.
+    fn controller_pairing(&self) -> (IpcConfig, Pairing) {
+        let dir = rtdrive_edge::runtime::InstanceDir::of(&self.ipc);
+        let pairing = poll(Duration::from_millis(10), || {
+            dir.pairing().ok().flatten().and_then(|r| r.pairing())
+        })
+        .expect("the controller wrote its pairing");
+        (self.ipc.rt(pairing), pairing)
+    }
+
+    /// Pairs this test process with the plant as its controller (writes `pairing.json`, as a
+    /// starting controller does) and returns the pair's real-time config.
+    fn pair_as_controller(&self) -> (IpcConfig, Pairing) {
+        let pairing = Pairing::draw();
+        let rt = self.ipc.rt(pairing);
+        (rt, pairing)
+    }
+
+    /// Writes `pairing` for this process (after its ports are on the pair's services).
+    fn announce(&self, pairing: Pairing) {
+        rtdrive_edge::runtime::InstanceDir::of(&self.ipc)
+            .write_pairing(&rtdrive_edge::runtime::PairingRecord::of_this_process(
+                pairing,
+            ))
+            .unwrap();
     }
 
     /// Polls the plant's status until `ok` holds (or panics after 20 s: a hang, or at once when
@@ -2418,7 +2446,9 @@ fn foreign_states_of_every_kind_never_get_more_than_limited_commands_and_bad_one
     let log = dir.join("rtdrive-controller.log");
     wait_status(&inst, "the controller", |_| true);
     let watch = Watch::new(&inst);
-    let states = StatePublisher::create(&watch.node, &watch.ipc).unwrap();
+    // The test is the plant: on the controller's pair services.
+    let (rt, _) = watch.controller_pairing();
+    let states = StatePublisher::create(&watch.node, &rt).unwrap();
     let mut commands = watch.commands();
     let mut rng = Rng::new(seed() ^ 0x57a7e5);
     let mut plant = ForeignPlant {
@@ -2614,6 +2644,8 @@ enum CommandFuzz {
     ZeroKind,
     /// Another incarnation's answer.
     OtherIncarnation,
+    /// Of another origin than the controller the plant is paired with.
+    OtherOrigin,
     /// Answers a state not published yet (up to `u64::MAX`).
     FutureSeq,
     /// Answers an older state again.
@@ -2659,9 +2691,13 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
     let log = dir.join("rtdrive-plant.log");
     let mut watch = Watch::new(&inst);
     watch.wait_plant("the plant", |p| p.ticks > 100);
-    let tx = CommandPublisher::create(&watch.node, &watch.ipc).unwrap();
-    let mut states = StateSubscriber::create(&watch.node, &watch.ipc).unwrap();
-    let wake = Listener::create(&watch.node, &watch.ipc, ServiceKind::State).unwrap();
+    // The test is the controller the plant pairs with (so that every other check is reached),
+    // and sends commands of another origin too.
+    let (rt, pairing) = watch.pair_as_controller();
+    let tx = CommandPublisher::create(&watch.node, &rt).unwrap();
+    let mut states = StateSubscriber::create(&watch.node, &rt).unwrap();
+    let wake = Listener::create(&watch.node, &rt, ServiceKind::State).unwrap();
+    watch.announce(pairing);
     let mut rng = Rng::new(seed() ^ 0xc0_3ad5);
     let mut sent: BTreeMap<CommandFuzz, usize> = BTreeMap::new();
     let mut kind_of: BTreeMap<u64, CommandFuzz> = BTreeMap::new();
@@ -2690,6 +2726,7 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
                 Good,
                 ZeroKind,
                 OtherIncarnation,
+                OtherOrigin,
                 FutureSeq,
                 OldSeq,
                 NonFinite,
@@ -2711,9 +2748,14 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
             mode: ControlMode::Track as u32,
             flags: 0,
             incarnation: s.incarnation,
+            origin: pairing.0,
         };
         match kind {
             Good => {}
+            OtherOrigin => {
+                let any = rng.next_u64();
+                c.origin = *rng.pick(&[0, pairing.0 ^ 1, u64::MAX, any]);
+            }
             ZeroKind => {
                 c.kind = CommandKind::Zero as u32;
                 c.u = [f64::NAN, 1e300];
@@ -2806,6 +2848,7 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
     let n = |k: &str| c[k].as_u64().unwrap_or(0);
     let expected_invalid: usize = [
         CommandFuzz::OtherIncarnation,
+        CommandFuzz::OtherOrigin,
         CommandFuzz::FutureSeq,
         CommandFuzz::NonFinite,
         CommandFuzz::UnknownKind,
@@ -2820,10 +2863,12 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
     let gaps = n("command_seq_gaps");
     summary!(
         "foreign commands: sent {} ({sent:?}), received {received} (seq gaps {gaps}), rejected invalid {} \
-         (other incarnation {}), late {}, applied {} periods by kind {applied:?}, problems {}",
+         (other incarnation {}, other origin {}), late {}, applied {} periods by kind {applied:?}, \
+         problems {}",
         kind_of.len(),
         n("invalid_commands"),
         n("other_incarnation_commands"),
+        n("other_origin_commands"),
         n("late_commands"),
         n("commands"),
         problems.total()
@@ -2836,6 +2881,11 @@ fn foreign_commands_of_every_kind_never_put_an_invalid_or_unlimited_input_on_the
             sent.get(&CommandFuzz::OtherIncarnation)
                 .copied()
                 .unwrap_or(0) as u64,
+            "{c}"
+        );
+        assert_eq!(
+            n("other_origin_commands"),
+            sent.get(&CommandFuzz::OtherOrigin).copied().unwrap_or(0) as u64,
             "{c}"
         );
     }

@@ -27,5 +27,6 @@ pub mod mcap;
 pub mod recorder;
 pub mod report;
 pub mod run;
+pub mod setpoints;
 pub mod start;
 pub mod transport;

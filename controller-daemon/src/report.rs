@@ -76,6 +76,9 @@ pub struct ControllerReport {
     /// The operating states of the run: how it started, every change, how it ended.
     #[serde(default)]
     pub operating: OperatingReport,
+    /// What the setpoint thread received and handed over (floods included) and republished.
+    #[serde(default)]
+    pub setpoint_thread: crate::setpoints::SetpointThreadCounters,
 }
 
 /// `operating` in `controller.json`.

@@ -1,9 +1,12 @@
 //! Starts the real-time thread and the recorder, and ends both cleanly.
 //!
-//! The RT thread creates its own iceoryx2 node and ports (ports are single-threaded), applies the
-//! real-time settings to itself, reports them, and runs the loop until the plant's END_OF_RUN or
-//! a signal. The main thread is the recorder: it drains the rings, publishes status, and writes
-//! the files when the loop is over — also after SIGTERM, so nothing is lost.
+//! The RT thread creates its own iceoryx2 node and ports (ports are single-threaded) on this
+//! start's pairing services, applies the real-time settings to itself, reports them, and runs the
+//! loop until the plant's END_OF_RUN or a signal. The setpoint thread ([`crate::setpoints`])
+//! receives what other processes send and republishes the commands. The main thread is the
+//! recorder: it writes the pairing for the plant once the RT thread holds its services, drains
+//! the rings, publishes status, and writes the files when the loop is over — also after SIGTERM,
+//! so nothing is lost.
 
 use crate::mcap::McapSink;
 use crate::recorder::{Identity, Recorder};
@@ -12,16 +15,18 @@ use crate::transport::IpcControllerTransport;
 use rtdrive_config::service::{Clock, ReleaseMode};
 use rtdrive_edge::args::DaemonConfig;
 use rtdrive_edge::claim::claim_instance;
-use rtdrive_edge::runtime::InstanceDir;
+use rtdrive_edge::runtime::{InstanceDir, PairingRecord};
 use rtdrive_edge::shutdown::shutdown_flag;
 use rtdrive_edge::systemd::SystemdNotifier;
 use rtdrive_ipc::{
-    node_name, open_node, ClaimError, ControllerStatusPublisher, FaultCause, PlantStatus, Role,
-    StatusSubscriber,
+    node_name, open_node, ClaimError, ControllerStatusPublisher, FaultCause, Pairing, PlantStatus,
+    Role, StatusSubscriber, WheelTorqueCommand,
 };
 use rtdrive_loop::controller::{
     self, ControlCycle, Ended, FaultInput, LoopCounters, Outlets, Start,
 };
+use rtdrive_loop::inlet::{setpoint_channel, SetpointInlet};
+use rtdrive_rt::{Handoff, Producer};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -69,7 +74,9 @@ struct Ready {
     all_applied: bool,
 }
 
-/// Why the loop ended.
+/// Capacity of the command ring to the setpoint thread (4 s at 1 kHz).
+const TELEMETRY_CAPACITY: usize = 4096;
+
 /// Blocks in the RT thread's allocation pool (64 B each): far more than the loop holds at once.
 const RT_POOL_BLOCKS: usize = 4096;
 
@@ -160,6 +167,23 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     )?;
     recorder.set_operator_word(runtime.clone(), decision.word, start.state, start.reason);
 
+    // This start's pairing: the RT services it opens, the origin of its commands.
+    let pairing = Pairing::draw();
+    let (feed, inlet) =
+        setpoint_channel(service.controller.setpoint_rate_hz).map_err(anyhow::Error::from)?;
+    let (telemetry_tx, telemetry_rx) = Handoff::<WheelTorqueCommand>::new(TELEMETRY_CAPACITY)
+        .map_err(anyhow::Error::from)?
+        .split();
+    let setpoints_done = Arc::new(AtomicBool::new(false));
+    let setpoint_thread = crate::setpoints::spawn(
+        ipc.clone(),
+        feed,
+        service.controller.setpoint_rate_hz,
+        telemetry_rx,
+        Arc::clone(&setpoints_done),
+    )
+    .map_err(anyhow::Error::from)?;
+
     let (ready_tx, ready_rx) = mpsc::channel::<Ready>();
     let rt_done = Arc::new(AtomicBool::new(false));
     let thread = {
@@ -187,6 +211,9 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
                     shutdown,
                     counters,
                     outlets,
+                    pairing,
+                    setpoints: inlet,
+                    telemetry: telemetry_tx,
                     ready: ready_tx,
                 })
             })
@@ -212,12 +239,29 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         Ok(r) => r,
         // The thread dropped the sender: its set-up failed, and its result says why.
         Err(_) => {
+            setpoints_done.store(true, Ordering::Release);
+            let _ = setpoint_thread.join();
             return Err(match thread.join() {
                 Ok(Err(e)) => e,
                 _ => RunError::Other(anyhow::anyhow!("the real-time thread ended during setup")),
-            })
+            });
         }
     };
+    // The RT thread holds the pair's services (their one publisher and subscriber slots): now
+    // the plant may learn their name.
+    match runtime.write_pairing(&PairingRecord::of_this_process(pairing)) {
+        Ok(()) => crate::log!(
+            "pairing {pairing}: the plant applies this controller's commands only, on              rtdrive/{}/rt/{pairing}/",
+            ipc.instance
+        ),
+        Err(e) => {
+            crate::log!(
+                "error: cannot write the pairing into {}: {e}; no plant can pair with this                  controller: stopping",
+                runtime.path().display()
+            );
+            shutdown.store(true, Ordering::Release);
+        }
+    }
     for line in &ready.rt_lines {
         crate::log!("rt: {line}");
     }
@@ -293,6 +337,23 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
             "the real-time thread panicked"
         ))),
     };
+    setpoints_done.store(true, Ordering::Release);
+    let setpoint_counters = setpoint_thread.join().unwrap_or_default();
+    {
+        let f = &setpoint_counters.feed;
+        crate::log!(
+            "setpoints: {} received, {} targets taken, {} superseded by a newer one of their              publisher (a flood, {} second(s)), {} operator commands ({} repeats, {} dropped);              {} commands republished ({} dropped)",
+            f.received,
+            f.targets_taken,
+            f.targets_superseded,
+            setpoint_counters.flood_seconds,
+            f.operator_commands,
+            f.operator_repeats,
+            f.operator_dropped,
+            setpoint_counters.commands_published,
+            setpoint_counters.commands_dropped
+        );
+    }
     recorder.drain();
     recorder.publish_status(&status_tx);
     let report = ControllerReport {
@@ -326,6 +387,7 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
         main_thread_cpu_s: None,
         calibration: None,
         operating: Default::default(),
+        setpoint_thread: setpoint_counters,
     };
     let outputs = recorder.finish(report, config.out.as_deref(), &config.scenario);
     ended?;
@@ -349,6 +411,9 @@ struct RtThread<'a> {
     shutdown: Arc<AtomicBool>,
     counters: Arc<LoopCounters>,
     outlets: Outlets,
+    pairing: Pairing,
+    setpoints: SetpointInlet,
+    telemetry: Producer<WheelTorqueCommand>,
     ready: mpsc::Sender<Ready>,
 }
 
@@ -363,6 +428,9 @@ fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
         shutdown,
         counters,
         outlets,
+        pairing,
+        setpoints,
+        telemetry,
         ready,
     } = t;
     // A failed set-up returns its error and drops `ready`: the main thread then joins this
@@ -371,7 +439,8 @@ fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
     let instance = ipc.instance_name().map_err(IpcSetupError::into_run)?;
     let node =
         open_node(ipc, &node_name(Role::Controller, &instance)).map_err(IpcSetupError::into_run)?;
-    let mut io = IpcControllerTransport::open(&node, ipc).map_err(IpcSetupError::into_run)?;
+    let mut io = IpcControllerTransport::open(&node, &ipc.rt(pairing), setpoints, telemetry)
+        .map_err(IpcSetupError::into_run)?;
     io.stall = rtdrive_edge::test_hook::StallHook::from_env().map_err(anyhow::Error::from)?;
     let timing = service.timing(setup.rate_hz);
     let c = &service.controller;
@@ -380,6 +449,7 @@ fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
         .resume_after_restart(c.resume_after_restart)
         .rest_wheel_speed(c.rest_wheel_speed)
         .fault_input(faults)
+        .with_origin(pairing.0)
         .with_start(start);
     // The loop's only allocations (inside iceoryx2's publish) come from this thread's pool.
     rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)

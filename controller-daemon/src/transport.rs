@@ -2,14 +2,19 @@
 //! [`ControllerTransport`].
 //!
 //! Everything the cycle decides lives in `rtdrive_loop::controller`; this is only how states,
-//! setpoints and commands cross iceoryx2 (`docs/runtime.md`, "Services").
+//! setpoints and commands cross iceoryx2 (`docs/runtime.md`, "Services"). The RT thread's ports
+//! are on the pair's real-time services only (`rtdrive/<instance>/rt/<pairing>/…`), which no
+//! other process opens; setpoints come from the setpoint thread through
+//! [`SetpointInlet`], and every command goes to it too for `telemetry/command`.
 
 use rtdrive_ipc::{
     CommandPublisher, IpcConfig, IpcNode, Listener, OpenError, PublishOrNotifyError, ReceiveError,
-    ServiceKind, Setpoint, SetpointSubscriber, StateSample, StateSubscriber, WaitError,
-    Wake as IpcWake, WheelTorqueCommand,
+    ServiceKind, Setpoint, StateSample, StateSubscriber, WaitError, Wake as IpcWake,
+    WheelTorqueCommand,
 };
+use rtdrive_loop::inlet::SetpointInlet;
 use rtdrive_loop::transport::{ControllerTransport, Newest, Wake};
+use rtdrive_rt::Producer;
 
 /// What the iceoryx2 ports of the controller can fail with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -33,20 +38,30 @@ pub struct IpcControllerTransport {
     pub state_wake: Listener,
     /// Publishes commands and notifies the command event.
     pub command_tx: CommandPublisher,
-    /// Receives setpoints from clients.
-    pub setpoint_rx: SetpointSubscriber,
+    /// Setpoints from the setpoint thread.
+    pub setpoints: SetpointInlet,
+    /// Every command published, to the setpoint thread for `telemetry/command` (a full ring
+    /// drops it for the readers, counted).
+    pub telemetry: Producer<WheelTorqueCommand>,
     /// The test hook that stalls this thread alone ([`rtdrive_edge::test_hook`]), if armed.
     pub stall: Option<rtdrive_edge::test_hook::StallHook>,
 }
 
 impl IpcControllerTransport {
-    /// Opens the four ports on `node` for `ipc`'s instance.
-    pub fn open(node: &IpcNode, ipc: &IpcConfig) -> Result<Self, OpenError> {
+    /// Opens the three ports on `node`; `rt` is the instance's config for this controller's
+    /// pairing ([`IpcConfig::rt`]).
+    pub fn open(
+        node: &IpcNode,
+        rt: &IpcConfig,
+        setpoints: SetpointInlet,
+        telemetry: Producer<WheelTorqueCommand>,
+    ) -> Result<Self, OpenError> {
         Ok(IpcControllerTransport {
-            state_rx: StateSubscriber::create(node, ipc)?,
-            state_wake: Listener::create(node, ipc, ServiceKind::State)?,
-            command_tx: CommandPublisher::create(node, ipc)?,
-            setpoint_rx: SetpointSubscriber::create(node, ipc)?,
+            state_rx: StateSubscriber::create(node, rt)?,
+            state_wake: Listener::create(node, rt, ServiceKind::State)?,
+            command_tx: CommandPublisher::create(node, rt)?,
+            setpoints,
+            telemetry,
             stall: None,
         })
     }
@@ -71,11 +86,13 @@ impl ControllerTransport for IpcControllerTransport {
     }
 
     fn next_setpoint(&mut self) -> Result<Option<Setpoint>, IpcError> {
-        Ok(self.setpoint_rx.try_receive()?)
+        Ok(self.setpoints.next())
     }
 
     fn publish_command(&mut self, command: &WheelTorqueCommand) -> Result<(), IpcError> {
-        Ok(self.command_tx.publish_and_notify(command)?)
+        let sent = self.command_tx.publish_and_notify(command);
+        self.telemetry.push(*command);
+        Ok(sent?)
     }
 
     fn wait_for_state_until(&mut self, deadline_ns: u64) -> Result<Wake, IpcError> {

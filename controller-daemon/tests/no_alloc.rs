@@ -48,13 +48,15 @@ fn control_cycle_never_calls_the_system_allocator() {
     };
     let timing = service.timing(setup.rate_hz);
 
+    // The pair's real-time services, as the daemons' RT threads open them.
+    let rt = ipc.rt(rtdrive_ipc::Pairing::draw());
     let node = open_node(&ipc, "rtdrive-controller-noalloc").unwrap();
-    let mut io = IpcControllerTransport::open(&node, &ipc).unwrap();
+    let (mut feed, inlet) = rtdrive_loop::inlet::setpoint_channel(100.0).unwrap();
+    let (telemetry_tx, mut telemetry_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
+    let mut io = IpcControllerTransport::open(&node, &rt, inlet, telemetry_tx).unwrap();
     let plant = open_node(&ipc, "rtdrive-plant-noalloc").unwrap();
-    let state_tx = StatePublisher::create(&plant, &ipc).unwrap();
-    let mut command_rx = CommandSubscriber::create(&plant, &ipc).unwrap();
-    // The operator's setpoints, connected during the warm-up like the states.
-    let setpoint_tx = rtdrive_ipc::SetpointPublisher::create(&plant, &ipc).unwrap();
+    let state_tx = StatePublisher::create(&plant, &rt).unwrap();
+    let mut command_rx = CommandSubscriber::create(&plant, &rt).unwrap();
 
     let (outlets, mut rx) = Outlets::with_capacity(1 << 14).unwrap();
     let counters = Arc::new(LoopCounters::default());
@@ -77,13 +79,14 @@ fn control_cycle_never_calls_the_system_allocator() {
         state_tx
             .publish(&sample(seq, seq as f64 * 1e-3, 10.0, monotonic_now_ns()))
             .unwrap();
+        // The operator's setpoints, as the setpoint thread hands them over.
         if k == 10 {
             let stop = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Stop);
-            setpoint_tx.publish(&stop).unwrap();
+            feed.offer(stop, 1, monotonic_now_ns());
         }
         if k == 20 {
             let go = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Resume);
-            setpoint_tx.publish(&go).unwrap();
+            feed.offer(go, 1, monotonic_now_ns());
         }
         cycle.on_release(&mut io, release(k));
         while command_rx.try_receive().unwrap().is_some() {}
@@ -123,8 +126,16 @@ fn control_cycle_never_calls_the_system_allocator() {
         system += stats_after.system_allocations - stats_before.system_allocations;
         while command_rx.try_receive().unwrap().is_some() {}
         rx.discard();
+        telemetry_rx.drain(|_| {});
+        if k % 200 == 0 {
+            // A goal from outside now and then: the cycle takes it from the target cell.
+            let mut goal = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Goal);
+            goal.goal = [1.0, 0.5, 0.0];
+            feed.offer(goal, 2, monotonic_now_ns());
+        }
     }
     let c = counters.snapshot();
+    assert!(c.setpoints >= 2 + 9, "the goals reached the cycle: {c:?}");
     // The law steps until the plant restarts at cycle 1500; from there the instance is held
     // (the hold path is measured too).
     assert!(c.steps > 1300 && c.invalid >= 14 && c.stale >= 90, "{c:?}");
@@ -144,11 +155,11 @@ fn control_cycle_never_calls_the_system_allocator() {
     // The operator's go after the plant's restart (taken inside the measured cycles), then the
     // state-released cycle: wait on the state event, act on the state, take the stale path
     // when none comes. The same numbers hold.
-    setpoint_tx
-        .publish(&rtdrive_ipc::Setpoint::new(
-            rtdrive_ipc::SetpointKind::Resume,
-        ))
-        .unwrap();
+    feed.offer(
+        rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Resume),
+        1,
+        monotonic_now_ns(),
+    );
     cycle.release_on_state(monotonic_now_ns());
     let (mut pool, mut system, mut published) = (0, 0, 0);
     let before_all = counters.snapshot();
@@ -178,6 +189,13 @@ fn control_cycle_never_calls_the_system_allocator() {
         system += stats_after.system_allocations - stats_before.system_allocations;
         while command_rx.try_receive().unwrap().is_some() {}
         rx.discard();
+        telemetry_rx.drain(|_| {});
+        if k % 200 == 0 {
+            // A goal from outside now and then: the cycle takes it from the target cell.
+            let mut goal = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Goal);
+            goal.goal = [1.0, 0.5, 0.0];
+            feed.offer(goal, 2, monotonic_now_ns());
+        }
     }
     let c = counters.snapshot();
     assert!(

@@ -15,7 +15,9 @@
 //!    and ports (after `mlockall`, so their shared memory is locked too), starts the backend and
 //!    runs the loop on the chosen clock.
 //! 3. Meanwhile this (non-RT) thread opens its own node for `PlantStatus`, and at `status_hz`
-//!    drains the loop's rings, logs and publishes status ([`Monitor`]).
+//!    drains the loop's rings, logs and publishes status ([`Monitor`]); the telemetry thread
+//!    ([`crate::telemetry`]) republishes every state for other processes and tells the loop
+//!    which controller it is paired with.
 //! 4. When the loop thread is done (end of run, divergence, signal or fault), join it, drain
 //!    once more and write `--out DIR` ([`crate::report`]). Exit 0, or 1 on a runtime failure.
 //!
@@ -43,7 +45,7 @@ use rtdrive_ipc::{
 };
 use rtdrive_rt::{monotonic_now_ns, Handoff, RtReport, RtSettings};
 
-use crate::driver::{LoopError, LoopPorts, PlantLoop};
+use crate::driver::{LoopError, LoopPorts, PairingSlot, PlantLoop};
 use crate::monitor::{log, Monitor};
 use crate::report::{
     self, CpuReport, FinalState, LoopAllocations, PlantReport, ReportCounters, Usage,
@@ -60,6 +62,8 @@ pub use rtdrive_edge::exit::Exit;
 const RING_CAPACITY: usize = 16384;
 /// Stack of the loop thread (the default pre-fault is 512 KiB).
 const LOOP_STACK_BYTES: usize = 8 << 20;
+/// Capacity of the state ring to the telemetry thread (4 s at 1 kHz).
+const TELEMETRY_CAPACITY: usize = 4096;
 /// Blocks of the loop thread's allocation pool (64 B each; the loop holds at most one at a time).
 const RT_POOL_BLOCKS: usize = 4096;
 
@@ -217,6 +221,8 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
 
     let mut core_cfg = CoreConfig::for_setup(setup, plant.watchdog_periods, realtime);
     core_cfg.incarnation = new_incarnation();
+    // No command is applied until a controller pairs with this plant (`pairing.json`).
+    core_cfg.origin = rtdrive_loop::controller::UNPAIRED;
     log(format_args!(
         "incarnation {:08x} (stamped on every state; commands must echo it)",
         core_cfg.incarnation
@@ -252,6 +258,16 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     let (ev_tx, ev_rx) = Handoff::new(RING_CAPACITY)?.split();
     let record_path = cfg.record_path("plant");
     let (tick_tx, tick_rx) = Handoff::new(RING_CAPACITY)?.split();
+    let (telemetry_tx, telemetry_rx) = Handoff::new(TELEMETRY_CAPACITY)?.split();
+    let slot = Arc::new(PairingSlot::default());
+    let telemetry_done = Arc::new(AtomicBool::new(false));
+    let telemetry = crate::telemetry::spawn(
+        service.ipc.clone(),
+        InstanceDir::of(&service.ipc),
+        Arc::clone(&slot),
+        telemetry_rx,
+        Arc::clone(&telemetry_done),
+    )?;
     let tick_log = record_path.is_some().then_some(tick_tx);
     let shared = Arc::new(SharedStatus::default());
     let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
@@ -289,6 +305,8 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
                     records: rec_tx,
                     events: ev_tx,
                     ticks: tick_log,
+                    slot,
+                    telemetry: telemetry_tx,
                     shared,
                     shutdown: &shutdown,
                     lockstep_timeout,
@@ -313,6 +331,8 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     if plant.require_realtime && rt_failed {
         let _ = go_tx.send(Go::Abort);
         let _ = loop_thread.join();
+        telemetry_done.store(true, std::sync::atomic::Ordering::Release);
+        let _ = telemetry.join();
         log(format_args!(
             "error: [plant] require_realtime = true and a real-time step failed; exiting"
         ));
@@ -370,6 +390,17 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     let outcome = loop_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the loop thread panicked"))?;
+    telemetry_done.store(true, std::sync::atomic::Ordering::Release);
+    let telemetry = telemetry.join().unwrap_or_default();
+    log(format_args!(
+        "telemetry: {} states republished ({} dropped, {} publish errors), {} pairing(s), \
+         {} controller(s) gone",
+        telemetry.states_published,
+        telemetry.states_dropped,
+        telemetry.publish_errors,
+        telemetry.pairings,
+        telemetry.controllers_gone
+    ));
     if let Some(o) = odometry.as_mut() {
         o.finish();
     }
@@ -567,6 +598,8 @@ struct LoopThread<'a, M> {
     records: rtdrive_rt::Producer<rtdrive_rt::CycleRecord>,
     events: rtdrive_rt::Producer<rtdrive_loop::plant::PlantEvent>,
     ticks: Option<rtdrive_rt::Producer<rtdrive_loop::plant::TickLog>>,
+    slot: Arc<PairingSlot>,
+    telemetry: rtdrive_rt::Producer<rtdrive_ipc::StateSample>,
     shared: Arc<SharedStatus>,
     shutdown: &'a AtomicBool,
     lockstep_timeout: Duration,
@@ -600,10 +633,13 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     }
     let started = (|| -> Result<_, StartError> {
         let node = open_node(&t.ipc, &plant_node_name(&t.ipc))?;
-        let mut ports = LoopPorts::open(&node, &t.ipc)?;
+        let mut ports = LoopPorts::new(node, &t.ipc, t.slot, t.telemetry);
         ports.stall = rtdrive_edge::test_hook::StallHook::from_env()?;
-        let backend = (t.make)(&node, &t.ipc)?;
-        let mut core = PlantCore::new(t.core_cfg, backend, t.records, t.events, t.shared);
+        let backend = (t.make)(ports.node(), &t.ipc)?;
+        let mut core_cfg = t.core_cfg;
+        // A controller that already runs: its services are joined before the first tick.
+        core_cfg.origin = ports.pair_now()?;
+        let mut core = PlantCore::new(core_cfg, backend, t.records, t.events, t.shared);
         if let Some(ticks) = t.ticks {
             core.set_tick_log(ticks);
         }
@@ -611,9 +647,9 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
         // From here on the thread's small allocations (only iceoryx2's, inside publish) come
         // from its own pool: no lock, no system call.
         rtdrive_rt::rt_alloc::reserve_for_current_thread(RT_POOL_BLOCKS)?;
-        Ok((node, PlantLoop::new(core, ports)))
+        Ok(PlantLoop::new(core, ports))
     })();
-    let (node, mut plant) = match started {
+    let mut plant = match started {
         Ok(v) => v,
         Err(e) => {
             outcome.end = Some(EndReason::Failed);
@@ -671,7 +707,6 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     let from = core.first_tick_ns().unwrap_or(t0).min(t1);
     outcome.loop_wall_s = Some((t1 - from) as f64 * 1e-9);
     drop(plant);
-    drop(node);
     outcome
 }
 

@@ -15,6 +15,7 @@
 //! | --- | --- | --- |
 //! | [`driver`] | the iceoryx2 ports of the loop thread behind `PlantTransport` | loop |
 //! | [`monitor`] | histograms, log lines, `PlantStatus` | non-RT |
+//! | [`telemetry`] | every state republished for other processes; which controller the loop is paired with | non-RT |
 //! | [`report`] | `plant.json`, `.hgrm`, `.hist`, written atomically | non-RT |
 //! | [`app`] | configuration, threads, exit codes | main |
 //!
@@ -27,3 +28,4 @@ pub mod driver;
 pub mod mcap;
 pub mod monitor;
 pub mod report;
+pub mod telemetry;

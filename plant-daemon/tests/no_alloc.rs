@@ -32,6 +32,8 @@ const CYCLES: u64 = 1000;
 
 /// A controller thread answering every state with a small push, until `stop`.
 fn controller(ipc: IpcConfig, ready: Arc<Barrier>, stop: Arc<AtomicBool>) -> u64 {
+    // `ipc` is the pair's real-time config: stamp its pairing.
+    let origin = ipc.pairing.unwrap().0;
     let node = open_node(&ipc, &format!("rtdrive-bench-{}-ctl", ipc.instance)).unwrap();
     let mut rx = StateSubscriber::builder(&node, &ipc)
         .buffer_size(16)
@@ -54,6 +56,7 @@ fn controller(ipc: IpcConfig, ready: Arc<Barrier>, stop: Arc<AtomicBool>) -> u64
                 u: [0.5, 0.01],
                 kind: CommandKind::ForceMoment as u32,
                 incarnation: s.incarnation,
+                origin,
                 ..Default::default()
             })
             .unwrap();
@@ -67,7 +70,7 @@ fn with_controller<R>(env: &common::Env, f: impl FnOnce() -> R) -> (R, u64) {
     let ready = Arc::new(Barrier::new(2));
     let stop = Arc::new(AtomicBool::new(false));
     let ctl = {
-        let (ipc, ready, stop) = (env.ipc.clone(), Arc::clone(&ready), Arc::clone(&stop));
+        let (ipc, ready, stop) = (env.rt.clone(), Arc::clone(&ready), Arc::clone(&stop));
         std::thread::spawn(move || controller(ipc, ready, stop))
     };
     ready.wait();
@@ -83,7 +86,7 @@ fn realtime_cycles_allocate_only_inside_publish() {
     let env = common::Env::new("naRT");
     let shutdown = AtomicBool::new(false);
     let ((stats, commands), answered) = with_controller(&env, || {
-        let (mut lp, node) = common::plant_loop(&env, true);
+        let mut lp = common::plant_loop(&env, true);
         let mut clock = lp
             .start_realtime(RealtimeTiming::for_period(1_000_000))
             .unwrap();
@@ -100,7 +103,7 @@ fn realtime_cycles_allocate_only_inside_publish() {
         r.unwrap();
         let after = lp.core().counters();
         assert_eq!(after.ticks - before.ticks, CYCLES);
-        drop((lp, node)); // ports before their node
+        drop(lp);
         (stats, after.commands - before.commands)
     });
     println!(
@@ -121,7 +124,7 @@ fn lockstep_cycles_allocate_only_inside_publish() {
     let env = common::Env::new("naLS");
     let shutdown = AtomicBool::new(false);
     let ((stats, commands), _) = with_controller(&env, || {
-        let (mut lp, node) = common::plant_loop(&env, false);
+        let mut lp = common::plant_loop(&env, false);
         let mut clock = lp.start_lockstep(Duration::from_secs(2));
         for _ in 0..WARM_UP {
             lp.lockstep_cycle(&mut clock, &shutdown).unwrap();
@@ -139,7 +142,7 @@ fn lockstep_cycles_allocate_only_inside_publish() {
             after.missing_commands, before.missing_commands,
             "no timeouts"
         );
-        drop((lp, node)); // ports before their node
+        drop(lp);
         (stats, after.commands - before.commands)
     });
     println!(

@@ -27,7 +27,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
     let env = common::Env::new("pool");
     let stop = Arc::new(AtomicBool::new(false));
     let ctl = {
-        let (ipc, stop) = (env.ipc.clone(), Arc::clone(&stop));
+        let (ipc, stop, origin) = (env.rt.clone(), Arc::clone(&stop), env.pairing.0);
         std::thread::spawn(move || {
             let node = open_node(&ipc, "rtdrive-bench-pool-ctl").unwrap();
             let mut rx = StateSubscriber::builder(&node, &ipc)
@@ -48,6 +48,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
                         u: [0.5, 0.0],
                         kind: CommandKind::ForceMoment as u32,
                         incarnation: s.incarnation,
+                        origin,
                         ..Default::default()
                     })
                     .unwrap();
@@ -56,7 +57,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
             }
         })
     };
-    let (mut lp, node) = common::plant_loop(&env, true);
+    let mut lp = common::plant_loop(&env, true);
     reserve_for_current_thread(1024).unwrap();
     let shutdown = AtomicBool::new(false);
     let mut clock = lp
@@ -74,7 +75,7 @@ fn realtime_cycles_never_call_the_system_allocator() {
     let commands = lp.core().counters().commands - commands_before;
     stop.store(true, Ordering::Relaxed);
     ctl.join().unwrap();
-    drop((lp, node));
+    drop(lp);
     println!(
         "{CYCLES} cycles, {commands} commands: pool {}, system {}, exhausted {}",
         after.pool_allocations - before.pool_allocations,

@@ -74,6 +74,10 @@ pub struct ControllerSettings {
     pub resume_after_restart: bool,
     /// A stop ends (`stopping` → `held`) once both wheels turn slower than this, rad/s.
     pub rest_wheel_speed: f64,
+    /// Targets (goals, references) taken from one setpoint publisher at most this often, Hz: a
+    /// faster publisher's newest target waits for its turn (the newest wins) and the flood is
+    /// counted and logged once a second. Operator commands (stop, resume, reset) are exempt.
+    pub setpoint_rate_hz: f64,
 }
 
 /// `[controller] start`.
@@ -116,6 +120,7 @@ impl Default for ControllerSettings {
             start: StartState::Held,
             resume_after_restart: false,
             rest_wheel_speed: rtdrive_loop::controller::DEFAULT_REST_WHEEL_SPEED,
+            setpoint_rate_hz: 100.0,
         }
     }
 }
@@ -510,6 +515,15 @@ impl ServiceConfig {
         positive(c.release_offset_us, "controller.release_offset_us")?;
         positive(c.max_state_age_us, "controller.max_state_age_us")?;
         positive(c.deadline_us, "controller.deadline_us")?;
+        if !(c.setpoint_rate_hz.is_finite()
+            && c.setpoint_rate_hz > 0.0
+            && c.setpoint_rate_hz <= 10_000.0)
+        {
+            return Err((
+                "controller.setpoint_rate_hz".into(),
+                format!("must be in (0, 10000], got {}", c.setpoint_rate_hz),
+            ));
+        }
         if !(c.status_hz.is_finite() && c.status_hz > 0.0 && c.status_hz <= 100.0) {
             return Err((
                 "controller.status_hz".into(),

@@ -13,6 +13,7 @@
 //! | `operator.json` | the controller's non-RT thread, on every operator's word | the operator's last word: `held`, or `active` with its goal or reference ([`OperatorWord`]) | a starting controller: it starts from this, not from the scenario |
 //! | `controller.running` | the controller, at start; removed at its clean exit | its pid and start time ([`RunMarker`]) | a starting controller: still there means the last one did not end cleanly (a crash, a watchdog kill), a restart nobody asked for |
 //! | `plant.fault` | the plant's non-RT thread, when a fault ends or starts a run | the latched fault ([`LatchedFault`]) | a starting plant: it comes up faulted, drives off, until a reset clears it (and removes the file) |
+//! | `pairing.json` | the controller, at start, once its real-time ports hold the pair's services | its pairing, pid and start time ([`PairingRecord`]) | the plant's telemetry thread, every 10 ms: it joins the pair's services and applies that origin's commands only, while that process lives |
 //!
 //! Every file is replaced whole (written beside it, synced, renamed over it), so a reader sees
 //! the old or the new one, never half; every read is bounded ([`MAX_FILE_BYTES`]) and a file
@@ -154,6 +155,51 @@ pub struct RunMarker {
     pub started_unix_s: f64,
 }
 
+/// The controller's pairing with the plant (`pairing.json`): which real-time services the
+/// plant joins and whose commands it applies (`docs/runtime.md`, "Services").
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PairingRecord {
+    /// The [`Pairing`](rtdrive_ipc::Pairing), 16 hex digits.
+    pub pairing: String,
+    /// The controller's pid.
+    pub pid: u32,
+    /// The controller's start time in clock ticks since boot (`/proc/<pid>/stat`, field 22):
+    /// with the pid, the process itself (a pid may be reused).
+    pub start_ticks: u64,
+}
+
+impl PairingRecord {
+    /// This process's record for `pairing`.
+    pub fn of_this_process(pairing: rtdrive_ipc::Pairing) -> PairingRecord {
+        let pid = std::process::id();
+        PairingRecord {
+            pairing: pairing.to_string(),
+            pid,
+            start_ticks: process_start_ticks(pid).unwrap_or(0),
+        }
+    }
+
+    /// The pairing, if the record names a valid one.
+    pub fn pairing(&self) -> Option<rtdrive_ipc::Pairing> {
+        rtdrive_ipc::Pairing::parse(&self.pairing)
+    }
+
+    /// Whether the controller that wrote it still runs (its pid, with the same start time).
+    pub fn controller_alive(&self) -> bool {
+        self.pid != 0 && process_start_ticks(self.pid) == Some(self.start_ticks)
+    }
+}
+
+/// The start time of process `pid` in clock ticks since boot (`/proc/<pid>/stat`, field 22);
+/// `None` when it does not run.
+pub fn process_start_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces: count after it.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().nth(19)?.parse().ok()
+}
+
 /// The plant's latched fault (`plant.fault`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -205,6 +251,7 @@ pub struct InstanceDir {
 const OPERATOR: &str = "operator.json";
 const CONTROLLER_RUNNING: &str = "controller.running";
 const PLANT_FAULT: &str = "plant.fault";
+const PAIRING: &str = "pairing.json";
 
 impl InstanceDir {
     /// The directory of `ipc`'s instance (not created yet).
@@ -316,6 +363,21 @@ impl InstanceDir {
     /// This controller ends cleanly (a signal, the end of the run): its restart is asked for.
     pub fn controller_ended(&self) -> io::Result<()> {
         self.remove(CONTROLLER_RUNNING)
+    }
+
+    /// The controller's pairing, if one was written.
+    pub fn pairing(&self) -> Result<Option<PairingRecord>, RuntimeFileError> {
+        self.read(PAIRING)
+    }
+
+    /// Writes this controller's pairing (after its real-time ports hold the pair's services).
+    pub fn write_pairing(&self, record: &PairingRecord) -> io::Result<()> {
+        self.write(PAIRING, record)
+    }
+
+    /// The path of the pairing file (for a watcher's `stat`).
+    pub fn pairing_path(&self) -> PathBuf {
+        self.file(PAIRING)
     }
 
     /// The plant's latched fault, if one is kept.

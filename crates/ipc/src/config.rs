@@ -31,7 +31,7 @@ use iceoryx2::prelude::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::names::{InstanceName, InstanceNameError, ServiceKind};
+use crate::names::{InstanceName, InstanceNameError, Pairing, ServiceId, ServiceKind};
 use crate::qos;
 
 /// Longest accepted `root_path`, in bytes.
@@ -72,6 +72,11 @@ pub struct IpcConfig {
     /// what "off" guarantees. When on, iceoryx2 captures SIGINT/SIGTERM (they no longer
     /// terminate the process) once `Node::wait` is first called.
     pub iceoryx_signal_handling: bool,
+    /// The pairing whose real-time state and command services the endpoints built with this
+    /// config are on; `None` (every config read from a file): the telemetry services. Only
+    /// the daemons' real-time threads set it ([`IpcConfig::rt`]).
+    #[serde(skip)]
+    pub pairing: Option<Pairing>,
 }
 
 impl Default for IpcConfig {
@@ -81,9 +86,10 @@ impl Default for IpcConfig {
             root_path: "/tmp/rtdrive/".to_owned(),
             prefix: "rtdrive_".to_owned(),
             boot_prefix: false,
-            state_buffer: qos::STATE.default_buffer,
-            command_buffer: qos::COMMAND.default_buffer,
+            state_buffer: qos::RT_STATE.default_buffer,
+            command_buffer: qos::RT_COMMAND.default_buffer,
             iceoryx_signal_handling: false,
+            pairing: None,
         }
     }
 }
@@ -183,6 +189,25 @@ impl IpcConfig {
         }
     }
 
+    /// This config for a real-time thread of `pairing`: its state and command endpoints are
+    /// on the pair's services `rtdrive/<instance>/rt/<pairing>/…`, which nobody but the two
+    /// daemons' real-time threads opens (`docs/runtime.md`, "Services").
+    pub fn rt(&self, pairing: Pairing) -> IpcConfig {
+        IpcConfig {
+            pairing: Some(pairing),
+            ..self.clone()
+        }
+    }
+
+    /// The service of `kind` an endpoint built with this config is on.
+    pub fn service_id(&self, kind: ServiceKind) -> Result<ServiceId, ConfigError> {
+        Ok(ServiceId::with_pairing(
+            self.instance_name()?,
+            kind,
+            self.pairing,
+        ))
+    }
+
     /// The validated instance name.
     pub fn instance_name(&self) -> Result<InstanceName, ConfigError> {
         Ok(InstanceName::new(&self.instance)?)
@@ -193,17 +218,18 @@ impl IpcConfig {
         self.instance_name()?;
         self.root_path()?;
         self.prefix()?;
-        check_buffer("state_buffer", self.state_buffer, ServiceKind::State)?;
-        check_buffer("command_buffer", self.command_buffer, ServiceKind::Command)?;
+        check_buffer("state_buffer", self.state_buffer, &qos::RT_STATE)?;
+        check_buffer("command_buffer", self.command_buffer, &qos::RT_COMMAND)?;
         Ok(())
     }
 
-    /// The subscriber queue depth this config asks for on `kind`.
+    /// The subscriber queue depth this config asks for on `kind` (`state_buffer` and
+    /// `command_buffer` size the real-time services' queues).
     pub fn buffer_for(&self, kind: ServiceKind) -> usize {
-        match kind {
-            ServiceKind::State => self.state_buffer,
-            ServiceKind::Command => self.command_buffer,
-            other => qos::qos(other).default_buffer,
+        match (kind, self.pairing) {
+            (ServiceKind::State, Some(_)) => self.state_buffer,
+            (ServiceKind::Command, Some(_)) => self.command_buffer,
+            (other, p) => qos::qos_of(other, p.is_some()).default_buffer,
         }
     }
 
@@ -318,8 +344,12 @@ impl IpcConfig {
     }
 }
 
-fn check_buffer(field: &'static str, value: usize, kind: ServiceKind) -> Result<(), ConfigError> {
-    let max = qos::qos(kind).subscriber_max_buffer_size;
+fn check_buffer(
+    field: &'static str,
+    value: usize,
+    qos: &qos::ServiceQos,
+) -> Result<(), ConfigError> {
+    let max = qos.subscriber_max_buffer_size;
     if value == 0 || value > max {
         return Err(ConfigError::Buffer { field, value, max });
     }

@@ -64,7 +64,7 @@ impl Listener {
         kind: ServiceKind,
     ) -> Result<Self, OpenError> {
         config.validate()?;
-        let service = ServiceId::new(config.instance_name()?, kind);
+        let service = config.service_id(kind)?;
         let port = open_event(node, service)?
             .listener_builder()
             .create()
@@ -214,7 +214,7 @@ impl Notifier {
         kind: ServiceKind,
     ) -> Result<Self, OpenError> {
         config.validate()?;
-        let service = ServiceId::new(config.instance_name()?, kind);
+        let service = config.service_id(kind)?;
         let port = create_notifier(node, service)?;
         Ok(Self { service, port })
     }

@@ -19,7 +19,8 @@
 //! `mlockall`. This crate makes those decisions once:
 //!
 //! * [`payload`]: `#[repr(C)]` POD payloads with versioned type names;
-//! * [`names`]: `rtdrive/<instance>/<service>` and validated instance names;
+//! * [`names`]: `rtdrive/<instance>/<service>`, the pair's real-time services
+//!   `rtdrive/<instance>/rt/<pairing>/…`, and validated instance names;
 //! * [`qos`]: one const, deliberately small QoS per service;
 //! * [`IpcConfig`] / [`open_node`]: root path, prefix and queue depths, with the
 //!   iceoryx2 configuration built in code (no config file is looked up);
@@ -38,8 +39,11 @@
 //! config.root_path = format!("/tmp/rtdrive-doc-{}/", std::process::id());
 //!
 //! let node = open_node(&config, "rtdrive-bench-doc")?;
-//! let mut state_rx = StateSubscriber::create(&node, &config)?;
-//! let state_tx = StatePublisher::create(&node, &config)?;
+//! // The pair's real-time state service (the daemons' RT threads): `config.rt(pairing)`;
+//! // `config` alone is the telemetry copy everyone else reads.
+//! let rt = config.rt(rtdrive_ipc::Pairing::draw());
+//! let mut state_rx = StateSubscriber::create(&node, &rt)?;
+//! let state_tx = StatePublisher::create(&node, &rt)?;
 //!
 //! state_tx.publish(&StateSample {
 //!     seq: 1,
@@ -98,7 +102,10 @@ pub use discovery::{
 };
 pub use error::{NotifyError, OpenError, PublishError, ReceiveError, WaitError};
 pub use event::{Listener, Notifier, Wake};
-pub use names::{node_name, InstanceName, InstanceNameError, Role, ServiceId, ServiceKind};
+pub use names::{
+    node_name, rt_service_name, InstanceName, InstanceNameError, Pairing, Role, ServiceId,
+    ServiceKind,
+};
 pub use payload::{
     CommandKind, ControlMode, ControllerStatus, FaultCause, OperatingState, Payload, PlantStatus,
     PoseSample, Setpoint, SetpointKind, StateReason, StateSample, StatusPayload,
@@ -106,7 +113,7 @@ pub use payload::{
 };
 pub use pubsub::{
     CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, PlantStatusPublisher,
-    PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher, PublisherBuilder,
+    PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher, PublisherBuilder, PublisherKey,
     SetpointPublisher, SetpointSubscriber, StatePublisher, StateSubscriber, StatusPublisher,
     StatusSubscriber, Subscriber, SubscriberBuilder, SubscriberStats,
 };

@@ -4,13 +4,23 @@
 //! machine. Each is an *instance* with its own name, and every service lives under
 //! `rtdrive/<instance>/…`:
 //!
-//! | service                         | payload                                   | publisher  |
-//! |---------------------------------|-------------------------------------------|------------|
-//! | `rtdrive/<instance>/state`      | [`StateSample`](crate::StateSample)       | plant      |
-//! | `rtdrive/<instance>/command`    | [`WheelTorqueCommand`](crate::WheelTorqueCommand) | controller |
-//! | `rtdrive/<instance>/setpoint`   | [`Setpoint`](crate::Setpoint)             | client     |
-//! | `rtdrive/<instance>/status`     | [`ControllerStatus`](crate::ControllerStatus) | controller |
-//! | `rtdrive/<instance>/plant_status` | [`PlantStatus`](crate::PlantStatus)     | plant      |
+//! | service                                   | payload                                   | publisher | readers |
+//! |-------------------------------------------|-------------------------------------------|-----------|---------|
+//! | `rtdrive/<instance>/rt/<pairing>/state`   | [`StateSample`](crate::StateSample)       | the plant's RT thread | the controller's RT thread only |
+//! | `rtdrive/<instance>/rt/<pairing>/command` | [`WheelTorqueCommand`](crate::WheelTorqueCommand) | the controller's RT thread | the plant's RT thread only |
+//! | `rtdrive/<instance>/telemetry/state`      | [`StateSample`](crate::StateSample)       | the plant's telemetry thread | anyone |
+//! | `rtdrive/<instance>/telemetry/command`    | [`WheelTorqueCommand`](crate::WheelTorqueCommand) | the controller's telemetry thread | anyone |
+//! | `rtdrive/<instance>/telemetry/status`     | [`ControllerStatus`](crate::ControllerStatus) | the controller's non-RT thread | anyone |
+//! | `rtdrive/<instance>/telemetry/plant_status` | [`PlantStatus`](crate::PlantStatus)     | the plant's non-RT thread | anyone |
+//! | `rtdrive/<instance>/setpoint`             | [`Setpoint`](crate::Setpoint)             | clients, gateways | the controller's setpoint thread |
+//! | `rtdrive/<instance>/pose`                 | [`PoseSample`](crate::PoseSample)         | a localiser | the bridge |
+//!
+//! The two real-time services belong to one *pairing* ([`Pairing`]): a controller draws a
+//! new one at every start and names its services after it, so no other process — a gateway
+//! that opened the documented names, the dead predecessor's ports, a foreign publisher that
+//! took a slot after a crash — is ever on them. Everything another process may read is on the
+//! `telemetry/` services, everything it may send on `setpoint` (and `pose`); non-RT threads
+//! carry both across (`docs/runtime.md`, "Services").
 //!
 //! Each data (publish-subscribe) service has an iceoryx2 *event* service of the same
 //! name used for wake-ups; iceoryx2 keeps the two apart by messaging pattern.
@@ -141,7 +151,61 @@ pub fn validate_instance(name: &str) -> Result<InstanceName, InstanceNameError> 
     InstanceName::new(name)
 }
 
-/// The six services of an instance.
+/// The identity of one controller's pairing with the plant: a random non-zero number the
+/// controller draws at every start. It names the pair's real-time services
+/// (`rtdrive/<instance>/rt/<pairing>/…`, 16 hex digits) and is stamped on every command
+/// ([`WheelTorqueCommand::origin`](crate::WheelTorqueCommand::origin)); the plant learns it from
+/// the instance's runtime directory and applies commands of that origin only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Pairing(pub u64);
+
+impl Pairing {
+    /// A new random pairing (`getrandom`; the clock and the pid if the kernel has no entropy
+    /// to give). Never 0 (what loops that are their own pair stamp) nor `u64::MAX` (a plant
+    /// that is not paired).
+    pub fn draw() -> Pairing {
+        let mut buf = [0u8; 8];
+        // SAFETY: writes at most 8 bytes into `buf`.
+        let n = unsafe { libc::getrandom(buf.as_mut_ptr().cast(), buf.len(), libc::GRND_NONBLOCK) };
+        let mut id = if n == 8 {
+            u64::from_ne_bytes(buf)
+        } else {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .unwrap_or(0);
+            t ^ u64::from(std::process::id()).rotate_left(40)
+        };
+        if id == 0 || id == u64::MAX {
+            id = 1;
+        }
+        Pairing(id)
+    }
+
+    /// Parses the 16 hex digits of [`Display`](fmt::Display); `None` for anything else, 0 or
+    /// `u64::MAX`.
+    pub fn parse(text: &str) -> Option<Pairing> {
+        if text.len() != 16 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return None;
+        }
+        u64::from_str_radix(text, 16)
+            .ok()
+            .filter(|&v| v != 0 && v != u64::MAX)
+            .map(Pairing)
+    }
+}
+
+impl fmt::Display for Pairing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:016x}", self.0)
+    }
+}
+
+/// The services of an instance.
+///
+/// `State` and `Command` are two services each: the pair's real-time one (with a
+/// [`Pairing`] in the [`IpcConfig`](crate::IpcConfig), see [`IpcConfig::rt`](crate::IpcConfig::rt))
+/// and the telemetry copy (without one). Every other kind is one service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ServiceKind {
     /// Plant state ([`StateSample`](crate::StateSample)).
@@ -180,6 +244,22 @@ impl ServiceKind {
             ServiceKind::Pose => "pose",
         }
     }
+
+    /// Whether the kind has a real-time service of a pairing (state and command).
+    pub const fn has_rt(self) -> bool {
+        matches!(self, ServiceKind::State | ServiceKind::Command)
+    }
+
+    /// Whether the kind lives under `telemetry/` (without a pairing for state and command).
+    pub const fn is_telemetry(self) -> bool {
+        matches!(
+            self,
+            ServiceKind::State
+                | ServiceKind::Command
+                | ServiceKind::Status
+                | ServiceKind::PlantStatus
+        )
+    }
 }
 
 impl fmt::Display for ServiceKind {
@@ -188,7 +268,9 @@ impl fmt::Display for ServiceKind {
     }
 }
 
-/// One service of one instance; displays as `rtdrive/<instance>/<kind>`.
+/// One service of one instance; displays as `rtdrive/<instance>/rt/<pairing>/<kind>` (the
+/// pair's real-time state and command), `rtdrive/<instance>/telemetry/<kind>` (state, command
+/// and the statuses for everyone) or `rtdrive/<instance>/<kind>` (setpoint, pose).
 ///
 /// `Copy` and heap-free, so errors on the real-time path can carry it.
 #[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
@@ -197,12 +279,37 @@ pub struct ServiceId {
     pub instance: InstanceName,
     /// The service.
     pub kind: ServiceKind,
+    /// The pairing of a real-time service (`None`: the telemetry or public service).
+    pub pairing: Option<Pairing>,
 }
 
 impl ServiceId {
-    /// The service `kind` of `instance`.
+    /// The public service `kind` of `instance` (the telemetry copy for state and command).
     pub fn new(instance: InstanceName, kind: ServiceKind) -> Self {
-        Self { instance, kind }
+        Self {
+            instance,
+            kind,
+            pairing: None,
+        }
+    }
+
+    /// The service `kind` of `instance` for `pairing`: the pair's real-time service for state
+    /// and command, the public one for the other kinds.
+    pub fn with_pairing(
+        instance: InstanceName,
+        kind: ServiceKind,
+        pairing: Option<Pairing>,
+    ) -> Self {
+        Self {
+            instance,
+            kind,
+            pairing: pairing.filter(|_| kind.has_rt()),
+        }
+    }
+
+    /// Whether this is a pair's real-time service.
+    pub fn is_rt(&self) -> bool {
+        self.pairing.is_some()
     }
 
     /// The full iceoryx2 service name, `rtdrive/<instance>/<kind>`.
@@ -213,23 +320,38 @@ impl ServiceId {
 
 impl fmt::Display for ServiceId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{SERVICE_ROOT}/{}/{}", self.instance, self.kind)
+        match self.pairing {
+            Some(p) => write!(f, "{SERVICE_ROOT}/{}/rt/{p}/{}", self.instance, self.kind),
+            None if self.kind.is_telemetry() => {
+                write!(
+                    f,
+                    "{SERVICE_ROOT}/{}/telemetry/{}",
+                    self.instance, self.kind
+                )
+            }
+            None => write!(f, "{SERVICE_ROOT}/{}/{}", self.instance, self.kind),
+        }
     }
 }
 
-/// `rtdrive/<instance>/<kind>`.
+/// The public name of `kind`: `rtdrive/<instance>/telemetry/<kind>` or `rtdrive/<instance>/<kind>`.
 pub fn service_name(instance: &InstanceName, kind: ServiceKind) -> String {
     ServiceId::new(*instance, kind).name()
 }
 
-/// `rtdrive/<instance>/state`.
+/// `rtdrive/<instance>/telemetry/state`.
 pub fn state(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::State)
 }
 
-/// `rtdrive/<instance>/command`.
+/// `rtdrive/<instance>/telemetry/command`.
 pub fn command(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::Command)
+}
+
+/// `rtdrive/<instance>/rt/<pairing>/<kind>`: a pair's real-time state or command service.
+pub fn rt_service_name(instance: &InstanceName, kind: ServiceKind, pairing: Pairing) -> String {
+    ServiceId::with_pairing(*instance, kind, Some(pairing)).name()
 }
 
 /// `rtdrive/<instance>/setpoint`.
@@ -237,12 +359,12 @@ pub fn setpoint(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::Setpoint)
 }
 
-/// `rtdrive/<instance>/status`.
+/// `rtdrive/<instance>/telemetry/status`.
 pub fn status(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::Status)
 }
 
-/// `rtdrive/<instance>/plant_status`.
+/// `rtdrive/<instance>/telemetry/plant_status`.
 pub fn plant_status(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::PlantStatus)
 }
@@ -312,8 +434,24 @@ mod tests {
     #[test]
     fn names() {
         let i = InstanceName::new("sim-1_A").unwrap();
-        assert_eq!(state(&i), "rtdrive/sim-1_A/state");
-        assert_eq!(plant_status(&i), "rtdrive/sim-1_A/plant_status");
+        assert_eq!(state(&i), "rtdrive/sim-1_A/telemetry/state");
+        assert_eq!(command(&i), "rtdrive/sim-1_A/telemetry/command");
+        assert_eq!(plant_status(&i), "rtdrive/sim-1_A/telemetry/plant_status");
+        assert_eq!(setpoint(&i), "rtdrive/sim-1_A/setpoint");
+        let p = Pairing(0x00ab_cdef_0123_4567);
+        assert_eq!(
+            rt_service_name(&i, ServiceKind::Command, p),
+            "rtdrive/sim-1_A/rt/00abcdef01234567/command"
+        );
+        assert_eq!(Pairing::parse(&p.to_string()), Some(p));
+        assert_eq!(Pairing::parse("0000000000000000"), None);
+        assert_eq!(Pairing::parse("xyz"), None);
+        // A pairing names only the real-time kinds.
+        assert_eq!(
+            ServiceId::with_pairing(i, ServiceKind::Setpoint, Some(p)).name(),
+            "rtdrive/sim-1_A/setpoint"
+        );
+        assert_ne!(Pairing::draw().0, 0);
         assert_eq!(
             node_name(Role::Controller, &i),
             "rtdrive-controller-sim-1_A"

@@ -344,9 +344,12 @@ impl Payload for StateSample {
 }
 
 /// Actuation command, published by the controller in answer to a [`StateSample`].
+///
+/// Layout v2 (72 bytes, no padding): `seq u64, answers_seq u64, t_release_ns u64,
+/// t_publish_ns u64, u [f64; 2], kind u32, mode u32, flags u32, incarnation u32, origin u64`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rtdrive.WheelTorqueCommand.v1")]
+#[type_name("rtdrive.WheelTorqueCommand.v2")]
 pub struct WheelTorqueCommand {
     /// Sequence number, incremented by the controller for every command.
     pub seq: u64,
@@ -370,6 +373,10 @@ pub struct WheelTorqueCommand {
     /// command of another incarnation (an answer to the previous process's seq). A foreign
     /// controller copies it from the state it answers.
     pub incarnation: u32,
+    /// The [`Pairing`](crate::Pairing) of the controller that sent it: a plant applies
+    /// commands of the controller it is paired with only (`docs/runtime.md`, "Services").
+    /// (v2: appended; v1 ended at `incarnation`.)
+    pub origin: u64,
 }
 
 impl WheelTorqueCommand {
@@ -802,7 +809,7 @@ impl Payload for PoseSample {
 
 // Pin the shared-memory layouts: a change here is a wire-format change (bump `.vN`).
 const _: () = assert!(core::mem::size_of::<StateSample>() == 88);
-const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 64);
+const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 72);
 const _: () = assert!(core::mem::size_of::<Setpoint>() == 144);
 const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 232);
 const _: () = assert!(core::mem::size_of::<PlantStatus>() == 120);

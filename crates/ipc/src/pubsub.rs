@@ -89,7 +89,7 @@ pub type PosePublisher = Publisher<PoseSample>;
 pub type PoseSubscriber = Subscriber<PoseSample>;
 
 pub(crate) fn service_id<T: Payload>(config: &IpcConfig) -> Result<ServiceId, OpenError> {
-    Ok(ServiceId::new(config.instance_name()?, T::SERVICE))
+    Ok(config.service_id(T::SERVICE)?)
 }
 
 pub(crate) fn iox_service_name(service: ServiceId) -> Result<ServiceName, OpenError> {
@@ -101,7 +101,7 @@ fn open_pubsub<T: Payload>(
     node: &Node<ipc::Service>,
     service: ServiceId,
 ) -> Result<PubSubFactory<ipc::Service, T, ()>, OpenError> {
-    let q = qos::qos(T::SERVICE);
+    let q = qos::of(service);
     node.service_builder(&iox_service_name(service)?)
         .publish_subscribe::<T>()
         .max_publishers(q.max_publishers)
@@ -120,7 +120,7 @@ pub(crate) fn open_event(
     node: &Node<ipc::Service>,
     service: ServiceId,
 ) -> Result<EventFactory<ipc::Service>, OpenError> {
-    let q = &qos::EVENT;
+    let q = qos::event_of(service);
     node.service_builder(&iox_service_name(service)?)
         .event()
         .max_notifiers(q.max_notifiers)
@@ -162,7 +162,7 @@ impl<T: Payload> PublisherBuilder<'_, T> {
     pub fn create(self) -> Result<Publisher<T>, OpenError> {
         self.config.validate()?;
         let service = service_id::<T>(self.config)?;
-        let q = qos::qos(T::SERVICE);
+        let q = qos::of(service);
         let factory = open_pubsub::<T>(self.node, service)?;
         let port = factory
             .publisher_builder()
@@ -296,7 +296,7 @@ impl<T: Payload> SubscriberBuilder<'_, T> {
     pub fn create(self) -> Result<Subscriber<T>, OpenError> {
         self.config.validate()?;
         let service = service_id::<T>(self.config)?;
-        let q = qos::qos(T::SERVICE);
+        let q = qos::of(service);
         let buffer = self
             .buffer
             .unwrap_or_else(|| self.config.buffer_for(T::SERVICE));
@@ -408,6 +408,17 @@ impl<T: Payload> Subscriber<T> {
 
     /// Takes the oldest pending sample, if any (copied out; the slot is released).
     pub fn try_receive(&mut self) -> Result<Option<T>, ReceiveError> {
+        let value = self.receive_one()?.map(|(v, _)| v);
+        if value.is_some() {
+            self.stats.received += 1;
+        }
+        Ok(value)
+    }
+
+    /// Like [`try_receive`](Self::try_receive), with the publisher port the sample came from
+    /// (iceoryx2's unique publisher id, from the sample's header: a publisher cannot choose it
+    /// the way it chooses its payload's fields).
+    pub fn try_receive_from(&mut self) -> Result<Option<(T, PublisherKey)>, ReceiveError> {
         let value = self.receive_one()?;
         if value.is_some() {
             self.stats.received += 1;
@@ -425,7 +436,7 @@ impl<T: Payload> Subscriber<T> {
         let mut latest = None;
         let mut received: u32 = 0;
         while (received as usize) < self.drain_limit {
-            match self.receive_one()? {
+            match self.receive_one()?.map(|(v, _)| v) {
                 Some(v) => {
                     latest = Some(v);
                     received += 1;
@@ -462,7 +473,7 @@ impl<T: Payload> Subscriber<T> {
         })
     }
 
-    fn receive_one(&mut self) -> Result<Option<T>, ReceiveError> {
+    fn receive_one(&mut self) -> Result<Option<(T, PublisherKey)>, ReceiveError> {
         let sample = self.port.receive().map_err(|source| ReceiveError {
             service: self.service,
             source,
@@ -471,6 +482,7 @@ impl<T: Payload> Subscriber<T> {
             return Ok(None);
         };
         let value = *sample.payload();
+        let from = PublisherKey(sample.header().publisher_id().value());
         drop(sample);
         let seq = value.seq();
         if let Some(prev) = self.last_seq {
@@ -482,6 +494,12 @@ impl<T: Payload> Subscriber<T> {
             }
         }
         self.last_seq = Some(seq);
-        Ok(Some(value))
+        Ok(Some((value, from)))
     }
 }
+
+/// Which publisher port a sample came from ([`Subscriber::try_receive_from`]): iceoryx2's
+/// system-wide unique publisher id. A publisher that ends and another that starts get
+/// different keys.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct PublisherKey(pub u128);

@@ -33,6 +33,7 @@ fn command(seq: u64) -> WheelTorqueCommand {
         mode: ControlMode::Track.into(),
         flags: WheelTorqueCommand::SATURATED,
         incarnation: 1,
+        origin: 0x0123_4567_89ab_cdef,
     }
 }
 
@@ -218,28 +219,45 @@ fn instances_do_not_cross_talk() {
 }
 
 #[test]
-fn second_publisher_on_a_single_publisher_service_is_refused_naming_the_service() {
+fn a_second_publisher_or_subscriber_on_a_pairs_real_time_service_is_refused_naming_it() {
     let env = TestEnv::new("twopub");
+    let pairing = Pairing(0x0000_00ab_cdef_0042);
+    let rt = env.config.rt(pairing);
     let node = open_node(&env.config, "rtdrive-plant-twopub").unwrap();
-    let _first = StatePublisher::create(&node, &env.config).unwrap();
-    let err = match StatePublisher::create(&node, &env.config) {
+    let _first = StatePublisher::create(&node, &rt).unwrap();
+    let _reader = StateSubscriber::create(&node, &rt).unwrap();
+    let err = match StatePublisher::create(&node, &rt) {
         Ok(_) => panic!("second state publisher was accepted"),
         Err(e) => e,
     };
     assert!(matches!(err, OpenError::Publisher { .. }), "{err:?}");
     let text = err.to_string();
     assert!(
-        text.contains(&format!("rtdrive/{}/state", env.config.instance)),
+        text.contains(&format!(
+            "rtdrive/{}/rt/{pairing}/state",
+            env.config.instance
+        )),
         "{text}"
     );
     assert!(text.contains("ExceedsMaxSupportedPublishers"), "{text}");
+    let err = match StateSubscriber::create(&node, &rt) {
+        Ok(_) => panic!("second state subscriber was accepted"),
+        Err(e) => e,
+    };
+    assert!(
+        err.to_string().contains("ExceedsMaxSupportedSubscribers"),
+        "{err}"
+    );
+    // The telemetry copy is another service: it takes publishers and readers of its own.
+    let _telemetry = StatePublisher::create(&node, &env.config).unwrap();
+    let _gateway = StateSubscriber::create(&node, &env.config).unwrap();
 }
 
 #[test]
 fn subscriber_buffer_is_bounded_by_the_qos_table() {
     let env = TestEnv::new("buf");
     let node = open_node(&env.config, "rtdrive-bench-buf").unwrap();
-    let max = qos::STATE.subscriber_max_buffer_size;
+    let max = qos::TELEMETRY_STATE.subscriber_max_buffer_size;
     let rx = StateSubscriber::builder(&node, &env.config)
         .buffer_size(max)
         .create()

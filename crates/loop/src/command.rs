@@ -49,6 +49,14 @@ pub enum CommandReject {
         /// This plant's.
         ours: u32,
     },
+    /// Another than the paired controller sent it (its `origin` is not the plant's pairing).
+    #[error("comes from origin {origin:016x}, this plant is paired with {ours:016x}")]
+    OtherOrigin {
+        /// The command's `origin`.
+        origin: u64,
+        /// The plant's pairing.
+        ours: u64,
+    },
 }
 
 /// The [`CommandKind`] that carries `input` on the wire.

@@ -509,6 +509,8 @@ pub struct ControlCycle {
     reference_t0: f64,
     /// The plant incarnation the samples come from (`None` before the first).
     incarnation: Option<u32>,
+    /// This controller's pairing, stamped on every command ([`WheelTorqueCommand::origin`]).
+    origin: u64,
     /// The law as it started: what a restarted plant's run starts from again.
     initial_controller: Controller,
     /// Keep the adapted estimates when the plant restarts (they describe the robot).
@@ -591,6 +593,7 @@ impl ControlCycle {
         ControlCycle {
             initial_controller: controller.clone(),
             incarnation: None,
+            origin: DEFAULT_ORIGIN,
             keep_estimates_on_restart: true,
             controller,
             limits,
@@ -693,6 +696,13 @@ impl ControlCycle {
     /// ends in `held`).
     pub fn rest_wheel_speed(mut self, rad_s: f64) -> Self {
         self.rest_wheel_speed = rad_s;
+        self
+    }
+
+    /// Stamps `origin` (the daemon's [`Pairing`](rtdrive_ipc::Pairing)) on every command
+    /// instead of [`DEFAULT_ORIGIN`]: the plant applies the commands of its pairing only.
+    pub fn with_origin(mut self, origin: u64) -> Self {
+        self.origin = origin;
         self
     }
 
@@ -1332,6 +1342,7 @@ impl ControlCycle {
             mode: mode as u32,
             flags,
             incarnation: self.incarnation.unwrap_or(0),
+            origin: self.origin,
         };
         self.log.command = Some(command);
         if io.publish_command(&command).is_err() {
@@ -1493,6 +1504,17 @@ fn reset_window(period_ns: u64) -> u32 {
 /// Default [`ControlCycle::rest_wheel_speed`], rad/s: about two velocity steps of an X-series
 /// servo (0.229 rpm = 0.024 rad/s); a wheel of 33 mm then rolls below 1.7 mm/s.
 pub const DEFAULT_REST_WHEEL_SPEED: f64 = 0.05;
+
+/// The origin a cycle stamps on its commands unless told its pairing
+/// ([`ControlCycle::with_origin`]), and the one a plant core accepts unless paired
+/// ([`crate::plant::CoreConfig::origin`]): loops that are their own pair (the bench's socket
+/// loops, replays, the tests) agree without being told. No daemon's pairing is 0
+/// ([`rtdrive_ipc::Pairing::draw`]), so a paired plant refuses a command that leaves it unset.
+pub const DEFAULT_ORIGIN: u64 = 0;
+
+/// The origin of a plant daemon that no controller has paired with yet: no controller's pairing
+/// is this ([`rtdrive_ipc::Pairing::draw`]), so it applies no command.
+pub const UNPAIRED: u64 = u64::MAX;
 
 /// The realtime run: releases on the absolute grid `k · period + release_offset`
 /// ([`Ticker`]: `clock_nanosleep(TIMER_ABSTIME)`), one [`ControlCycle::on_release`] each,

@@ -64,6 +64,7 @@ pub mod backend;
 pub mod command;
 pub mod conformance;
 pub mod controller;
+pub mod inlet;
 pub mod operating;
 pub mod plant;
 pub mod plant_loop;

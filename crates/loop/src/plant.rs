@@ -77,6 +77,11 @@ pub struct CoreConfig {
     /// A fault latched before this process started (kept in the instance's runtime directory):
     /// the run starts faulted, with the drives off when the cause leaves no working drive.
     pub latched_fault: Option<FaultCause>,
+    /// The origin ([`WheelTorqueCommand::origin`]) of the controller this plant is paired with
+    /// at start: only its commands are applied. The daemon starts
+    /// [`UNPAIRED`](crate::controller::UNPAIRED) and pairs with [`PlantCore::pair_with`]; loops
+    /// that are their own pair keep [`DEFAULT_ORIGIN`](crate::controller::DEFAULT_ORIGIN).
+    pub origin: u64,
 }
 
 impl CoreConfig {
@@ -97,6 +102,7 @@ impl CoreConfig {
             incarnation: 1,
             limits: setup.limits,
             latched_fault: None,
+            origin: crate::controller::DEFAULT_ORIGIN,
         }
     }
 }
@@ -145,6 +151,9 @@ pub struct Counters {
     /// Commands rejected because they answer another plant incarnation (a controller still
     /// answering the previous plant process); counted in `invalid_commands` too.
     pub other_incarnation_commands: u64,
+    /// Commands rejected because another than the paired controller sent them
+    /// ([`WheelTorqueCommand::origin`]); counted in `invalid_commands` too.
+    pub other_origin_commands: u64,
     /// The tick that ended the first period run under a fresh command: how many periods it
     /// took this plant to get control (after a restart: how fast control resumed).
     pub first_command_tick: Option<u64>,
@@ -633,7 +642,14 @@ impl<B: PlantBackend> PlantCore<B> {
         self.share();
     }
 
-    /// The run's parameters.
+    /// Pairs the plant with the controller of `origin` (its [`WheelTorqueCommand::origin`]):
+    /// from now on only its commands are applied
+    /// ([`UNPAIRED`](crate::controller::UNPAIRED): none). No allocation, no system call.
+    pub fn pair_with(&mut self, origin: u64) {
+        self.cfg.origin = origin;
+    }
+
+    /// The run's parameters (its [`origin`](CoreConfig::origin) as last paired).
     pub fn config(&self) -> &CoreConfig {
         &self.cfg
     }
@@ -735,6 +751,17 @@ impl<B: PlantBackend> PlantCore<B> {
         self.counters.commands_received += 1;
         if self.end.is_some() {
             return Ok(());
+        }
+        // Only the paired controller's commands count, its LEAVING too.
+        if cmd.origin != self.cfg.origin {
+            self.counters.other_origin_commands += 1;
+            return self.invalid(
+                cmd,
+                CommandReject::OtherOrigin {
+                    origin: cmd.origin,
+                    ours: self.cfg.origin,
+                },
+            );
         }
         // Leaving zeroes the input whatever incarnation it answers: the safe direction.
         if cmd.flags & WheelTorqueCommand::LEAVING != 0 {
@@ -1172,6 +1199,7 @@ mod tests {
             incarnation: 1,
             limits: Default::default(),
             latched_fault: None,
+            origin: crate::controller::DEFAULT_ORIGIN,
         };
         let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
         core.start().unwrap();
@@ -1588,6 +1616,78 @@ mod tests {
     }
 
     #[test]
+    fn a_command_of_another_origin_than_the_paired_controller_is_refused_counted_and_never_applied()
+    {
+        let mut r = rig(20, 5);
+        r.core.pair_with(0x0123_4567_89ab_cdef);
+        r.tick(0);
+        // A foreign publisher: this plant's incarnation copied from its states, a push, and a
+        // LEAVING that would zero the input, neither of them from the paired controller.
+        for (flags, origin) in [
+            (0, 0),
+            (0, 0x0123_4567_89ab_cdee),
+            (WheelTorqueCommand::LEAVING, 7),
+        ] {
+            let cmd = WheelTorqueCommand {
+                seq: 9,
+                answers_seq: 0,
+                t_publish_ns: r.now + 1_000,
+                u: [50.0, 0.0],
+                kind: CommandKind::ForceMoment as u32,
+                incarnation: 1,
+                flags,
+                origin,
+                ..Default::default()
+            };
+            r.core.on_command(&cmd, r.now + 2_000, 11 * P).unwrap();
+        }
+        assert!(!r.core.has_fresh());
+        assert_eq!(
+            r.tick(1).sample.v,
+            0.0,
+            "no foreign command moved the robot"
+        );
+        let c = r.core.counters();
+        assert_eq!(
+            (
+                c.other_origin_commands,
+                c.invalid_commands,
+                c.controller_left,
+                c.commands
+            ),
+            (3, 3, 0, 0)
+        );
+        assert!(r.events().iter().any(|e| matches!(
+            e,
+            PlantEvent::InvalidCommand {
+                reason: CommandReject::OtherOrigin {
+                    origin: 0,
+                    ours: 0x0123_4567_89ab_cdef
+                },
+                ..
+            }
+        )));
+        // The paired controller's answer is applied.
+        let cmd = WheelTorqueCommand {
+            seq: 10,
+            answers_seq: 1,
+            t_publish_ns: r.now + 1_000,
+            u: [5.0, 0.0],
+            kind: CommandKind::ForceMoment as u32,
+            incarnation: 1,
+            origin: 0x0123_4567_89ab_cdef,
+            ..Default::default()
+        };
+        r.core.on_command(&cmd, r.now + 2_000, 12 * P).unwrap();
+        assert!(r.tick(2).sample.v > 0.0);
+        assert_eq!(r.core.counters().commands, 1);
+        // Unpaired, nothing is applied, not even a command that leaves its origin unset.
+        r.core.pair_with(crate::controller::UNPAIRED);
+        r.command(2, 5.0, 1_000);
+        assert_eq!(r.core.counters().other_origin_commands, 4);
+    }
+
+    #[test]
     fn fresh_commands_are_applied_and_e2e_recorded() {
         let mut r = rig(3, 3);
         assert_eq!(r.tick(0).sample.seq, 0);
@@ -1875,6 +1975,7 @@ mod tests {
                 incarnation: 1,
                 limits: setup.limits,
                 latched_fault: None,
+                origin: crate::controller::DEFAULT_ORIGIN,
             };
             let backend = SimulatorBackend::from_setup(&setup);
             let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));

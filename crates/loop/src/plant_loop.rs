@@ -120,6 +120,9 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
     /// One tick: advance the core, publish and notify the state. Returns the end of the run when
     /// this state carried `END_OF_RUN`.
     pub fn tick(&mut self, rel: &Release) -> Result<Option<EndReason>, LoopError<T::Error>> {
+        if let Some(origin) = self.transport.repair() {
+            self.core.pair_with(origin);
+        }
         let t = self.core.tick(rel)?;
         self.publish(t.sample)?;
         Ok(t.end)

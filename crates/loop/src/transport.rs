@@ -110,4 +110,12 @@ pub trait PlantTransport {
     fn command_seq_gaps(&self) -> u64 {
         0
     }
+
+    /// Called once per tick, before the tick: a transport whose controller changed (a new
+    /// pairing, or its controller gone) joins the new pair's services and returns the origin
+    /// the core must now accept ([`crate::plant::PlantCore::pair_with`]). Transports that are
+    /// their own pair keep the default: nothing changes.
+    fn repair(&mut self) -> Option<u64> {
+        None
+    }
 }

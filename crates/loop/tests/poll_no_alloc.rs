@@ -101,3 +101,32 @@ fn a_state_released_run_that_polls_for_every_state_never_allocates() {
     assert!(io.commands >= STATES / 2);
     assert_eq!(n, 0, "the poll path allocated");
 }
+
+/// The cycle's end of the setpoint channels (an operator command from the ring, a target from
+/// the seqlock cell, nothing) allocates nothing.
+#[test]
+fn the_setpoint_inlet_hands_over_targets_and_operator_commands_without_allocating() {
+    use rtdrive_ipc::SetpointKind;
+    let (mut feed, mut inlet) = rtdrive_loop::inlet::setpoint_channel(100.0).unwrap();
+    let goal = Setpoint {
+        kind: SetpointKind::Goal as u32,
+        goal: [1.0, 2.0, 0.5],
+        ..Default::default()
+    };
+    let stop = Setpoint {
+        kind: SetpointKind::Stop as u32,
+        ..Default::default()
+    };
+    let mut got = [None; 3];
+    for round in 0..100u64 {
+        feed.offer(goal, 1, (round + 1) * 20_000_000);
+        feed.offer(stop, 2, (round + 1) * 20_000_000);
+        let n = count_allocations(|| {
+            got = [inlet.next(), inlet.next(), inlet.next()];
+        });
+        assert_eq!(n, 0, "round {round}: the inlet allocated");
+        assert_eq!(got[0].map(|s| s.kind), Some(SetpointKind::Stop as u32));
+        assert_eq!(got[1].map(|s| s.goal), Some(goal.goal));
+        assert_eq!(got[2], None);
+    }
+}

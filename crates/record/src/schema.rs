@@ -622,7 +622,8 @@ impl CommandSent {
         }
     }
 
-    /// The payload as it was sent.
+    /// The payload as it was sent, but for its `origin` (the controller's pairing, which the
+    /// recording does not keep: 0).
     pub fn command(&self) -> WheelTorqueCommand {
         WheelTorqueCommand {
             seq: self.seq,
@@ -634,6 +635,8 @@ impl CommandSent {
             mode: self.mode,
             flags: self.flags,
             incarnation: self.incarnation,
+            // The pairing is the process's, not a decision of the cycle: not recorded.
+            origin: 0,
         }
     }
 

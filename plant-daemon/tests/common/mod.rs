@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use rtdrive_edge::runtime::{InstanceDir, PairingRecord};
 use rtdrive_ipc::{
-    open_node, CommandPublisher, IpcConfig, IpcNode, Listener, ServiceKind, StateSample,
+    open_node, CommandPublisher, IpcConfig, IpcNode, Listener, Pairing, ServiceKind, StateSample,
     StateSubscriber, WheelTorqueCommand,
 };
 
@@ -19,6 +20,10 @@ pub fn scenario() -> PathBuf {
 /// A test's instance, root path and output directory; removes them when dropped.
 pub struct Env {
     pub ipc: IpcConfig,
+    /// The pairing of this test's controller side (threads of this process).
+    pub pairing: Pairing,
+    /// `ipc` on the pair's real-time services.
+    pub rt: IpcConfig,
     pub out: PathBuf,
     /// Removes the root path when the test ends.
     _isolated: rtdrive_testkit::IsolatedIpc,
@@ -31,8 +36,11 @@ impl Env {
         let isolated = rtdrive_testkit::IsolatedIpc::new(tag);
         let out = std::env::temp_dir().join(format!("rtdrive-plant-out-{pid}-{tag}"));
         let _ = std::fs::remove_dir_all(&out);
+        let pairing = Pairing::draw();
         Env {
             ipc: isolated.config.clone(),
+            pairing,
+            rt: isolated.config.rt(pairing),
             out,
             _isolated: isolated,
         }
@@ -68,6 +76,12 @@ impl Env {
         c.args(extra);
         c.stdout(Stdio::piped()).stderr(Stdio::piped());
         c
+    }
+
+    /// Writes this env's pairing for this process into the instance's runtime directory, as a
+    /// starting controller does: a plant then applies commands of origin `self.pairing`.
+    pub fn pair(&self) {
+        pair_with(&self.ipc, self.pairing);
     }
 
     /// Opens a node named like a benchmark harness of this instance.
@@ -119,8 +133,17 @@ pub fn code(status: ExitStatus, stderr: &[u8]) -> i32 {
     })
 }
 
-/// A minimal controller: answers every state with a command of its choice.
+/// Writes `pairing` for this process into `ipc`'s runtime directory (as a controller does).
+pub fn pair_with(ipc: &IpcConfig, pairing: Pairing) {
+    InstanceDir::of(ipc)
+        .write_pairing(&PairingRecord::of_this_process(pairing))
+        .unwrap();
+}
+
+/// A minimal controller: answers every state with a command of its choice, on the pair's
+/// real-time services of a pairing of its own (written for the plant, as a controller does).
 pub struct MiniController {
+    pub pairing: Pairing,
     pub state_rx: StateSubscriber,
     pub state_wake: Listener,
     pub cmd_tx: CommandPublisher,
@@ -132,16 +155,21 @@ pub struct MiniController {
 impl MiniController {
     /// Opens the ports on `node` (before the plant starts, so nothing is missed).
     pub fn open(node: &IpcNode, ipc: &IpcConfig) -> Self {
-        MiniController {
-            state_rx: StateSubscriber::builder(node, ipc)
+        let pairing = Pairing::draw();
+        let rt = ipc.rt(pairing);
+        let ctl = MiniController {
+            pairing,
+            state_rx: StateSubscriber::builder(node, &rt)
                 .buffer_size(16)
                 .create()
                 .unwrap(),
-            state_wake: Listener::create(node, ipc, ServiceKind::State).unwrap(),
-            cmd_tx: CommandPublisher::create(node, ipc).unwrap(),
+            state_wake: Listener::create(node, &rt, ServiceKind::State).unwrap(),
+            cmd_tx: CommandPublisher::create(node, &rt).unwrap(),
             seq: 0,
             states: Vec::new(),
-        }
+        };
+        pair_with(ipc, pairing);
+        ctl
     }
 
     /// Waits up to `wait` for states and answers each with `answer(state)` (`None`: no
@@ -171,6 +199,7 @@ impl MiniController {
                         mode: 0,
                         flags: 0,
                         incarnation: s.incarnation,
+                        origin: self.pairing.0,
                     })
                     .unwrap();
                 self.cmd_tx.notify().unwrap();
@@ -187,27 +216,29 @@ pub fn counter(report: &serde_json::Value, name: &str) -> u64 {
         .unwrap_or_else(|| panic!("counter {name} missing in {report}"))
 }
 
-/// A started plant loop (simulator, the test scenario) on its own node. The consumers of its
-/// record and event rings are kept alive but never read (the rings are large enough for a
-/// test). Drop the loop before the node.
+/// A started plant loop (simulator, the test scenario) on its own node, paired with
+/// `env.pairing` (a controller of this process on `env.rt`). The consumers of its record, event
+/// and telemetry rings are kept alive but never read (the rings are large enough for a test).
 pub fn plant_loop(
     env: &Env,
     realtime: bool,
-) -> (
-    rtdrive_plant::driver::PlantLoop<rtdrive_loop::backend::SimulatorBackend>,
-    rtdrive_ipc::IpcNode,
-) {
+) -> rtdrive_plant::driver::PlantLoop<rtdrive_loop::backend::SimulatorBackend> {
     use rtdrive_loop::backend::SimulatorBackend;
     use rtdrive_loop::plant::{CoreConfig, PlantCore, SharedStatus};
-    use rtdrive_plant::driver::{LoopPorts, PlantLoop};
+    use rtdrive_plant::driver::{LoopPorts, PairingSlot, PlantLoop};
     let setup = rtdrive_config::load(scenario()).unwrap().setup;
     let node =
         rtdrive_ipc::open_node(&env.ipc, &format!("rtdrive-plant-{}", env.ipc.instance)).unwrap();
-    let ports = LoopPorts::open(&node, &env.ipc).unwrap();
+    let slot = std::sync::Arc::new(PairingSlot::default());
+    slot.wanted
+        .store(env.pairing.0, std::sync::atomic::Ordering::Release);
+    let (telemetry, telemetry_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
+    let mut ports = LoopPorts::new(node, &env.ipc, slot, telemetry);
     let (rec, rec_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
     let (ev, ev_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
-    std::mem::forget((rec_rx, ev_rx));
-    let cfg = CoreConfig::for_setup(&setup, 3, realtime);
+    std::mem::forget((rec_rx, ev_rx, telemetry_rx));
+    let mut cfg = CoreConfig::for_setup(&setup, 3, realtime);
+    cfg.origin = ports.pair_now().unwrap();
     let mut core = PlantCore::new(
         cfg,
         SimulatorBackend::from_setup(&setup),
@@ -216,5 +247,5 @@ pub fn plant_loop(
         std::sync::Arc::new(SharedStatus::default()),
     );
     core.start().unwrap();
-    (PlantLoop::new(core, ports), node)
+    PlantLoop::new(core, ports)
 }

@@ -53,6 +53,7 @@ pub fn one_of_each(t: u64) -> Vec<Record> {
         mode: 3,
         flags: WheelTorqueCommand::SATURATED,
         incarnation: 1,
+        origin: 0,
     };
     let setpoint = Setpoint {
         seq: 9,
@@ -200,6 +201,7 @@ pub fn cycle(k: u64, t: u64) -> [Record; 3] {
         mode: 2,
         flags: 0,
         incarnation: 1,
+        origin: 0,
     };
     [
         Record::State(StateReceived::new(&sample, t + 251_000)),
