@@ -165,14 +165,17 @@ fn take_latest_returns_the_newest_and_counts_the_rest() {
 fn late_subscriber_gets_history_but_not_for_commands() {
     let env = TestEnv::new("hist");
     let node = open_node(&env.config, "rtdrive-bench-hist").unwrap();
+    // The pair's real-time command service keeps no history: a late plant must not apply an
+    // old command.
+    let rt = env.config.rt(Pairing(7));
     let st = StatePublisher::create(&node, &env.config).unwrap();
-    let ct = CommandPublisher::create(&node, &env.config).unwrap();
+    let ct = CommandPublisher::create(&node, &rt).unwrap();
     st.publish(&state(1)).unwrap();
     st.publish(&state(2)).unwrap();
     ct.publish(&command(1)).unwrap();
 
     let mut sr = StateSubscriber::create(&node, &env.config).unwrap();
-    let mut cr = CommandSubscriber::create(&node, &env.config).unwrap();
+    let mut cr = CommandSubscriber::create(&node, &rt).unwrap();
     let mut sr_no_hist = StateSubscriber::builder(&node, &env.config)
         .history(false)
         .create()
