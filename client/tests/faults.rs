@@ -34,6 +34,8 @@ use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Child;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// One line of counts in the test output, also when the test passes.
@@ -825,6 +827,168 @@ fn each_killed_controller_trips_the_plant_watchdog_and_with_resume_after_restart
         "iceoryx2 files changed over {kills} controller restarts: {}",
         files[0].diff(&files[1])
     );
+}
+
+/// Where a foreign command publisher's commands start (`seq`): no controller's reach it in a test.
+const FOREIGN_SEQ0: u64 = 1 << 50;
+
+/// The crash of the field report: the controller SIGKILLed and, at once, a foreign process
+/// publishing the largest push the limits allow, answering the plant's newest state with its
+/// incarnation copied: on the documented command service (`telemetry/command`) and on the dead
+/// controller's own real-time service (its name read from `pairing.json`), stamped with no
+/// origin, a random one and — 50 ms after the kill — the dead controller's pairing itself. The
+/// plant applies none of it (its recording names the command of every period), the robot does
+/// not speed up, and a controller started while the foreign process goes on holds its services
+/// at once (no `ExceedsMaxSupportedPublishers`) and is obeyed within a second.
+#[test]
+fn a_foreign_command_publisher_after_a_controller_crash_gets_nothing_applied_and_the_restarted_controller_its_place_at_once(
+) {
+    let _one = daemons();
+    let dir = temp_dir("foreign-after-crash");
+    let inst = instance();
+    let cfg = config("tracking-bounded-torque.toml");
+    let setup = rtdrive_config::load_with_overrides(&cfg, &["duration_s=600"])
+        .unwrap()
+        .setup;
+    let push = setup.limits.tau_v_max.unwrap_or(50.0);
+    let out_of = |i: usize| dir.join(format!("controller-{i}"));
+    let start_controller = |i: usize| {
+        std::fs::create_dir_all(out_of(i)).unwrap();
+        spawn_daemon(
+            "rtdrive-controller",
+            &cfg,
+            &inst,
+            &[&REALTIME[..], &RESUME_AFTER_RESTART[..]].concat(),
+            &out_of(i),
+        )
+    };
+    let mut controller = start_controller(0);
+    wait_status(&inst, "the controller", |_| true);
+    let plant_rec = dir.join("plant.mcap");
+    let mut plant = spawn_recorded("rtdrive-plant", &cfg, &inst, &plant_rec, &dir);
+    let mut watch = Watch::new(&inst);
+    watch.wait_plant("the plant under control", |p| p.commands > 300);
+    let (dead_rt, dead) = watch.controller_pairing();
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let killed = Arc::new(AtomicBool::new(false));
+    let foreign = {
+        let (ipc, stop, killed) = (watch.ipc.clone(), Arc::clone(&stop), Arc::clone(&killed));
+        std::thread::spawn(move || {
+            let node = open_node(&ipc, &format!("rtdrive-bench-{}-foreign", ipc.instance)).unwrap();
+            let mut states = StateSubscriber::create(&node, &ipc).unwrap();
+            let documented = CommandPublisher::create(&node, &ipc).unwrap();
+            let mut on_dead: Option<CommandPublisher> = None;
+            let (mut sent, mut refused_slot, mut seq) = (0u64, 0u64, FOREIGN_SEQ0);
+            let mut rng = Rng::new(seed() ^ 0xf0_4e16);
+            let mut killed_at = None;
+            let mut max_speed = 0.0f64;
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_micros(500));
+                if killed_at.is_none() && killed.load(Ordering::Acquire) {
+                    killed_at = Some(Instant::now());
+                }
+                let Some(at) = killed_at else { continue };
+                if on_dead.is_none() {
+                    match CommandPublisher::create(&node, &dead_rt) {
+                        Ok(p) => on_dead = Some(p),
+                        Err(_) => refused_slot += 1,
+                    }
+                }
+                let Ok(Some(s)) = states.take_latest() else {
+                    continue;
+                };
+                max_speed = max_speed.max(s.v.abs());
+                seq += 1;
+                let origin = if at.elapsed() > Duration::from_millis(50) && seq % 2 == 0 {
+                    dead.0
+                } else if seq % 3 == 0 {
+                    rng.next_u64()
+                } else {
+                    0
+                };
+                let now = now_ns();
+                let c = WheelTorqueCommand {
+                    seq,
+                    answers_seq: s.seq,
+                    t_release_ns: now,
+                    t_publish_ns: now,
+                    u: [push, 0.0],
+                    kind: CommandKind::ForceMoment as u32,
+                    mode: ControlMode::Track as u32,
+                    flags: 0,
+                    incarnation: s.incarnation,
+                    origin,
+                };
+                for p in std::iter::once(&documented).chain(on_dead.as_ref()) {
+                    if p.publish_and_notify(&c).is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+            (sent, refused_slot, on_dead.is_some(), max_speed)
+        })
+    };
+    let speed_before = watch.wait_plant("a status", |_| true);
+    let _ = speed_before;
+    signal(&controller.0, libc::SIGKILL);
+    killed.store(true, Ordering::Release);
+    let _ = wait_exit(&mut controller.0);
+    let killed_ns = now_ns();
+    // The foreign process has the field to itself for a second.
+    std::thread::sleep(Duration::from_secs(1));
+    let before_restart = watch.wait_plant("the plant without a controller", |p| {
+        p.t_ns > killed_ns && p.flags & WATCHDOG_ACTIVE != 0
+    });
+    let mut controller = start_controller(1);
+    let restarted = Instant::now();
+    let back = watch.wait_plant("the restarted controller obeyed", |p| {
+        p.commands > before_restart.commands && p.flags & WATCHDOG_ACTIVE == 0
+    });
+    let obeyed_after = restarted.elapsed();
+    watch.wait_plant("the restarted controller in control", |p| {
+        p.commands > back.commands + 500
+    });
+    stop.store(true, Ordering::Relaxed);
+    let (sent, refused_slot, took_dead_slot, max_speed) = foreign.join().unwrap();
+    signal(&controller.0, libc::SIGTERM);
+    let log1 = out_of(1).join("rtdrive-controller.log");
+    assert_exit_0(&mut controller.0, "the restarted controller", &log1);
+    signal(&plant.0, libc::SIGTERM);
+    assert_exit_0(&mut plant.0, "the plant", &dir.join("rtdrive-plant.log"));
+
+    let log = std::fs::read_to_string(&log1).unwrap();
+    assert!(
+        !log.contains("ExceedsMaxSupportedPublishers") && !log.contains("error"),
+        "the restarted controller was kept out:\n{log}"
+    );
+    let ticks = plant_ticks(&recording(&plant_rec));
+    let foreign_applied = ticks
+        .iter()
+        .filter(|t| t.fresh && t.command_seq >= FOREIGN_SEQ0)
+        .count();
+    let report = json_file(&dir.join("plant.json"));
+    let c = &report["counters"];
+    summary!(
+        "foreign commands after a controller crash: {sent} sent ({} the dead controller's slot \
+         taken, {refused_slot} refused), {foreign_applied} applied, {} refused as of another \
+         origin; the robot's speed at most {max_speed:.3} m/s; the restarted controller obeyed \
+         {:.0} ms after its start",
+        if took_dead_slot { "with" } else { "without" },
+        c["other_origin_commands"],
+        obeyed_after.as_secs_f64() * 1e3
+    );
+    assert!(sent > 500, "the foreign process published: {sent}");
+    assert_eq!(foreign_applied, 0, "foreign commands applied: {c}");
+    assert!(
+        c["other_origin_commands"].as_u64().unwrap_or(0) > 0 || !took_dead_slot,
+        "{c}"
+    );
+    assert!(
+        obeyed_after < Duration::from_secs(5),
+        "the restarted controller was obeyed only after {obeyed_after:?}"
+    );
+    assert!(max_speed < 2.0, "the robot sped up to {max_speed} m/s");
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -442,6 +442,7 @@ fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
     let mut io = IpcControllerTransport::open(&node, &ipc.rt(pairing), setpoints, telemetry)
         .map_err(IpcSetupError::into_run)?;
     io.stall = rtdrive_edge::test_hook::StallHook::from_env().map_err(anyhow::Error::from)?;
+    io.syscalls = rtdrive_edge::test_hook::SyscallWatch::from_env().map_err(anyhow::Error::from)?;
     let timing = service.timing(setup.rate_hz);
     let c = &service.controller;
     let mut cycle = ControlCycle::for_setup(setup, timing, counters, outlets)

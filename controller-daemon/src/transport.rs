@@ -45,6 +45,9 @@ pub struct IpcControllerTransport {
     pub telemetry: Producer<WheelTorqueCommand>,
     /// The test hook that stalls this thread alone ([`rtdrive_edge::test_hook`]), if armed.
     pub stall: Option<rtdrive_edge::test_hook::StallHook>,
+    /// The test hook that writes down this thread's system calls beyond the cycle's
+    /// ([`rtdrive_edge::test_hook::SyscallWatch`]), if armed.
+    pub syscalls: Option<rtdrive_edge::test_hook::SyscallWatch>,
 }
 
 impl IpcControllerTransport {
@@ -63,6 +66,7 @@ impl IpcControllerTransport {
             setpoints,
             telemetry,
             stall: None,
+            syscalls: None,
         })
     }
 }
@@ -73,6 +77,9 @@ impl ControllerTransport for IpcControllerTransport {
     fn take_newest_state(&mut self) -> Result<Option<Newest<StateSample>>, IpcError> {
         if let Some(hook) = &self.stall {
             hook.check();
+        }
+        if let Some(watch) = &mut self.syscalls {
+            watch.check();
         }
         let value = self.state_rx.take_latest()?;
         Ok(value.map(|value| Newest {

@@ -52,6 +52,7 @@ fn control_cycle_never_calls_the_system_allocator() {
     let rt = ipc.rt(rtdrive_ipc::Pairing::draw());
     let node = open_node(&ipc, "rtdrive-controller-noalloc").unwrap();
     let (mut feed, inlet) = rtdrive_loop::inlet::setpoint_channel(100.0).unwrap();
+    let mut goal_ns = 0u64;
     let (telemetry_tx, mut telemetry_rx) = rtdrive_rt::Handoff::new(4096).unwrap().split();
     let mut io = IpcControllerTransport::open(&node, &rt, inlet, telemetry_tx).unwrap();
     let plant = open_node(&ipc, "rtdrive-plant-noalloc").unwrap();
@@ -131,7 +132,9 @@ fn control_cycle_never_calls_the_system_allocator() {
             // A goal from outside now and then: the cycle takes it from the target cell.
             let mut goal = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Goal);
             goal.goal = [1.0, 0.5, 0.0];
-            feed.offer(goal, 2, monotonic_now_ns());
+            // On the feed's own clock, 200 ms apart: each is its publisher's turn.
+            goal_ns += 200_000_000;
+            feed.offer(goal, 2, goal_ns);
         }
     }
     let c = counters.snapshot();
@@ -194,7 +197,9 @@ fn control_cycle_never_calls_the_system_allocator() {
             // A goal from outside now and then: the cycle takes it from the target cell.
             let mut goal = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Goal);
             goal.goal = [1.0, 0.5, 0.0];
-            feed.offer(goal, 2, monotonic_now_ns());
+            // On the feed's own clock, 200 ms apart: each is its publisher's turn.
+            goal_ns += 200_000_000;
+            feed.offer(goal, 2, goal_ns);
         }
     }
     let c = counters.snapshot();

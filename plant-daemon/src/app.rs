@@ -635,6 +635,7 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
         let node = open_node(&t.ipc, &plant_node_name(&t.ipc))?;
         let mut ports = LoopPorts::new(node, &t.ipc, t.slot, t.telemetry);
         ports.stall = rtdrive_edge::test_hook::StallHook::from_env()?;
+        ports.syscalls = rtdrive_edge::test_hook::SyscallWatch::from_env()?;
         let backend = (t.make)(ports.node(), &t.ipc)?;
         let mut core_cfg = t.core_cfg;
         // A controller that already runs: its services are joined before the first tick.

@@ -99,6 +99,9 @@ pub struct LoopPorts {
     gaps_before: u64,
     /// The test hook that stalls this thread alone ([`rtdrive_edge::test_hook`]), if armed.
     pub stall: Option<rtdrive_edge::test_hook::StallHook>,
+    /// The test hook that writes down this thread's system calls beyond the cycle's
+    /// ([`rtdrive_edge::test_hook::SyscallWatch`]), if armed.
+    pub syscalls: Option<rtdrive_edge::test_hook::SyscallWatch>,
     // Declared last: dropped after the ports.
     node: IpcNode,
 }
@@ -120,6 +123,7 @@ impl LoopPorts {
             ipc: ipc.clone(),
             gaps_before: 0,
             stall: None,
+            syscalls: None,
             node,
         }
     }
@@ -157,6 +161,9 @@ impl PlantTransport for LoopPorts {
     fn publish_state(&mut self, state: &StateSample) -> Result<(), IpcError> {
         if let Some(hook) = &self.stall {
             hook.check();
+        }
+        if let Some(watch) = &mut self.syscalls {
+            watch.check();
         }
         // Telemetry is best effort: a full ring drops this state for the readers, counted.
         self.telemetry.push(*state);

@@ -58,9 +58,24 @@ impl Rig {
             cmd.env(k, v);
         }
         let child = cmd.spawn().unwrap();
+        // The fake plant pairs with the controller as the plant does: from `pairing.json`.
+        let runtime = rtdrive_edge::runtime::InstanceDir::of(&ipc);
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        let pairing = loop {
+            if let Some(p) = runtime.pairing().ok().flatten().and_then(|r| r.pairing()) {
+                break p;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the controller wrote no pairing into {}",
+                runtime.path().display()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        };
+        let rt = ipc.rt(pairing);
         let node = open_node(&ipc, "rtdrive-test-fake-plant").unwrap();
-        let states = StatePublisher::create(&node, &ipc).unwrap();
-        let commands = CommandSubscriber::create(&node, &ipc).unwrap();
+        let states = StatePublisher::create(&node, &rt).unwrap();
+        let commands = CommandSubscriber::create(&node, &rt).unwrap();
         let status_rx = StatusSubscriber::<ControllerStatus>::create(&node, &ipc).unwrap();
         let init = rtdrive_config::load(SCENARIO).unwrap().setup.initial_state;
         Rig {
