@@ -1031,3 +1031,234 @@ fn a_goal_outside_any_robots_range_is_refused_with_exit_2_before_an_instance_is_
         );
     }
 }
+
+/// The real-time threads' system calls beyond their cycle's, as the seccomp watch of each
+/// daemon wrote them (`rtdrive_edge::test_hook::SyscallWatch`): `None` while it is not armed,
+/// `Some(Err(why))` when the kernel has no such watch.
+fn watched_calls(path: &Path) -> Option<Result<Vec<String>, String>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut lines = text.lines();
+    match lines.next() {
+        Some(l) if l.starts_with("armed") => Some(Ok(lines.map(str::to_string).collect())),
+        Some(l) if l.starts_with("unsupported") => Some(Err(l.to_string())),
+        _ => None,
+    }
+}
+
+/// A daemon with the syscall watch armed after `after` cycles, writing to `file`.
+fn spawn_watched(
+    name: &str,
+    cfg: &Path,
+    inst: &str,
+    dir: &Path,
+    file: &Path,
+    after: u64,
+) -> common::Spawned {
+    let out = dir.join(name);
+    std::fs::create_dir_all(&out).unwrap();
+    let mut c = Command::new(bin_dir().join(name));
+    c.args(["--scenario", cfg.to_str().unwrap(), "--instance", inst])
+        .args(ipc_args())
+        .args(common::start_args(name))
+        .args(["--out", out.to_str().unwrap()])
+        .args(["--set", "duration_s=600", "--clock", "realtime"])
+        .env(rtdrive_edge::test_hook::SYSCALLS_ENV, file)
+        .env(
+            rtdrive_edge::test_hook::SYSCALLS_AFTER_ENV,
+            after.to_string(),
+        )
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(out.join(format!("{name}.log"))).unwrap());
+    common::Spawned(c.spawn().unwrap())
+}
+
+/// Rounds of foreign clients; each round is one process's node with five publishers and five
+/// subscribers on the services a gateway or a script uses.
+const FOREIGN_ROUNDS: usize = 20;
+
+/// One round of foreign clients: a node, five publishers (two setpoint, two pose, one on the
+/// telemetry state) that each send three samples, five subscribers (the telemetry state and
+/// command, both statuses, the setpoints) that each receive for a while, all dropped at the end.
+fn foreign_round(ipc: &rtdrive_ipc::IpcConfig, round: usize) -> (usize, usize) {
+    use rtdrive_ipc::{
+        ControllerStatus, PlantStatus, PosePublisher, PoseSample, Setpoint, SetpointKind,
+        SetpointPublisher, SetpointSubscriber, StatePublisher, StateSample, StateSubscriber,
+        StatusSubscriber,
+    };
+    let node = open_node(
+        ipc,
+        &format!("rtdrive-bench-{}-foreign{round}", ipc.instance),
+    )
+    .unwrap();
+    let (mut publishers, mut subscribers) = (0, 0);
+    let setpoints: Vec<SetpointPublisher> = (0..2)
+        .filter_map(|_| SetpointPublisher::create(&node, ipc).ok())
+        .collect();
+    let poses: Vec<PosePublisher> = (0..2)
+        .filter_map(|_| PosePublisher::create(&node, ipc).ok())
+        .collect();
+    let state = StatePublisher::create(&node, ipc).ok();
+    publishers += setpoints.len() + poses.len() + usize::from(state.is_some());
+    let mut states = StateSubscriber::create(&node, ipc).ok();
+    let mut commands = CommandSubscriber::create(&node, ipc).ok();
+    let mut status = StatusSubscriber::<ControllerStatus>::create(&node, ipc).ok();
+    let mut plant_status = StatusSubscriber::<PlantStatus>::create(&node, ipc).ok();
+    let mut setpoint_rx = SetpointSubscriber::create(&node, ipc).ok();
+    subscribers += [
+        states.is_some(),
+        commands.is_some(),
+        status.is_some(),
+        plant_status.is_some(),
+        setpoint_rx.is_some(),
+    ]
+    .iter()
+    .filter(|b| **b)
+    .count();
+    for k in 0..3u64 {
+        for p in &setpoints {
+            // A stop: it changes nothing the operating states would not allow.
+            let mut sp = Setpoint::new(SetpointKind::Stop);
+            sp.seq = k + 1;
+            let _ = p.publish(&sp);
+        }
+        for p in &poses {
+            let _ = p.publish(&PoseSample {
+                seq: k + 1,
+                ..Default::default()
+            });
+        }
+        if let Some(p) = &state {
+            let _ = p.publish(&StateSample {
+                seq: k + 1,
+                ..Default::default()
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+        if let Some(s) = &mut states {
+            let _ = s.take_latest();
+        }
+        if let Some(s) = &mut commands {
+            let _ = s.take_latest();
+        }
+        if let Some(s) = &mut status {
+            let _ = s.take_latest();
+        }
+        if let Some(s) = &mut plant_status {
+            let _ = s.take_latest();
+        }
+        if let Some(s) = &mut setpoint_rx {
+            let _ = s.take_latest();
+        }
+    }
+    drop((
+        setpoints,
+        poses,
+        state,
+        states,
+        commands,
+        status,
+        plant_status,
+        setpoint_rx,
+    ));
+    drop(node);
+    (publishers, subscribers)
+}
+
+/// 100 foreign publishers and 100 foreign subscribers join and leave, one process's node after
+/// another, during a 1 kHz run. Each daemon's real-time thread runs under a seccomp watch
+/// (user notification: nothing refused, every call beyond the cycle's own written down): from
+/// the watch's start until the foreign clients are gone, neither thread calls anything beyond
+/// the clock, the timer sleep, the waits and the event sockets, and the plant's watchdog never
+/// trips. Then the controller is replaced: the plant's thread joins the new pair's services and
+/// its watch sees that file-system work — the watch is not blind.
+#[test]
+fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call() {
+    let _one = daemons();
+    let dir = temp_dir("syscalls");
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let ctl_file = dir.join("controller.syscalls");
+    let plant_file = dir.join("plant.syscalls");
+    let mut controller = spawn_watched("rtdrive-controller", &cfg, &inst, &dir, &ctl_file, 1500);
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_watched("rtdrive-plant", &cfg, &inst, &dir, &plant_file, 1500);
+    let armed = poll(Duration::from_millis(20), || {
+        Some((watched_calls(&ctl_file)?, watched_calls(&plant_file)?))
+    })
+    .expect("both watches armed");
+    let (ctl_before, plant_before) = match armed {
+        (Ok(c), Ok(p)) => (c.len(), p.len()),
+        (c, p) => {
+            println!("SKIPPED: no seccomp watch on this kernel: {c:?} {p:?}");
+            return;
+        }
+    };
+    let trips = |what: &str| {
+        wait_status(&inst, what, |s| s["plant"]["ticks"].as_u64().is_some())["plant"]
+            ["watchdog_trips"]
+            .as_u64()
+            .unwrap()
+    };
+    let trips_before = trips("the plant's status");
+    let ipc = ipc(&inst);
+    let (mut publishers, mut subscribers) = (0, 0);
+    for round in 0..FOREIGN_ROUNDS {
+        let (p, s) = foreign_round(&ipc, round);
+        publishers += p;
+        subscribers += s;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let ctl_calls = watched_calls(&ctl_file).unwrap().unwrap();
+    let plant_calls = watched_calls(&plant_file).unwrap().unwrap();
+    let trips_after = trips("the plant's status after the foreign clients");
+
+    // The positive control: a new controller, a new pair; the plant's thread joins it.
+    signal(&controller.0, libc::SIGTERM);
+    assert!(wait_exit(&mut controller.0).success());
+    let mut controller = spawn_daemon(
+        "rtdrive-controller",
+        &cfg,
+        &inst,
+        &["--set", "duration_s=600", "--clock", "realtime"],
+        &dir,
+    );
+    let joined = poll(Duration::from_millis(20), || {
+        let calls = watched_calls(&plant_file)?.ok()?;
+        (calls.len() > plant_calls.len() + 5).then_some(calls)
+    });
+    signal(&controller.0, libc::SIGTERM);
+    assert!(wait_exit(&mut controller.0).success());
+    signal(&plant.0, libc::SIGTERM);
+    assert!(wait_exit(&mut plant.0).success());
+
+    fn summarise(calls: &[String]) -> std::collections::BTreeMap<&str, usize> {
+        let mut n = std::collections::BTreeMap::new();
+        for c in calls {
+            *n.entry(c.as_str()).or_default() += 1;
+        }
+        n
+    }
+    println!(
+        "{publishers} foreign publishers, {subscribers} foreign subscribers in {FOREIGN_ROUNDS} \
+         nodes: controller RT thread {:?} ({} before), plant RT thread {:?} ({} before); plant \
+         watchdog trips {trips_before} -> {trips_after}; a new controller: the plant's thread {:?}",
+        summarise(&ctl_calls[ctl_before..]),
+        ctl_before,
+        summarise(&plant_calls[plant_before..]),
+        plant_before,
+        joined.as_ref().map(|c| summarise(&c[plant_calls.len()..]))
+    );
+    assert_eq!((publishers, subscribers), (100, 100));
+    assert!(
+        ctl_calls.is_empty() && plant_calls.is_empty(),
+        "system calls beyond the cycle's: controller {ctl_calls:?}, plant {plant_calls:?}"
+    );
+    let _ = (ctl_before, plant_before);
+    assert_eq!(trips_after, trips_before, "the plant's watchdog tripped");
+    assert!(
+        joined.is_some(),
+        "the plant's watch saw nothing of the new pair's services"
+    );
+}

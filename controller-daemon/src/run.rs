@@ -251,12 +251,14 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     // the plant may learn their name.
     match runtime.write_pairing(&PairingRecord::of_this_process(pairing)) {
         Ok(()) => crate::log!(
-            "pairing {pairing}: the plant applies this controller's commands only, on              rtdrive/{}/rt/{pairing}/",
+            "pairing {pairing}: the plant applies this controller's commands only, on \
+             rtdrive/{}/rt/{pairing}/",
             ipc.instance
         ),
         Err(e) => {
             crate::log!(
-                "error: cannot write the pairing into {}: {e}; no plant can pair with this                  controller: stopping",
+                "error: cannot write the pairing into {}: {e}; no plant can pair with this \
+                 controller: stopping",
                 runtime.path().display()
             );
             shutdown.store(true, Ordering::Release);
@@ -342,7 +344,9 @@ pub fn run(config: DaemonConfig) -> Result<(), RunError> {
     {
         let f = &setpoint_counters.feed;
         crate::log!(
-            "setpoints: {} received, {} targets taken, {} superseded by a newer one of their              publisher (a flood, {} second(s)), {} operator commands ({} repeats, {} dropped);              {} commands republished ({} dropped)",
+            "setpoints: {} received, {} targets taken, {} superseded by a newer one of their \
+             publisher (a flood, {} second(s)), {} operator commands ({} repeats, {} dropped); \
+             {} commands republished ({} dropped)",
             f.received,
             f.targets_taken,
             f.targets_superseded,
@@ -483,6 +487,9 @@ fn rt_main(t: RtThread<'_>) -> Result<(Ended, LoopAllocations), RunError> {
     // (END_OF_RUN) there is nobody left to tell.
     if !matches!(ended, Ok(Ended::EndOfRun)) {
         cycle.leave(&mut io);
+    }
+    if let Some(watch) = &io.syscalls {
+        watch.end();
     }
     let after = rtdrive_rt::rt_alloc::thread_stats();
     drop(report);

@@ -671,6 +671,9 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
         plant.run_lockstep(t.shutdown, t.lockstep_timeout)
     };
     let t1 = monotonic_now_ns();
+    if let Some(watch) = &plant.transport().syscalls {
+        watch.end();
+    }
     let alloc_after = rtdrive_rt::rt_alloc::thread_stats();
     outcome.allocations = LoopAllocations {
         pool: alloc_after.pool_allocations - alloc_before.pool_allocations,

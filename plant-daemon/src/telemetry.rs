@@ -11,7 +11,7 @@
 //!   `rtdrive/<instance>/telemetry/state` (same payload, same type name) for clients, gateways
 //!   and live views, with a wake-up on its event;
 //! * every 10 ms it looks at the instance's `pairing.json` (a `stat`, and a read when it
-//!   changed) and at the controller that wrote it: a controller that runs is the pairing the
+//!   changed), every millisecond at the controller that wrote it: a controller that runs is the pairing the
 //!   loop joins at its next tick, one whose process is gone leaves the loop unpaired (its
 //!   commands are applied no more, whoever sends them on its services).
 //!
@@ -81,6 +81,12 @@ impl PairingWatch {
     /// One look: reads the file if it changed, and asks the loop for the pairing of a
     /// controller that runs (or for none).
     pub fn check(&mut self) {
+        self.look_at_file();
+        self.check_controller();
+    }
+
+    /// Reads the pairing file if it changed (a `stat`, and a read when it did).
+    fn look_at_file(&mut self) {
         let meta = std::fs::symlink_metadata(self.runtime.pairing_path()).ok();
         let key = meta.map(|m| (m.ino(), m.mtime_nsec() + m.mtime() * 1_000_000_000, m.len()));
         if key != self.seen {
@@ -93,6 +99,11 @@ impl PairingWatch {
                 }
             };
         }
+    }
+
+    /// Asks the loop for the pairing of the controller last read if its process runs (one read
+    /// of `/proc/<pid>/stat`), for none otherwise.
+    pub fn check_controller(&mut self) {
         let wanted = match &self.record {
             Some(r) if r.controller_alive() => r.pairing().map_or(UNPAIRED, |p| p.0),
             _ => UNPAIRED,
@@ -201,8 +212,12 @@ pub fn spawn(
                 if ending {
                     break;
                 }
+                // The controller's process every round (a crashed one's commands count no more
+                // within a millisecond), the file every WATCH_EVERY rounds.
                 if round % WATCH_EVERY == 0 {
                     watch.check();
+                } else {
+                    watch.check_controller();
                 }
                 round = round.wrapping_add(1);
                 std::thread::sleep(ROUND);

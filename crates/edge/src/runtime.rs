@@ -13,7 +13,7 @@
 //! | `operator.json` | the controller's non-RT thread, on every operator's word | the operator's last word: `held`, or `active` with its goal or reference ([`OperatorWord`]) | a starting controller: it starts from this, not from the scenario |
 //! | `controller.running` | the controller, at start; removed at its clean exit | its pid and start time ([`RunMarker`]) | a starting controller: still there means the last one did not end cleanly (a crash, a watchdog kill), a restart nobody asked for |
 //! | `plant.fault` | the plant's non-RT thread, when a fault ends or starts a run | the latched fault ([`LatchedFault`]) | a starting plant: it comes up faulted, drives off, until a reset clears it (and removes the file) |
-//! | `pairing.json` | the controller, at start, once its real-time ports hold the pair's services | its pairing, pid and start time ([`PairingRecord`]) | the plant's telemetry thread, every 10 ms: it joins the pair's services and applies that origin's commands only, while that process lives |
+//! | `pairing.json` | the controller, at start, once its real-time ports hold the pair's services | its pairing, pid and start time ([`PairingRecord`]) | the plant's telemetry thread, every 10 ms (the writer's process every 1 ms): it joins the pair's services and applies that origin's commands only, while that process lives |
 //!
 //! Every file is replaced whole (written beside it, synced, renamed over it), so a reader sees
 //! the old or the new one, never half; every read is bounded ([`MAX_FILE_BYTES`]) and a file

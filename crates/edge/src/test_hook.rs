@@ -72,6 +72,7 @@ pub struct SyscallWatch {
     after: u64,
     cycles: u64,
     fd: Arc<std::sync::atomic::AtomicI32>,
+    tid: Arc<std::sync::atomic::AtomicI64>,
     armed: bool,
 }
 
@@ -104,18 +105,30 @@ impl SyscallWatch {
         let path = std::path::PathBuf::from(path);
         std::fs::write(&path, "")?;
         let fd = Arc::new(std::sync::atomic::AtomicI32::new(-1));
-        let supervisor_fd = Arc::clone(&fd);
+        let tid = Arc::new(std::sync::atomic::AtomicI64::new(0));
+        let (supervisor_fd, supervisor_tid) = (Arc::clone(&fd), Arc::clone(&tid));
         let log = path.clone();
         std::thread::Builder::new()
             .name("rtdrive-syscall-watch".into())
-            .spawn(move || supervise(&supervisor_fd, &log))?;
+            .spawn(move || supervise(&supervisor_fd, &supervisor_tid, &log))?;
         Ok(Some(SyscallWatch {
             path,
             after,
             cycles: 0,
             fd,
+            tid,
             armed: false,
         }))
+    }
+
+    /// Marks the end of the loop (call it on the watched thread): the supervisor writes `end`,
+    /// and what the thread calls from then on (its ports' teardown, its report) comes after.
+    /// The mark is a call no cycle makes (`getppid`), so it arrives in order with the others.
+    pub fn end(&self) {
+        if self.armed {
+            // SAFETY: getppid has no preconditions.
+            unsafe { libc::getppid() };
+        }
     }
 
     /// Counts a cycle; installs the filter on the calling thread at the configured one.
@@ -130,10 +143,12 @@ impl SyscallWatch {
         self.armed = true;
         // SAFETY: gettid has no preconditions.
         let tid = unsafe { libc::syscall(libc::SYS_gettid) };
-        // The line first: once the filter is on, this thread's write would be watched too.
+        // Once the filter is on, this thread writes nothing (its write would be watched, and
+        // wait for the supervisor that is not told of the listener yet): the supervisor says
+        // `armed`.
         match install_filter() {
             Ok(fd) => {
-                append(&self.path, &format!("armed {tid}\n"));
+                self.tid.store(tid, Ordering::Relaxed);
                 self.fd.store(fd, Ordering::Release);
             }
             Err(e) => append(&self.path, &format!("unsupported {e}\n")),
@@ -245,7 +260,11 @@ const _: () = assert!(core::mem::size_of::<SeccompNotifResp>() == 0x18);
 
 /// The supervisor: waits for the listener, then lets every call it is told of run on and
 /// writes it down. Runs at normal priority on any CPU.
-fn supervise(fd: &std::sync::atomic::AtomicI32, path: &std::path::Path) {
+fn supervise(
+    fd: &std::sync::atomic::AtomicI32,
+    tid: &std::sync::atomic::AtomicI64,
+    path: &std::path::Path,
+) {
     // SAFETY: plain scheduler calls on this thread (pid 0) with valid arguments.
     unsafe {
         let param = libc::sched_param { sched_priority: 0 };
@@ -263,6 +282,7 @@ fn supervise(fd: &std::sync::atomic::AtomicI32, path: &std::path::Path) {
         }
         std::thread::sleep(std::time::Duration::from_millis(1));
     };
+    append(path, &format!("armed {}\n", tid.load(Ordering::Relaxed)));
     loop {
         let mut notif = SeccompNotif::default();
         // SAFETY: `notif` is a zeroed `struct seccomp_notif`, as the ioctl requires.
@@ -282,7 +302,11 @@ fn supervise(fd: &std::sync::atomic::AtomicI32, path: &std::path::Path) {
         // SAFETY: a valid `struct seccomp_notif_resp` for the notification just received.
         unsafe { libc::ioctl(fd, NOTIF_SEND, &mut resp as *mut SeccompNotifResp) };
         let nr = i64::from(notif.data.nr);
-        append(path, &format!("{nr} {}\n", syscall_name(nr)));
+        if nr == libc::SYS_getppid as i64 {
+            append(path, "end\n");
+        } else {
+            append(path, &format!("{nr} {}\n", syscall_name(nr)));
+        }
     }
 }
 
@@ -311,6 +335,13 @@ pub fn syscall_name(nr: i64) -> &'static str {
         (libc::SYS_getpid, "getpid"),
         (libc::SYS_gettid, "gettid"),
         (libc::SYS_rt_sigprocmask, "rt_sigprocmask"),
+        (libc::SYS_fcntl, "fcntl"),
+        #[cfg(target_arch = "x86_64")]
+        (libc::SYS_unlink, "unlink"),
+        (libc::SYS_fchmod, "fchmod"),
+        (libc::SYS_lseek, "lseek"),
+        (libc::SYS_getrusage, "getrusage"),
+        (libc::SYS_getcpu, "getcpu"),
     ];
     NAMES
         .iter()
