@@ -1262,3 +1262,56 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
         "the plant's watch saw nothing of the new pair's services"
     );
 }
+
+/// A Python iceoryx2 client (PyPI `iceoryx2` 0.10.0, its own ctypes layouts) reads the
+/// documented telemetry services of a running pair: states in order, of one incarnation, and
+/// the controller's commands stamped with its pairing. Skips with a message when python3 or the
+/// package is missing.
+#[test]
+fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
+    let _one = daemons();
+    let dir = temp_dir("python-telemetry");
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the plant to run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
+    });
+    let script = rtdrive_testkit::repo_path("client/tests/python/telemetry_client.py");
+    let ipc = ipc(&inst);
+    let out = Command::new("python3")
+        .arg(&script)
+        .args([&ipc.root_path, &ipc.prefix, &inst, "2"])
+        .output();
+    signal(&controller.0, libc::SIGTERM);
+    let _ = wait_exit(&mut controller.0);
+    signal(&plant.0, libc::SIGTERM);
+    let _ = wait_exit(&mut plant.0);
+    let out = match out {
+        Ok(o) if o.status.code() == Some(3) => {
+            println!("SKIPPED: the Python client: {}", stderr(&o).trim());
+            return;
+        }
+        Ok(o) => o,
+        Err(e) => {
+            println!("SKIPPED: cannot run python3 ({e})");
+            return;
+        }
+    };
+    assert!(out.status.success(), "{}", stderr(&out));
+    let got = last_json(&out);
+    let pairing = rtdrive_edge::runtime::InstanceDir::of(&ipc)
+        .pairing()
+        .unwrap()
+        .and_then(|r| r.pairing())
+        .unwrap();
+    println!("python client: {got}");
+    assert!(got["states"].as_u64().unwrap() > 500, "{got}");
+    assert_eq!(got["state_seq_increasing"], true, "{got}");
+    assert_eq!(got["incarnations"].as_array().unwrap().len(), 1, "{got}");
+    assert!(got["commands"].as_u64().unwrap() > 500, "{got}");
+    assert_eq!(got["origins"], serde_json::json!([pairing.0]), "{got}");
+}
