@@ -375,6 +375,8 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
             "sim_time_s": p.sim_time_s, "tick_rate_hz": m.plant_tick_rate(),
             "fault_cause": p.fault().map(FaultCause::as_str),
             "torque_off": p.flags & PlantStatus::TORQUE_OFF != 0,
+            "stopping": p.flags & PlantStatus::STOPPING != 0,
+            "standstill": p.flags & PlantStatus::STANDSTILL != 0,
             "output_failed": p.flags & PlantStatus::OUTPUT_FAILED != 0,
         })
     });
@@ -450,6 +452,11 @@ fn status_text(
                 us(p.e2e_p99_ns),
                 us(p.e2e_max_ns)
             );
+            if p.flags & PlantStatus::STANDSTILL != 0 {
+                s += "  the plant holds the robot at rest\n";
+            } else if p.flags & PlantStatus::STOPPING != 0 {
+                s += "  the plant's controlled stop is bringing the robot to rest\n";
+            }
             if let Some(f) = p.fault() {
                 s += &format!(
                     "  FAULT {} latched{}\n",

@@ -76,6 +76,8 @@ struct Outcome {
     odometry_error: f64,
     /// The emulator's true pose when the bridge disabled torque.
     truth: PlantState,
+    /// Its true pose one second after the run ended (a robot left rolling is still moving).
+    truth_after: PlantState,
     /// Its true pose when the bridge enabled torque (just before its first reading).
     truth_at_start: PlantState,
     /// The loop's dead time as the servos saw it (`Emulator::dead_times_ns`): p50, p90, p99, ns.
@@ -117,6 +119,7 @@ impl<'a> EmulatorRun<'a> {
 /// The emulator of a scenario's `[robot]` at `baud`, the robot at rest at `[initial]`.
 fn emulator_for(setup: &rtdrive_control::Setup, baud: u32) -> Arc<Emulator> {
     let mut ec = EmulatorConfig::new(setup.robot);
+    ec.friction = setup.friction;
     ec.baud = baud;
     ec.initial = PlantState {
         v: 0.0,
@@ -130,7 +133,9 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     let EmulatorRun {
         name, baud, record, ..
     } = spec;
-    let (cfg, loaded) = scenario(spec.scenario);
+    // The emulated robot is the scenario's with the run's `--set` values (friction among them).
+    let cfg = config(spec.scenario);
+    let loaded = rtdrive_config::load_with_overrides(&cfg, spec.sets).unwrap();
     let setup = &loaded.setup;
     let emu = spec
         .emulator
@@ -190,6 +195,8 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     let out = rtdrive(&argv);
     let end_pose = watch.pose();
     let start_pose = start_watch.pose();
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let truth_after = emu.state();
     if let Some(feed) = feed {
         let published = feed.stop().expect("the pose feed ran");
         println!("{name}: {published} poses published");
@@ -230,12 +237,20 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         "{name}: truth at end {truth:?}, run final {}, emulator {emu_stats:?}",
         run["final"]
     );
-    let f = &run["final"];
+    // Where the bridge's odometry put the robot when torque went off: after the end's
+    // controlled stop (`settled`), or the last published state when no stop ran.
+    let plant = common::json_file(&dir.join("plant.json"));
+    let f = if plant["settled"].is_object() {
+        &plant["settled"]
+    } else {
+        &run["final"]
+    };
     let (fx, fy) = (f["x"].as_f64().unwrap(), f["y"].as_f64().unwrap());
     Outcome {
         odometry_error: (fx - truth.x).hypot(fy - truth.y),
         run,
         truth,
+        truth_after,
         truth_at_start: start_pose.expect("the bridge enabled torque at the start"),
         emu: emu_stats,
         dead_time_ns,
@@ -285,10 +300,11 @@ fn sim_error(sets: &[String]) -> f64 {
 }
 
 #[test]
-fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() {
+fn run_with_the_dynamixel_backend_drives_the_emulator_and_leaves_the_robot_at_rest_with_torque_off()
+{
     let _one = daemons();
     retry_if_disturbed(
-        "run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque",
+        "run_with_the_dynamixel_backend_drives_the_emulator_and_leaves_the_robot_at_rest_with_torque_off",
         || {
             let (_, loaded) = scenario(TRACKING);
             let file = temp_dir("bridge4m-rec").join("run.mcap");
@@ -312,6 +328,17 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_ends_at_zero_torque() 
                 "odometry {} m off",
                 o.odometry_error
             );
+            // The run's end stopped the robot under control before torque went off: it stands,
+            // and one second later it has not rolled.
+            let (t, a) = (o.truth, o.truth_after);
+            let rolled = (a.x - t.x).hypot(a.y - t.y);
+            println!(
+                "at torque off: v {:.2e} m/s, omega {:.2e} rad/s; rolled {rolled:.2e} m in the next 1 s \
+                 (v then {:.2e} m/s)",
+                t.v, t.omega, a.v
+            );
+            assert!(t.v.abs() < 0.01 && t.omega.abs() < 0.1, "moving at torque off: {t:?}");
+            assert!(a.v.abs() < 0.01 && rolled < 0.005, "rolled {rolled} m after the end: {a:?}");
             // Every period's bus transaction is in the plant's `bus_rtt` histogram, and none is shorter
             // than its bytes take on the wire.
             let rtt = &o.run["deadlines"]["plant"]["histograms"]["bus_rtt"];
@@ -418,9 +445,21 @@ fn an_external_pose_lets_adaptation_reach_the_goal_that_odometry_with_a_wrong_ra
             // The bridge's odometry uses the nominal radius: 10 % off the emulator's truth.
             assert!(((r_nominal - r_true) / r_true - 0.1).abs() < 1e-9);
             let rho0 = goal_distance(&loaded.setup.initial_state);
-            let odometry = run_on_emulator(EmulatorRun::new("reg-odometry", REGULATION, 4_000_000));
+            // Without wheel friction: the paper's regulation law has no friction compensation,
+            // and from 0.15 m its torques stay below the XM430-sized Coulomb friction of the
+            // scenario's robot (measured: it stalls after 1.7 cm, pose or no pose). What is
+            // tested here is the pose.
+            let frictionless = [
+                "robot.wheel_coulomb_friction=0.0".to_string(),
+                "robot.wheel_viscous_friction=0.0".to_string(),
+            ];
+            let odometry = run_on_emulator(EmulatorRun {
+                sets: &frictionless,
+                ..EmulatorRun::new("reg-odometry", REGULATION, 4_000_000)
+            });
             let fed = run_on_emulator(EmulatorRun {
                 pose_feed: true,
+                sets: &frictionless,
                 ..EmulatorRun::new("reg-pose", REGULATION, 4_000_000)
             });
             let (miss, reach) = (goal_distance(&odometry.truth), goal_distance(&fed.truth));

@@ -98,6 +98,8 @@ struct LoopOutcome {
     loop_thread: Option<Usage>,
     loop_wall_s: Option<f64>,
     allocations: LoopAllocations,
+    stop: Option<rtdrive_loop::plant::StopRecord>,
+    settled_state: Option<FinalState>,
 }
 
 enum Go {
@@ -216,6 +218,9 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     }
 
     let mut core_cfg = CoreConfig::for_setup(setup, plant.watchdog_periods, realtime);
+    core_cfg.stop = service
+        .stop
+        .config_for(setup, service.controller.rest_wheel_speed);
     core_cfg.incarnation = new_incarnation();
     log(format_args!(
         "incarnation {:08x} (stamped on every state; commands must echo it)",
@@ -490,6 +495,8 @@ fn not_run(setup: &Setup) -> LoopOutcome {
         loop_thread: None,
         loop_wall_s: None,
         allocations: LoopAllocations::default(),
+        stop: None,
+        settled_state: None,
     }
 }
 
@@ -542,6 +549,8 @@ fn write_report(
         fault: outcome.fault.map(FaultCause::as_str),
         warnings: &setup.warnings,
         recording: monitor.recording_report(),
+        stop: outcome.stop,
+        settled: outcome.settled_state,
     };
     match report::write_outputs(dir, &report, monitor) {
         Ok(files) => {
@@ -594,6 +603,8 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
         loop_thread: None,
         loop_wall_s: None,
         allocations: LoopAllocations::default(),
+        stop: None,
+        settled_state: None,
     };
     if !matches!(t.go.recv(), Ok(Go::Run)) {
         return outcome;
@@ -666,6 +677,18 @@ fn loop_thread_main<B: PlantBackend, M: MakeBackend<B>>(t: LoopThread<'_, M>) ->
     };
     outcome.diverged_at = core.diverged_at();
     outcome.first_tick_ns = core.first_tick_ns();
+    outcome.stop = core.stop_record();
+    if outcome.counters.settle_periods > 0 {
+        let st = core.current_sample().state;
+        outcome.settled_state = Some(FinalState {
+            x: st.x,
+            y: st.y,
+            theta: st.theta,
+            v: st.v,
+            omega: st.omega,
+            t: s + outcome.counters.settle_periods as f64 * core.config().period.s,
+        });
+    }
     outcome.loop_cpu = report::current_cpu();
     outcome.loop_thread = Usage::thread();
     let from = core.first_tick_ns().unwrap_or(t0).min(t1);

@@ -147,6 +147,41 @@ impl RecordingSink for McapSink {
                     Some(e) => format!("{}: {e}", cause.as_str()),
                     None => cause.as_str().to_string(),
                 }),
+            PlantEvent::StopBegan { tick, cause, v, .. } => {
+                ev(EventKind::Other("stop_began".into()))
+                    .with_seq(tick)
+                    .with_value(v)
+                    .with_reason(cause.as_str())
+            }
+            PlantEvent::AtRest {
+                tick,
+                cause,
+                travelled_m,
+                ..
+            } => ev(EventKind::Other("at_rest".into()))
+                .with_seq(tick)
+                .with_value(travelled_m)
+                .with_reason(cause.as_str()),
+            PlantEvent::StopLeft { tick } => {
+                ev(EventKind::Other("stop_left".into())).with_seq(tick)
+            }
+            PlantEvent::TorqueAtRest { tick, on } => ev(EventKind::Other(
+                if on {
+                    "torque_on"
+                } else {
+                    "torque_off_at_rest"
+                }
+                .into(),
+            ))
+            .with_seq(tick),
+            PlantEvent::Settled {
+                periods,
+                at_rest,
+                travelled_m,
+            } => ev(EventKind::Other("settled".into()))
+                .with_seq(periods)
+                .with_value(travelled_m)
+                .with_reason(if at_rest { "at_rest" } else { "not_at_rest" }),
         };
         self.write(Record::PlantEvent(record));
     }

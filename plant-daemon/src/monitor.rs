@@ -43,6 +43,8 @@ pub mod status_flags {
     pub const SIMULATED: u32 = PlantStatus::SIMULATED;
     pub const OUTPUT_FAILED: u32 = PlantStatus::OUTPUT_FAILED;
     pub const TORQUE_OFF: u32 = PlantStatus::TORQUE_OFF;
+    pub const STOPPING: u32 = PlantStatus::STOPPING;
+    pub const STANDSTILL: u32 = PlantStatus::STANDSTILL;
 }
 
 /// The histograms every plant reports, by report name.
@@ -313,6 +315,12 @@ impl Monitor {
         if snap.torque_off {
             flags |= status_flags::TORQUE_OFF;
         }
+        if snap.stopping {
+            flags |= status_flags::STOPPING;
+        }
+        if snap.standstill {
+            flags |= status_flags::STANDSTILL;
+        }
         let failure = self.recording.as_ref().and_then(|r| r.failure());
         if self.alarm.check("the recording", failure.as_deref(), log) {
             flags |= status_flags::OUTPUT_FAILED;
@@ -389,10 +397,10 @@ pub fn describe(e: &PlantEvent) -> String {
             format!("loop started; tick 0 at CLOCK_MONOTONIC {first_tick_ns} ns")
         }
         PlantEvent::WatchdogTripped { tick, missing } => format!(
-            "watchdog tripped at tick {tick}: no fresh command for {missing} period(s); applying zero input"
+            "watchdog tripped at tick {tick}: no fresh command for {missing} period(s); the controlled stop brings the robot to rest and holds it"
         ),
         PlantEvent::WatchdogCleared { tick, zeroed } => format!(
-            "watchdog cleared at tick {tick}: commands are back after {zeroed} zeroed period(s)"
+            "watchdog cleared at tick {tick}: commands are back after {zeroed} period(s) of the watchdog's stop"
         ),
         PlantEvent::LateCommand {
             published,
@@ -414,7 +422,7 @@ pub fn describe(e: &PlantEvent) -> String {
             "state diverged at tick {tick} (t = {t_s:.3} s): ending the run"
         ),
         PlantEvent::ControllerLeft { seq } => {
-            format!("the controller left (its command {seq}): zero input from now on")
+            format!("the controller left (its command {seq}): the controlled stop from now on")
         }
         PlantEvent::Ended { seq, reason } => format!(
             "run ended ({}): final state {seq} published with END_OF_RUN",
@@ -444,6 +452,43 @@ pub fn describe(e: &PlantEvent) -> String {
             "reset at tick {tick} refused: {} is still present{}",
             cause.as_str(),
             error.map(|e| format!(" ({e})")).unwrap_or_default()
+        ),
+        PlantEvent::StopBegan {
+            tick,
+            cause,
+            v,
+            omega,
+        } => format!(
+            "controlled stop ({}) began at tick {tick} from v = {v:.4} m/s, omega = {omega:.4} rad/s",
+            cause.as_str()
+        ),
+        PlantEvent::AtRest {
+            tick,
+            cause,
+            travelled_m,
+            planned_m,
+        } => format!(
+            "at rest at tick {tick} after the {} stop: {travelled_m:.4} m rolled (profile \
+             {planned_m:.4} m); holding the wheels' positions",
+            cause.as_str()
+        ),
+        PlantEvent::StopLeft { tick } => {
+            format!("tick {tick}: a law command ends the controlled stop")
+        }
+        PlantEvent::TorqueAtRest { tick, on: false } => {
+            format!("tick {tick}: at rest for [stop] torque_off_after_s: torque off")
+        }
+        PlantEvent::TorqueAtRest { tick, on: true } => {
+            format!("tick {tick}: torque back on, holding")
+        }
+        PlantEvent::Settled {
+            periods,
+            at_rest,
+            travelled_m,
+        } => format!(
+            "after the end of the run: {} after {periods} period(s) of the controlled stop \
+             ({travelled_m:.4} m rolled); torque off",
+            if *at_rest { "at rest" } else { "NOT at rest within [stop] settle_max_s" }
         ),
     }
 }

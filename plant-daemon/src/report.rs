@@ -198,6 +198,15 @@ pub struct PlantReport<'a> {
     /// The MCAP recording, when one was made.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<&'a rtdrive_edge::record::RecordingReport>,
+    /// The last controlled stop (the end of the run's, usually): why, from what speed, the
+    /// profile's and the rolled distance, whether the robot came to rest and its torque went
+    /// off (docs/runtime.md, "Controlled stops").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop: Option<rtdrive_loop::plant::StopRecord>,
+    /// The robot as the backend measured it last, after the end's controlled stop (`final` is
+    /// the run's last published state, before it): where it stood when torque went off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settled: Option<FinalState>,
 }
 
 use rtdrive_edge::files::write_bytes_atomically as write_atomic;

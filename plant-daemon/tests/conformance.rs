@@ -6,6 +6,7 @@ use rtdrive_control::plant::PlantModel;
 use rtdrive_control::{PlantInput, PlantState, RobotParams};
 use rtdrive_loop::backend::{Period, SimulatorBackend};
 use rtdrive_loop::conformance::{checks, run_all, Spec};
+use rtdrive_loop::stop::StopConfig;
 
 const ROBOT: RobotParams = RobotParams {
     wheel_radius: 0.1,
@@ -22,6 +23,11 @@ fn at_rest(theta: f64) -> PlantState {
         v: 0.0,
         omega: 0.0,
     }
+}
+
+/// The plant core's stop for `ROBOT` commanding `kind`'s input kind.
+fn stop_of(kind: PlantInput) -> StopConfig {
+    StopConfig::for_robot(&ROBOT, kind.zero_like(), 0.05)
 }
 
 fn assert_passes(name: &str, model: PlantModel, theta: f64, spec: Spec) {
@@ -47,53 +53,66 @@ fn assert_passes(name: &str, model: PlantModel, theta: f64, spec: Spec) {
 #[test]
 fn dynamic_simulator_with_wheel_torques() {
     for (rate, theta) in [(1000.0, 0.0), (250.0, 2.0), (50.0, -0.7)] {
-        let spec = Spec::exact(
+        let forward = PlantInput::WheelTorques {
+            right: 0.2,
+            left: 0.2,
+        };
+        let turn = PlantInput::WheelTorques {
+            right: 0.3,
+            left: -0.1,
+        };
+        let mut spec = Spec::exact(
             Period::from_rate(rate),
             200,
-            PlantInput::WheelTorques {
-                right: 0.2,
-                left: 0.2,
-            },
-            PlantInput::WheelTorques {
-                right: 0.3,
-                left: -0.1,
-            },
+            forward,
+            turn,
+            stop_of(forward),
         );
+        spec.hold_tolerance_m = 1e-4;
         assert_passes("dynamic/torques", PlantModel::Dynamic, theta, spec);
     }
 }
 
 #[test]
 fn dynamic_simulator_with_force_and_moment() {
-    let spec = Spec::exact(
+    let forward = PlantInput::ForceMoment {
+        force: 2.0,
+        moment: 0.0,
+    };
+    let turn = PlantInput::ForceMoment {
+        force: 1.0,
+        moment: 0.5,
+    };
+    let mut spec = Spec::exact(
         Period::from_rate(1000.0),
         300,
-        PlantInput::ForceMoment {
-            force: 2.0,
-            moment: 0.0,
-        },
-        PlantInput::ForceMoment {
-            force: 1.0,
-            moment: 0.5,
-        },
+        forward,
+        turn,
+        stop_of(forward),
     );
+    spec.hold_tolerance_m = 1e-4;
     assert_passes("dynamic/force", PlantModel::Dynamic, 0.3, spec);
 }
 
 /// A 1 kHz spec driving forward and turning by wheel speeds.
 fn wheel_speeds_spec(periods: usize) -> Spec {
-    Spec::exact(
+    let forward = PlantInput::WheelSpeeds {
+        right: 2.0,
+        left: 2.0,
+    };
+    let turn = PlantInput::WheelSpeeds {
+        right: 3.0,
+        left: 1.0,
+    };
+    let mut spec = Spec::exact(
         Period::from_rate(1000.0),
         periods,
-        PlantInput::WheelSpeeds {
-            right: 2.0,
-            left: 2.0,
-        },
-        PlantInput::WheelSpeeds {
-            right: 3.0,
-            left: 1.0,
-        },
-    )
+        forward,
+        turn,
+        stop_of(forward),
+    );
+    spec.hold_tolerance_m = 1e-4;
+    spec
 }
 
 #[test]
@@ -102,38 +121,34 @@ fn kinematic_simulator_with_wheel_speeds() {
     assert_passes("kinematic/speeds", PlantModel::Kinematic, 1.0, spec);
 }
 
-/// The simulator with one rule of the contract broken, or bent.
+/// The simulator with one rule of the contract broken.
 mod broken {
     use super::*;
     use rtdrive_loop::backend::{BackendError, BackendInfo, PlantBackend, Sample, StartContext};
 
-    /// When `safe_stop` reaches the drive.
+    /// Which rule is broken.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-    pub enum Stop {
-        /// At once, as the contract says.
-        Now,
-        /// After this many periods (a bus, a braking velocity loop, an unscheduled emulator).
-        After(usize),
-        /// Never.
-        Never,
+    pub enum Flaw {
+        /// None: the simulator as it is.
+        None,
+        /// `disable` does nothing: the drives keep their torque.
+        DisableIgnored,
+        /// A zero input pushes a little.
+        Creep,
+        /// The wheel angles stay at zero (a bridge that forgot its encoders' positions).
+        FrozenAngles,
     }
 
     pub struct Broken {
         pub sim: SimulatorBackend,
-        pub stop: Stop,
-        /// A zero input pushes a little.
-        pub creep: bool,
-        /// Periods until a pending `safe_stop` reaches the drive.
-        pending: Option<usize>,
+        pub flaw: Flaw,
     }
 
     impl Broken {
-        pub fn new(model: PlantModel, stop: Stop, creep: bool) -> Self {
+        pub fn new(model: PlantModel, flaw: Flaw) -> Self {
             Broken {
                 sim: SimulatorBackend::new(ROBOT, model, at_rest(0.0)),
-                stop,
-                creep,
-                pending: None,
+                flaw,
             }
         }
     }
@@ -146,11 +161,14 @@ mod broken {
             self.sim.info()
         }
         fn start(&mut self, ctx: &StartContext) -> Result<Sample, BackendError> {
-            self.sim.start(ctx)
+            let mut s = self.sim.start(ctx)?;
+            if self.flaw == Flaw::FrozenAngles {
+                s.wheel_angles = [0.0; 2];
+            }
+            Ok(s)
         }
         fn apply(&mut self, input: &PlantInput) -> Result<(), BackendError> {
-            self.pending = None;
-            if self.creep && input.components() == [0.0, 0.0] {
+            if self.flaw == Flaw::Creep && input.components() == [0.0, 0.0] {
                 return self.sim.apply(&PlantInput::WheelTorques {
                     right: 1e-6,
                     left: 1e-6,
@@ -159,25 +177,22 @@ mod broken {
             self.sim.apply(input)
         }
         fn advance(&mut self, period: Period) -> Result<(), BackendError> {
-            match self.pending {
-                Some(0) => {
-                    self.sim.safe_stop();
-                    self.pending = None;
-                }
-                Some(n) => self.pending = Some(n - 1),
-                None => {}
-            }
             self.sim.advance(period)
         }
         fn sample(&mut self) -> Result<Sample, BackendError> {
-            self.sim.sample()
-        }
-        fn safe_stop(&mut self) {
-            match self.stop {
-                Stop::Now => self.sim.safe_stop(),
-                Stop::After(n) if self.pending.is_none() => self.pending = Some(n),
-                Stop::After(_) | Stop::Never => {}
+            let mut s = self.sim.sample()?;
+            if self.flaw == Flaw::FrozenAngles {
+                s.wheel_angles = [0.0; 2];
             }
+            Ok(s)
+        }
+        fn disable(&mut self) {
+            if self.flaw != Flaw::DisableIgnored {
+                self.sim.disable()
+            }
+        }
+        fn enable(&mut self) -> Result<(), BackendError> {
+            self.sim.enable()
         }
     }
 
@@ -191,44 +206,46 @@ mod broken {
     }
 }
 
-/// The suite is not vacuous: a backend that ignores `safe_stop` or drifts at rest fails it.
+/// The suite is not vacuous: a backend that ignores `disable`, pushes under the zero input or
+/// reports no wheel angles fails it, each in the checks that say so.
 #[test]
 fn the_suite_catches_broken_backends() {
-    use broken::{failing, Broken, Stop};
-    let spec = Spec::exact(
+    use broken::{failing, Broken, Flaw};
+    let forward = PlantInput::WheelTorques {
+        right: 0.2,
+        left: 0.2,
+    };
+    let turn = PlantInput::WheelTorques {
+        right: 0.3,
+        left: -0.1,
+    };
+    let mut spec = Spec::exact(
         Period::from_rate(1000.0),
         100,
-        PlantInput::WheelTorques {
-            right: 0.2,
-            left: 0.2,
-        },
-        PlantInput::WheelTorques {
-            right: 0.3,
-            left: -0.1,
-        },
+        forward,
+        turn,
+        stop_of(forward),
     );
-    let dynamic = |stop, creep| failing(&spec, || Broken::new(PlantModel::Dynamic, stop, creep));
-    assert_eq!(dynamic(Stop::Now, false), Vec::<&str>::new());
+    spec.hold_tolerance_m = 1e-4;
+    let dynamic = |flaw| failing(&spec, || Broken::new(PlantModel::Dynamic, flaw));
+    assert_eq!(dynamic(Flaw::None), Vec::<&str>::new());
     assert_eq!(
-        dynamic(Stop::Never, false),
-        vec!["safe_stop_zeroes_the_effect"]
+        dynamic(Flaw::DisableIgnored),
+        vec!["disable_cuts_the_effort"]
     );
-    assert!(dynamic(Stop::Now, true).contains(&"zero_input_keeps_rest"));
-}
-
-/// A speed drive whose first sample after `safe_stop` was measured before the zero goal took
-/// effect (a bus write still on the wire, an emulator the host did not schedule) passes; one
-/// still moving a period later, or never stopping, fails.
-#[test]
-fn a_speed_drive_may_stop_one_period_after_safe_stop_but_not_two() {
-    use broken::{failing, Broken, Stop};
-    let spec = wheel_speeds_spec(100);
-    let kinematic = |stop| failing(&spec, || Broken::new(PlantModel::Kinematic, stop, false));
-    assert_eq!(kinematic(Stop::Now), Vec::<&str>::new());
-    assert_eq!(kinematic(Stop::After(1)), Vec::<&str>::new());
+    assert!(dynamic(Flaw::Creep).contains(&"zero_input_keeps_rest"));
     assert_eq!(
-        kinematic(Stop::After(2)),
-        vec!["safe_stop_zeroes_the_effect"]
+        dynamic(Flaw::FrozenAngles),
+        vec![
+            "wheel_angles_follow_wheel_speeds",
+            "controlled_stop_comes_to_rest_within_its_bound_and_holds"
+        ]
     );
-    assert_eq!(kinematic(Stop::Never), vec!["safe_stop_zeroes_the_effect"]);
+    let speeds = wheel_speeds_spec(100);
+    let kinematic = |flaw| failing(&speeds, || Broken::new(PlantModel::Kinematic, flaw));
+    assert_eq!(kinematic(Flaw::None), Vec::<&str>::new());
+    assert_eq!(
+        kinematic(Flaw::DisableIgnored),
+        vec!["disable_cuts_the_effort"]
+    );
 }

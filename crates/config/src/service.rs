@@ -421,6 +421,76 @@ pub struct ServiceConfig {
     pub controller: ControllerSettings,
     pub plant: PlantSettings,
     pub record: RecordSettings,
+    pub stop: StopSettings,
+}
+
+/// `[stop]`: the plant's controlled stop (docs/runtime.md, "Controlled stops"). Its profile's
+/// limits are the scenario's `[motion]`; these say how it holds and when torque may go.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StopSettings {
+    /// Bandwidth of the stop's position feedback, Hz.
+    pub bandwidth_hz: f64,
+    /// Torque off after this long at rest while the service runs, s (it comes back on, holding,
+    /// if the robot starts to roll, and before any motion); `None` (the default): never while
+    /// it runs. At the end of a run (and of `rtdrive run`) torque goes off once at rest.
+    pub torque_off_after_s: Option<f64>,
+    /// The end of a run waits this long at most for the robot to come to rest before its
+    /// torque goes off regardless, s (keep it below the units' `TimeoutStopSec=`).
+    pub settle_max_s: f64,
+}
+
+impl Default for StopSettings {
+    fn default() -> Self {
+        StopSettings {
+            bandwidth_hz: rtdrive_loop::stop::DEFAULT_STOP_BANDWIDTH_HZ,
+            torque_off_after_s: None,
+            settle_max_s: 5.0,
+        }
+    }
+}
+
+impl StopSettings {
+    /// Checks every range (keys relative to the file).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !(self.bandwidth_hz.is_finite() && self.bandwidth_hz > 0.0 && self.bandwidth_hz <= 50.0)
+        {
+            return Err((
+                "stop.bandwidth_hz".into(),
+                format!("must be in (0, 50] Hz, got {}", self.bandwidth_hz),
+            ));
+        }
+        if let Some(t) = self.torque_off_after_s {
+            if !(t.is_finite() && (0.0..=86_400.0).contains(&t)) {
+                return Err((
+                    "stop.torque_off_after_s".into(),
+                    format!("must be in [0, 86400] s (leave it out: never), got {t}"),
+                ));
+            }
+        }
+        if !(self.settle_max_s.is_finite() && self.settle_max_s > 0.0 && self.settle_max_s <= 60.0)
+        {
+            return Err((
+                "stop.settle_max_s".into(),
+                format!("must be in (0, 60] s, got {}", self.settle_max_s),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The plant core's stop for `setup`, with these settings and the rest speed
+    /// `rest_wheel_speed`.
+    pub fn config_for(
+        &self,
+        setup: &rtdrive_control::Setup,
+        rest_wheel_speed: f64,
+    ) -> rtdrive_loop::stop::StopConfig {
+        let mut c = rtdrive_loop::stop::StopConfig::for_setup(setup, rest_wheel_speed);
+        c.bandwidth_hz = self.bandwidth_hz;
+        c.torque_off_after_s = self.torque_off_after_s;
+        c.settle_max_s = self.settle_max_s;
+        c
+    }
 }
 
 /// `[record]`: where and how each daemon records its run as MCAP (`--record FILE` overrides
@@ -534,6 +604,7 @@ impl ServiceConfig {
                 format!("must be in (0, 10] rad/s, got {}", c.rest_wheel_speed),
             ));
         }
+        self.stop.validate()?;
         if !(16..=1 << 22).contains(&c.handoff_capacity) {
             return Err((
                 "controller.handoff_capacity".into(),

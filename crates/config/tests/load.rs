@@ -81,7 +81,8 @@ fn unknown_key_lists_the_allowed_keys() {
         err,
         &path,
         "robot.mas",
-        "unknown key (allowed: wheel_radius, axle_length, mass, inertia)",
+        "unknown key (allowed: wheel_radius, axle_length, mass, inertia, wheel_viscous_friction, \
+         wheel_coulomb_friction)",
     );
 }
 
@@ -1034,4 +1035,82 @@ fn the_paper_scenarios_have_no_bounds_noise_or_goals_and_serialise_as_before() {
             );
         }
     }
+}
+
+#[test]
+fn motion_limits_and_wheel_friction_are_checked_naming_file_key_and_range() {
+    // The defaults: half the drives' authority (6.4: τ_v ≤ 100 N on 5 kg → 20 m/s²), jerk ten
+    // times that per second.
+    let path = config_dir().join("tracking-bounded-torque.toml");
+    let setup = load(&path).unwrap().setup;
+    assert!(
+        (setup.motion.linear.accel - 10.0).abs() < 1e-12,
+        "{:?}",
+        setup.motion
+    );
+    assert!(
+        (setup.motion.linear.jerk - 100.0).abs() < 1e-12,
+        "{:?}",
+        setup.motion
+    );
+    assert!(
+        setup.friction.is_zero(),
+        "the paper's robot has no friction"
+    );
+    for (set, key, expected) in [
+        (
+            "motion.accel_max=21.0",
+            "motion.accel_max",
+            "must be in (0, 20]",
+        ),
+        ("motion.jerk_max=-1.0", "motion.jerk_max", ""),
+        ("motion.v_max=nan", "motion.v_max", ""),
+        (
+            "robot.wheel_coulomb_friction=-0.1",
+            "robot.wheel_coulomb_friction",
+            "",
+        ),
+        (
+            "robot.wheel_viscous_friction=inf",
+            "robot.wheel_viscous_friction",
+            "",
+        ),
+    ] {
+        let err = load_with_overrides(&path, &[set]).unwrap_err();
+        assert_key_error(err, &path, key, expected);
+    }
+}
+
+#[test]
+fn the_stop_settings_default_to_holding_and_bad_values_name_their_key_and_range() {
+    let s = rtdrive_config::load_service(None, &[] as &[&str]).unwrap();
+    assert_eq!(
+        s.stop.torque_off_after_s, None,
+        "a service never lets go while it holds"
+    );
+    assert!(
+        s.stop.settle_max_s > 0.0 && s.stop.settle_max_s < 10.0,
+        "inside TimeoutStopSec"
+    );
+    let path = config_dir().join("service.toml");
+    let shipped = rtdrive_config::load_service(Some(&path), &[] as &[&str]).unwrap();
+    assert_eq!(shipped.stop, s.stop, "service.toml says the defaults");
+    for (set, key, range) in [
+        ("stop.bandwidth_hz=0", "stop.bandwidth_hz", "(0, 50] Hz"),
+        ("stop.bandwidth_hz=1e9", "stop.bandwidth_hz", "(0, 50] Hz"),
+        (
+            "stop.torque_off_after_s=-1",
+            "stop.torque_off_after_s",
+            "[0, 86400] s",
+        ),
+        ("stop.settle_max_s=nan", "stop.settle_max_s", "(0, 60] s"),
+        ("stop.settle_max_s=0", "stop.settle_max_s", "(0, 60] s"),
+    ] {
+        let e = rtdrive_config::load_service(Some(&path), &[set]).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains(&path.display().to_string()), "{set}: {msg}");
+        assert!(msg.contains(key) && msg.contains(range), "{set}: {msg}");
+    }
+    let e = rtdrive_config::load_service(Some(&path), &["stop.brake=true"]).unwrap_err();
+    assert!(e.to_string().contains("brake"), "{e}");
 }

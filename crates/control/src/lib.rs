@@ -15,6 +15,8 @@
 //! * [`projection`] — bounds on the estimates: the smooth projection operator and its clamp.
 //! * [`noise`] — measurement noise and encoder quantisation of the simulated robot.
 //! * [`goals`] — scripted goals of a regulation run, switched by plant time.
+//! * [`shaper`] — speeds reached within limits on acceleration and jerk, exactly.
+//! * [`stop`] — the plant's controlled stop: along the shaper to rest, then held there.
 //! * [`controller`] — one [`Controller`] that runs any law with the sampled-data order of
 //!   operations; [`scenario`] builds one from a configuration; [`sim`] runs it offline.
 //!
@@ -29,7 +31,7 @@
 //!     variant: Variant::Switching,
 //!     rate_hz: 1000.0,
 //!     duration_s: 25.0,
-//!     robot: RobotSection { wheel_radius: 0.1, axle_length: 0.5, mass: Some(5.0), inertia: Some(1.0) },
+//!     robot: RobotSection { wheel_radius: 0.1, axle_length: 0.5, mass: Some(5.0), inertia: Some(1.0), ..Default::default() },
 //!     estimate: EstimateSection::default(),
 //!     initial: InitialSection { x: Some(10.0), y: Some(0.0), theta: Some(0.0), v: Some(0.0), omega: Some(0.0), ..Default::default() },
 //!     reference: Some(ReferenceSection { x: 0.0, y: -5.0, theta: 0.0, v: 1.0, omega: 0.2 }),
@@ -45,6 +47,7 @@
 //!     noise: None,      // [noise]: the controller measures the true state
 //!     goals: Vec::new(), // [[goals]]: regulation only
 //!     goal_tolerance: None,
+//!     motion: None, // [motion]: the shaper's limits derived from [limits] and [robot]
 //! };
 //! let setup = scenario.build().expect("a valid scenario");
 //! let summary = sim::run(&setup, |_row| {});
@@ -64,6 +67,7 @@ pub mod projection;
 pub mod scenario;
 pub mod shaper;
 pub mod sim;
+pub mod stop;
 pub mod tracking;
 
 pub use controller::{Controller, Estimates, Measurement, Mode, StepOutput};

@@ -17,6 +17,79 @@ pub struct RobotParams {
     pub inertia: f64,
 }
 
+/// Wheel friction, the same on each wheel: a torque `−b·w − c·tanh(w/w_c)` on a wheel turning
+/// at w (viscous b, Coulomb c, regularised over [`COULOMB_SPEED`] so that the model stays
+/// smooth for RK4). Zero by default: the paper's robots have none.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelFriction {
+    /// Viscous friction b, N·m·s/rad (torque per wheel speed).
+    pub viscous: f64,
+    /// Coulomb friction c, N·m.
+    pub coulomb: f64,
+}
+
+/// The wheel speed over which Coulomb friction builds up, rad/s: `tanh(w/w_c)` reaches 0.76 of
+/// it at w_c. Small beside any speed the robot drives at, large enough for RK4 at 1 ms
+/// sub-steps on robots of a few kilograms.
+pub const COULOMB_SPEED: f64 = 0.01;
+
+impl WheelFriction {
+    /// Whether there is none.
+    pub fn is_zero(&self) -> bool {
+        self.viscous == 0.0 && self.coulomb == 0.0
+    }
+
+    /// The friction torque on a wheel turning at `w`.
+    pub fn torque(&self, w: f64) -> f64 {
+        -self.viscous * w - self.coulomb * (w / COULOMB_SPEED).tanh()
+    }
+}
+
+/// A floor inclined by `angle` (rad), falling steepest towards the world heading `downhill`
+/// (rad): gravity pulls the robot along its heading θ with `m g sin(angle) cos(θ − downhill)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Slope {
+    /// Inclination, rad.
+    pub angle: f64,
+    /// World heading of the steepest descent, rad.
+    pub downhill: f64,
+}
+
+/// Standard gravity, m/s².
+pub const GRAVITY: f64 = 9.80665;
+
+/// What resists or pushes the dynamic robot besides its inputs: wheel friction and the floor's
+/// slope. None by default.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Resistance {
+    pub friction: WheelFriction,
+    pub slope: Slope,
+}
+
+impl Resistance {
+    /// Whether there is none (the paper's model, exactly).
+    pub fn is_none(&self) -> bool {
+        self.friction.is_zero() && self.slope.angle == 0.0
+    }
+
+    /// Body force and moment of friction and slope on robot `p` at heading `theta` with body
+    /// speeds (v, ω).
+    pub fn force_moment(&self, p: &RobotParams, theta: f64, v: f64, omega: f64) -> (f64, f64) {
+        let wr = (v + p.axle_length * omega / 2.0) / p.wheel_radius;
+        let wl = (v - p.axle_length * omega / 2.0) / p.wheel_radius;
+        let (tr, tl) = (self.friction.torque(wr), self.friction.torque(wl));
+        let gravity = if self.slope.angle == 0.0 {
+            0.0
+        } else {
+            p.mass * GRAVITY * self.slope.angle.sin() * (theta - self.slope.downhill).cos()
+        };
+        (
+            (tr + tl) / p.wheel_radius + gravity,
+            p.axle_length * (tr - tl) / (2.0 * p.wheel_radius),
+        )
+    }
+}
+
 /// What the controller commands, held constant over one period.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PlantInput {
@@ -115,6 +188,8 @@ pub struct Unicycle {
     model: PlantModel,
     state: PlantState,
     max_substep: f64,
+    /// Friction and slope (dynamic model only; none by default).
+    resistance: Resistance,
 }
 
 impl Unicycle {
@@ -124,7 +199,19 @@ impl Unicycle {
             model,
             state: initial,
             max_substep: 1e-3,
+            resistance: Resistance::default(),
         }
+    }
+
+    /// The same robot with friction and a slope (they act on the dynamic model only: the
+    /// kinematic one imposes its wheel speeds).
+    pub fn with_resistance(mut self, resistance: Resistance) -> Self {
+        self.resistance = resistance;
+        self
+    }
+
+    pub fn resistance(&self) -> &Resistance {
+        &self.resistance
     }
 
     pub fn params(&self) -> &RobotParams {
@@ -212,13 +299,32 @@ impl Unicycle {
             (PlantModel::Kinematic, _) => Err(InputMismatch),
             (PlantModel::Dynamic, input) => {
                 let (force, moment) = self.force_moment(&input)?;
-                let (acc, alpha) = (force / self.params.mass, moment / self.params.inertia);
-                let f = |s: &Vector5<f64>| {
-                    Vector5::new(s[3] * s[2].cos(), s[3] * s[2].sin(), s[4], acc, alpha)
-                };
+                let p = self.params;
+                let (acc, alpha) = (force / p.mass, moment / p.inertia);
                 let mut s = self.state.to_vector();
-                for _ in 0..n {
-                    s = rk4(&f, &s, h);
+                if self.resistance.is_none() {
+                    // The paper's model, operation for operation.
+                    let f = |s: &Vector5<f64>| {
+                        Vector5::new(s[3] * s[2].cos(), s[3] * s[2].sin(), s[4], acc, alpha)
+                    };
+                    for _ in 0..n {
+                        s = rk4(&f, &s, h);
+                    }
+                } else {
+                    let r = self.resistance;
+                    let f = |s: &Vector5<f64>| {
+                        let (fr, mr) = r.force_moment(&p, s[2], s[3], s[4]);
+                        Vector5::new(
+                            s[3] * s[2].cos(),
+                            s[3] * s[2].sin(),
+                            s[4],
+                            acc + fr / p.mass,
+                            alpha + mr / p.inertia,
+                        )
+                    };
+                    for _ in 0..n {
+                        s = rk4(&f, &s, h);
+                    }
                 }
                 self.state = PlantState::from_vector(&s);
                 Ok(())
@@ -308,6 +414,69 @@ mod tests {
                 left: 0.0
             })
             .is_err());
+    }
+
+    #[test]
+    fn friction_brings_a_coasting_robot_to_rest_and_a_slope_pulls_it_downhill() {
+        let start = PlantState {
+            x: 0.0,
+            y: 0.0,
+            theta: 0.0,
+            v: 1.0,
+            omega: 0.5,
+        };
+        let zero = PlantInput::WheelTorques {
+            right: 0.0,
+            left: 0.0,
+        };
+        let friction = WheelFriction {
+            viscous: 0.05,
+            coulomb: 0.2,
+        };
+        let mut p = Unicycle::new(ROBOT, PlantModel::Dynamic, start).with_resistance(Resistance {
+            friction,
+            slope: Slope::default(),
+        });
+        for _ in 0..5000 {
+            p.advance(&zero, 1e-3).unwrap();
+        }
+        let s = p.state();
+        assert!(s.v.abs() < 1e-3 && s.omega.abs() < 1e-3, "{s:?}");
+        assert!(s.x > 0.05, "it coasted before it stopped: {s:?}");
+        // Without friction it coasts on.
+        let mut free = Unicycle::new(ROBOT, PlantModel::Dynamic, start);
+        free.advance(&zero, 5.0).unwrap();
+        assert_eq!(free.state().v, 1.0);
+        // Downhill along +x, heading +x, from rest: it accelerates at g sin(5°).
+        let slope = Slope {
+            angle: 5f64.to_radians(),
+            downhill: 0.0,
+        };
+        let rest = PlantState {
+            v: 0.0,
+            omega: 0.0,
+            ..start
+        };
+        let mut hill =
+            Unicycle::new(ROBOT, PlantModel::Dynamic, rest).with_resistance(Resistance {
+                friction: WheelFriction::default(),
+                slope,
+            });
+        hill.advance(&zero, 1.0).unwrap();
+        let g = GRAVITY * slope.angle.sin();
+        assert!((hill.state().v - g).abs() < 1e-9, "{:?}", hill.state());
+        // Friction above the slope's pull keeps it where it is (up to the regularisation).
+        let pull = ROBOT.mass * g * ROBOT.wheel_radius / 2.0;
+        let mut held =
+            Unicycle::new(ROBOT, PlantModel::Dynamic, rest).with_resistance(Resistance {
+                friction: WheelFriction {
+                    viscous: 0.0,
+                    coulomb: 2.0 * pull,
+                },
+                slope,
+            });
+        held.advance(&zero, 5.0).unwrap();
+        assert!(held.state().x.abs() < 0.01, "{:?}", held.state());
     }
 
     #[test]

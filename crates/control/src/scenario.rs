@@ -18,8 +18,9 @@ use crate::kinematic::{
     check_rho0, KinematicGains, KinematicRegulator, KinematicVariant, Rho0Verdict, WheelGeometry,
 };
 use crate::noise::MeasurementNoise;
-use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams};
+use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams, WheelFriction};
 use crate::projection::{Parameter, ParameterBound, Projection, DEFAULT_BOUNDARY_LAYER};
+use crate::shaper::{AxisLimits, MotionLimits};
 use crate::tracking::{d_max_rule, Reference, Tracker, TrackingGains, TrackingVariant};
 use core::f64::consts::PI;
 use nalgebra::Vector2;
@@ -91,13 +92,40 @@ impl Variant {
 }
 
 /// `[robot]`: the true robot (the plant's parameters).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSection {
     pub wheel_radius: f64,
     pub axle_length: f64,
     pub mass: Option<f64>,
     pub inertia: Option<f64>,
+    /// Viscous friction of each wheel, N·m·s/rad (default 0; dynamic model only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel_viscous_friction: Option<f64>,
+    /// Coulomb friction of each wheel, N·m (default 0; dynamic model only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel_coulomb_friction: Option<f64>,
+}
+
+/// `[motion]`: the limits of the motion shaper (`crate::shaper`), in the scenario's units:
+/// every controlled stop follows them, and so do velocity commands. Not `[limits]`: its
+/// `v_max`/`omega_max` are the kinematic law's design bounds. Every key has a default derived
+/// from the robot and its drive limits (docs/runtime.md, "Controlled stops").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSection {
+    /// Largest |v|.
+    pub v_max: Option<f64>,
+    /// Largest |ω|.
+    pub omega_max: Option<f64>,
+    /// Largest |dv/dt|.
+    pub accel_max: Option<f64>,
+    /// Largest |dω/dt|.
+    pub omega_accel_max: Option<f64>,
+    /// Largest |d²v/dt²|.
+    pub jerk_max: Option<f64>,
+    /// Largest |d²ω/dt²|.
+    pub omega_jerk_max: Option<f64>,
 }
 
 /// `[estimate]`: the controller's initial estimates (and, as `controller::Estimates`, the
@@ -385,6 +413,9 @@ pub struct Scenario {
     /// tolerance).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal_tolerance: Option<f64>,
+    /// The `[motion]` table: the shaper's limits (controlled stops, velocity commands).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<MotionSection>,
 }
 
 /// `[adaptation]`: physical bounds `[lo, hi]` on the estimates, in the scenario's units, and
@@ -605,6 +636,10 @@ pub struct Setup {
     pub goals: GoalSchedule,
     /// `goal_tolerance`, if set.
     pub goal_tolerance: Option<f64>,
+    /// `[motion]` as validated, its defaults filled in: what every controlled stop follows.
+    pub motion: MotionLimits,
+    /// The true robot's wheel friction (`[robot]`; zero unless configured).
+    pub friction: WheelFriction,
 }
 
 /// A validated `[adaptation]` (SPEC §7.3).
@@ -1011,6 +1046,16 @@ impl Scenario {
 }
 
 impl Setup {
+    /// The simulated true robot of this scenario at its initial state: its model, and its
+    /// wheel friction.
+    pub fn plant(&self) -> crate::plant::Unicycle {
+        crate::plant::Unicycle::new(self.robot, self.plant_model, self.initial_state)
+            .with_resistance(crate::plant::Resistance {
+                friction: self.friction,
+                slope: Default::default(),
+            })
+    }
+
     /// Period in seconds.
     pub fn period(&self) -> f64 {
         1.0 / self.rate_hz
@@ -1452,6 +1497,8 @@ impl Scenario {
                 "limits: torque limits have no effect on a kinematic (wheel-speed) law".into(),
             );
         }
+        let motion = self.motion_limits(plant_model, &robot, &limits, &bounds)?;
+        let friction = self.friction(plant_model, &mut warnings)?;
         Ok(Setup {
             name: self.scenario.clone(),
             law,
@@ -1473,6 +1520,133 @@ impl Scenario {
             noise,
             goals: GoalSchedule::new(goals, 1.0 / rate_hz),
             goal_tolerance,
+            motion,
+            friction,
+        })
+    }
+
+    /// `[robot]`'s wheel friction, checked.
+    fn friction(
+        &self,
+        model: PlantModel,
+        warnings: &mut Vec<String>,
+    ) -> Result<WheelFriction, ScenarioError> {
+        let r = &self.robot;
+        let get = |v: Option<f64>, key: &str| v.map(|v| non_negative(v, key)).transpose();
+        let friction = WheelFriction {
+            viscous: get(r.wheel_viscous_friction, "robot.wheel_viscous_friction")?.unwrap_or(0.0),
+            coulomb: get(r.wheel_coulomb_friction, "robot.wheel_coulomb_friction")?.unwrap_or(0.0),
+        };
+        if model == PlantModel::Kinematic && !friction.is_zero() {
+            warnings.push(
+                "robot: wheel friction has no effect on a kinematic (wheel-speed) plant".into(),
+            );
+        }
+        Ok(friction)
+    }
+
+    /// `[motion]` with its defaults: speeds from `[limits]` (else the workspace), accelerations
+    /// half of what the drive limits give the robot (a wheel-speed robot: from rest to its
+    /// speed limit in half a second), jerks ten times the accelerations per second. An
+    /// acceleration beyond the drive's authority is refused: a stop that asks more than the
+    /// drive has would not follow its profile.
+    fn motion_limits(
+        &self,
+        model: PlantModel,
+        robot: &RobotParams,
+        limits: &TorqueLimits,
+        bounds: &Workspace,
+    ) -> Result<MotionLimits, ScenarioError> {
+        let m = self.motion.unwrap_or_default();
+        let l = &self.limits;
+        let (r, axle) = (robot.wheel_radius, robot.axle_length);
+        let wheel_speed = limits.wheel_speed_max;
+        let v_default = l
+            .v_max
+            .or(wheel_speed.map(|w| w * r))
+            .unwrap_or(bounds.speed_max)
+            .min(bounds.speed_max);
+        let w_default = l
+            .omega_max
+            .or(wheel_speed.map(|w| 2.0 * w * r / axle))
+            .unwrap_or(bounds.yaw_rate_max)
+            .min(bounds.yaw_rate_max);
+        let v_max = m
+            .v_max
+            .map(|v| positive(v, "motion.v_max"))
+            .transpose()?
+            .unwrap_or(v_default);
+        let omega_max = m
+            .omega_max
+            .map(|v| positive(v, "motion.omega_max"))
+            .transpose()?
+            .unwrap_or(w_default);
+        // What the drive limits let the robot reach: (largest dv/dt, largest dω/dt).
+        let authority = match model {
+            PlantModel::Kinematic => (None, None),
+            PlantModel::Dynamic => {
+                let per_wheel = limits.tau_wheel_max;
+                let linear = limits
+                    .tau_v_max
+                    .or(per_wheel.map(|t| 2.0 * t / r))
+                    .map(|f| f / robot.mass);
+                let angular = limits
+                    .tau_omega_max
+                    .or(per_wheel.map(|t| t * axle / r))
+                    .map(|mo| mo / robot.inertia);
+                (linear, angular)
+            }
+        };
+        let accel_default = |auth: Option<f64>, speed: f64| match (model, auth) {
+            (PlantModel::Dynamic, Some(a)) => 0.5 * a,
+            // No drive limit (`limits.unlimited`): a paper run with torques no drive has.
+            (PlantModel::Dynamic, None) => 1.0,
+            (PlantModel::Kinematic, _) => 2.0 * speed,
+        };
+        let accel = |v: Option<f64>, key: &str, auth: Option<f64>, speed: f64, what: &str| {
+            let a = match v {
+                Some(v) => positive(v, key)?,
+                None => accel_default(auth, speed),
+            };
+            match auth {
+                Some(max) if a > max => Err(err(
+                    key,
+                    format!(
+                        "must be in (0, {max}] ({what} the drive limits give the robot), got {a}"
+                    ),
+                )),
+                _ => Ok(a),
+            }
+        };
+        let accel_max = accel(
+            m.accel_max,
+            "motion.accel_max",
+            authority.0,
+            v_max,
+            "the acceleration",
+        )?;
+        let omega_accel_max = accel(
+            m.omega_accel_max,
+            "motion.omega_accel_max",
+            authority.1,
+            omega_max,
+            "the angular acceleration",
+        )?;
+        let jerk = |v: Option<f64>, key: &str, a: f64| match v {
+            Some(v) => positive(v, key),
+            None => Ok(10.0 * a),
+        };
+        Ok(MotionLimits {
+            linear: AxisLimits {
+                speed: v_max,
+                accel: accel_max,
+                jerk: jerk(m.jerk_max, "motion.jerk_max", accel_max)?,
+            },
+            angular: AxisLimits {
+                speed: omega_max,
+                accel: omega_accel_max,
+                jerk: jerk(m.omega_jerk_max, "motion.omega_jerk_max", omega_accel_max)?,
+            },
         })
     }
 }

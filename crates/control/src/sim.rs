@@ -17,7 +17,7 @@ use crate::controller::{Estimates, Measurement, StepOutput};
 use crate::delay::DelayLine;
 use crate::goals::{in_goal_frame, GoalSchedule, ORIGIN};
 use crate::noise::MeasurementNoise;
-use crate::plant::{PlantInput, PlantState, Unicycle};
+use crate::plant::{PlantInput, PlantState};
 use crate::projection::OnBounds;
 use crate::scenario::{EstimateKey, Setup};
 use crate::tracking::{Switch, TrackingMode};
@@ -201,7 +201,7 @@ fn measured(noise: &Option<MeasurementNoise>, k: u64, s: PlantState) -> PlantSta
 /// Runs a scenario; `on_row` sees every period.
 pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     let mut controller = setup.controller.clone();
-    let mut plant = Unicycle::new(setup.robot, setup.plant_model, setup.initial_state);
+    let mut plant = setup.plant();
     let mut line = DelayLine::new(setup.delay, controller.safe_input());
     let dt = setup.period();
     let s0 = setup.initial_state;

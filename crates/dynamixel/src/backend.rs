@@ -36,7 +36,12 @@
 //! loop (`StartContext::realtime == false`, the conformance suite and tests) `advance` itself
 //! waits for the end of each period on the `CLOCK_MONOTONIC` grid, so a period is a period of
 //! real time for the servos; behind the grid it catches up at twice the rate, not back to back (a
-//! read right after `safe_stop`'s write would show the servos before they could act on it).
+//! read right after a goal's write would show the servos before they could act on it).
+//!
+//! **Stops** are the plant core's controlled stop, sent as ordinary goals (Goal Current from
+//! Present Position and Velocity, or Goal Velocity with a position correction); `disable` is
+//! Torque Enable = 0 (stop category 0), for a fault that leaves no working drive and for a
+//! robot at rest.
 //!
 //! After `start` no call allocates (`tests/no_alloc.rs`).
 
@@ -388,6 +393,8 @@ pub struct DynamixelBackend {
     /// When the last period's transaction was sent.
     last_cycle_ns: u64,
     last_pos: [i32; 2],
+    /// Each wheel's angle since start, rad, from Present Position (wraps unrolled).
+    wheel_angles: [f64; 2],
     pose: [f64; 3],
     wheels: [f64; 2],
     v: f64,
@@ -458,6 +465,7 @@ impl DynamixelBackend {
             last_answered_ns: 0,
             last_cycle_ns: 0,
             last_pos: [0; 2],
+            wheel_angles: [0.0; 2],
             pose: [0.0; 3],
             wheels: [0.0; 2],
             v: 0.0,
@@ -889,6 +897,8 @@ impl DynamixelBackend {
             let vel = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
             let pos = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
             ds[s] = self.wheel_travel_m(s, self.last_pos[s], pos);
+            let dticks = table::position_delta(self.last_pos[s], pos);
+            self.wheel_angles[s] += self.signs[s] * self.units.angle_rad(dticks as i64);
             self.last_pos[s] = pos;
             self.wheels[s] = self.signs[s] * self.units.velocity_rad_s(vel);
         }
@@ -900,7 +910,22 @@ impl DynamixelBackend {
 
     /// Torque off on both servos, goals zero (stop category 0). Best effort: a lost bus leaves
     /// the servos to their own Bus Watchdog.
+    /// Both servos let go in the same instant: one Sync Write of Torque Enable 0, then zero
+    /// goals (RAM, writable with torque off: a later torque-on starts from nothing), then each
+    /// servo's write again for its status. Zeroing the goals first would, in velocity mode,
+    /// brake the wheel released second for a bus round trip and turn the robot.
     fn torque_off(&mut self) {
+        if let Ok(n) = protocol::sync_write(
+            &mut self.tx,
+            table::TORQUE_ENABLE.addr,
+            &self.ids,
+            &[[0u8]; 2],
+        ) {
+            let deadline = monotonic_ns() + self.timeout_ns();
+            if let Some(port) = self.port.as_ref() {
+                let _ = port.write_all(&self.tx[..n], deadline);
+            }
+        }
         self.zero_goals();
         let _ = self.send_goals();
         for s in 0..2 {
@@ -1092,6 +1117,7 @@ impl PlantBackend for DynamixelBackend {
         if self.validity != Validity::ALL {
             return Err(BackendError::Communication { device: "bus" });
         }
+        self.wheel_angles = [0.0; 2];
         // Start pose: the external one when fresh, else the saved odometry carried on, else the
         // configured one.
         let resumed = self.start_pose();
@@ -1159,6 +1185,7 @@ impl PlantBackend for DynamixelBackend {
                 omega: self.omega,
             },
             wheel_speeds: self.wheels,
+            wheel_angles: self.wheel_angles,
             validity: Validity {
                 // A refused resume: odometry of a pose nobody knows is no measurement.
                 pose: self.validity.pose && !self.pose_unknown,
@@ -1167,13 +1194,6 @@ impl PlantBackend for DynamixelBackend {
             pose_external: self.pose_external && self.validity.pose,
             bus_round_trip_ns: self.round_trip_this_period,
         })
-    }
-
-    fn safe_stop(&mut self) {
-        self.zero_goals();
-        if self.started {
-            let _ = self.send_goals();
-        }
     }
 
     /// Torque off at once; the Bus Watchdog stays armed (the next bridge reads it to tell a

@@ -17,6 +17,12 @@
 //!   clamps it like any other torque.
 //! * **Servo limits:** stall torque and a linear torque–speed curve up to the no-load speed
 //!   (driving torque `≤ τ_stall · (1 − |w| / w_nl)`; braking torque up to `τ_stall`).
+//! * **Friction and slope:** each wheel's gearbox resists with viscous and Coulomb friction
+//!   ([`EmulatorConfig::friction`], XM430-sized by default: [`XM430_FRICTION`]), and the floor
+//!   may be inclined ([`EmulatorConfig::slope`], flat by default). A robot without torque
+//!   coasts to rest on the flat, and rolls down a slope steeper than its friction holds (5°
+//!   for the 1.8 kg robot of `config/dynamixel-*.toml`). The velocity loop of Velocity Control
+//!   Mode does not know either: like a real one it corrects what they do only after the fact.
 //! * **Measurements:** Present Position is the wheel angle quantised to 1/4096 rev, multi-turn,
 //!   wrapping at 32 bits (an initial offset can start it near the wrap); Present Velocity is
 //!   rounded to 0.229 rpm, Present Current to 2.69 mA.
@@ -55,7 +61,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use rtdrive_control::plant::PlantModel;
+use rtdrive_control::plant::{PlantModel, Resistance, Slope, WheelFriction};
 use rtdrive_control::{PlantInput, PlantState, RobotParams, Unicycle};
 
 use crate::protocol::{self, inst, status_error, Decoder, PacketWriter, MAX_PACKET};
@@ -105,6 +111,16 @@ impl ServoSpec {
     };
 }
 
+/// The emulator's default wheel friction, gear side: Coulomb 0.012 N·m (0.3 % of the
+/// XM430-W350's 4.1 N·m stall torque) and viscous 0.003 N·m·s/rad (0.014 N·m more at its
+/// 4.8 rad/s no-load speed). ROBOTIS publishes no friction figures; these are sized so that a
+/// wheel back-drives by hand, as the servo's does, and so that friction alone never holds a
+/// robot of a couple of kilograms on a 5° slope.
+pub const XM430_FRICTION: WheelFriction = WheelFriction {
+    viscous: 0.003,
+    coulomb: 0.012,
+};
+
 /// Injected faults (all off by default).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Faults {
@@ -150,6 +166,10 @@ pub struct EmulatorConfig {
     pub position_offset_ticks: [i64; 2],
     /// Faults.
     pub faults: Faults,
+    /// Each wheel's friction ([`XM430_FRICTION`] by default).
+    pub friction: WheelFriction,
+    /// The floor's slope (flat by default).
+    pub slope: Slope,
 }
 
 impl EmulatorConfig {
@@ -171,6 +191,8 @@ impl EmulatorConfig {
             servo: ServoSpec::XM430_W350,
             position_offset_ticks: [0, 0],
             faults: Faults::default(),
+            friction: XM430_FRICTION,
+            slope: Slope::default(),
         }
     }
 }
@@ -333,7 +355,11 @@ const MAX_DEAD_TIMES: usize = 10_000_000;
 impl World {
     fn new(config: EmulatorConfig, now: u64) -> Self {
         World {
-            plant: Unicycle::new(config.robot, PlantModel::Dynamic, config.initial),
+            plant: Unicycle::new(config.robot, PlantModel::Dynamic, config.initial)
+                .with_resistance(Resistance {
+                    friction: config.friction,
+                    slope: config.slope,
+                }),
             servos: [
                 Servo::new(&config.servo, config.ids[0], now),
                 Servo::new(&config.servo, config.ids[1], now),

@@ -18,7 +18,7 @@
 //!
 //! # Why
 //!
-//! The plant loop's contract (real-time safety, honest validity, `safe_stop` that really stops)
+//! The plant loop's contract (real-time safety, honest validity, `disable` that really cuts the torque, wheel angles for the controlled stop)
 //! is easy to keep for a simulator and hard for a serial bus. Everything here is built for it: no
 //! allocation after `start`, one bus transaction per period whose worst case is the reply
 //! timeout, missed replies reported as invalid samples rather than guessed, and the servos' own
@@ -83,4 +83,5 @@ pub mod table;
 pub mod plant_api {
     pub use rtdrive_loop::backend;
     pub use rtdrive_loop::conformance;
+    pub use rtdrive_loop::stop;
 }

@@ -6,6 +6,7 @@ use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig, Faults, PoseFeed};
 use rtdrive_dynamixel::odometry::{AnchorCell, OdometryAnchor, Resumed};
 use rtdrive_dynamixel::plant_api::backend::{BackendError, Period, PlantBackend, StartContext};
 use rtdrive_dynamixel::plant_api::conformance::{run_all, Spec};
+use rtdrive_dynamixel::plant_api::stop::StopConfig;
 use rtdrive_dynamixel::table;
 use rtdrive_dynamixel::{DynamixelBackend, DynamixelConfig, Law};
 use rtdrive_ipc::FaultCause;
@@ -58,18 +59,28 @@ fn conformance_current_mode_with_torques() {
         let spec = Spec {
             period: Period::from_rate(500.0),
             periods: 100,
-            // Small torques (0.8 m/s²): two runs of the same input differ by the VM's scheduling
-            // jitter times the acceleration, which must stay inside rest_tolerance.
+            // Small torques (1.1 m/s² net of the 0.012 N·m Coulomb friction): two runs of the
+            // same input differ by the VM's scheduling jitter times the acceleration, which must
+            // stay inside rest_tolerance.
             forward: PlantInput::WheelTorques {
-                right: 0.02,
-                left: 0.02,
+                right: 0.04,
+                left: 0.04,
             },
             turn: PlantInput::WheelTorques {
-                right: 0.03,
+                right: 0.05,
                 left: -0.01,
             },
             rest_tolerance: 0.01,
             wheel_tolerance: 1e-9,
+            stop: StopConfig::for_robot(
+                &ROBOT,
+                PlantInput::WheelTorques {
+                    right: 0.0,
+                    left: 0.0,
+                },
+                0.05,
+            ),
+            hold_tolerance_m: 0.005,
         };
         let outcomes = run_all(
             || {
@@ -102,6 +113,15 @@ fn conformance_velocity_mode_with_wheel_speeds() {
             },
             rest_tolerance: 0.01,
             wheel_tolerance: 1e-9,
+            stop: StopConfig::for_robot(
+                &ROBOT,
+                PlantInput::WheelSpeeds {
+                    right: 0.0,
+                    left: 0.0,
+                },
+                0.05,
+            ),
+            hold_tolerance_m: 0.005,
         };
         let outcomes = run_all(
             || {
@@ -154,9 +174,8 @@ fn started_forward(emu: &Emulator) -> DynamixelBackend {
     b
 }
 
-/// `safe_stop`, `shutdown`, and both servos' torque off in the emulator's tables.
+/// `shutdown`, and both servos' torque off in the emulator's tables.
 fn stop_with_torque_off(mut b: DynamixelBackend, emu: &Emulator) {
-    b.safe_stop();
     b.shutdown();
     assert_eq!(emu.register(0, table::TORQUE_ENABLE), 0);
     assert_eq!(emu.register(1, table::TORQUE_ENABLE), 0);

@@ -53,7 +53,7 @@ fn steady_state_calls_make_no_allocation() {
         let n = count_allocations(|| {
             for k in 0..200 {
                 if k % 50 == 0 {
-                    b.safe_stop();
+                    b.apply(&input.zero_like()).unwrap();
                 }
                 b.apply(&input).unwrap();
                 b.advance(period).unwrap();

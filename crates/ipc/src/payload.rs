@@ -706,7 +706,7 @@ pub struct PlantStatus {
     pub pid: u32,
     /// Bit set of [`PlantStatus::WATCHDOG_ACTIVE`], [`PlantStatus::ENDED`],
     /// [`PlantStatus::LOCKSTEP`], [`PlantStatus::SIMULATED`], [`PlantStatus::OUTPUT_FAILED`],
-    /// [`PlantStatus::TORQUE_OFF`].
+    /// [`PlantStatus::TORQUE_OFF`], [`PlantStatus::STOPPING`], [`PlantStatus::STANDSTILL`].
     pub flags: u32,
     /// The clock: 0 realtime, 1 lockstep.
     pub clock: u32,
@@ -729,8 +729,13 @@ impl PlantStatus {
     pub const SIMULATED: u32 = 1 << 3;
     /// [`PlantStatus::flags`]: an output (the recording) failed and is incomplete.
     pub const OUTPUT_FAILED: u32 = 1 << 4;
-    /// [`PlantStatus::flags`]: the drives are without torque (stop category 0).
+    /// [`PlantStatus::flags`]: the drives are without torque (stop category 0, or at rest
+    /// after `[stop] torque_off_after_s`).
     pub const TORQUE_OFF: u32 = 1 << 5;
+    /// [`PlantStatus::flags`]: the plant's controlled stop commands the drives.
+    pub const STOPPING: u32 = 1 << 6;
+    /// [`PlantStatus::flags`]: the robot is held at rest.
+    pub const STANDSTILL: u32 = 1 << 7;
 
     /// Typed view of [`PlantStatus::fault_cause`] (`None`: no fault).
     pub fn fault(&self) -> Option<FaultCause> {

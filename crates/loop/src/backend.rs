@@ -3,16 +3,23 @@
 //!
 //! # Overview
 //!
-//! The loop (see [`crate::core`]) owns timing, the command protocol, the watchdog and
-//! publishing; a [`PlantBackend`] owns the robot. The loop talks to it through five calls:
+//! The loop (see [`crate::plant`]) owns timing, the command protocol, the watchdog, the
+//! controlled stop and publishing; a [`PlantBackend`] owns the robot. The loop talks to it
+//! through these calls:
 //!
 //! | call | simulator ([`SimulatorBackend`]) | hardware bridge |
 //! | --- | --- | --- |
 //! | [`start`](PlantBackend::start) | reset to the scenario's initial state | open the bus, enable the drives, first reading |
 //! | [`apply`](PlantBackend::apply) | store the input held over the coming period (acting from the scenario's loop delay after the tick, SPEC §7.1) | send the set-point to the drives *now* |
 //! | [`advance`](PlantBackend::advance) | integrate the held input over one period (RK4) | latch encoders / cycle the fieldbus; real time passed by itself |
-//! | [`sample`](PlantBackend::sample) | the state after the last period | the latest measurement, with its timestamp and validity |
-//! | [`safe_stop`](PlantBackend::safe_stop) | the held input becomes zero | zero torque (or speed) on every drive |
+//! | [`sample`](PlantBackend::sample) | the state after the last period, wheel angles included | the latest measurement (wheel positions too), with its timestamp and validity |
+//! | [`disable`](PlantBackend::disable) | no input acts until `enable` | torque off on every drive (stop category 0) |
+//! | [`enable`](PlantBackend::enable) | inputs act again | clear what the drives latched, torque on |
+//!
+//! There is no "zero torque" call: zero torque is no stop for a moving robot (it coasts, and
+//! rolls on a slope). Every stop with a working drive is the plant core's controlled stop
+//! ([`crate::stop`]), made of ordinary `apply` calls from the wheel angles and speeds the
+//! samples carry; `disable` is for what leaves no working drive, and for a robot at rest.
 //!
 //! # Why `apply` and `advance` are separate
 //!
@@ -28,22 +35,24 @@
 //! Every backend must keep these rules; [`crate::conformance`] checks them, and a hardware bridge
 //! runs the same suite against its wire-level emulator.
 //!
-//! * **Call order.** `start` once, then any sequence of `apply`, `advance`, `sample` and
-//!   `safe_stop`; `shutdown` last. Calls before `start` fail with [`BackendError::NotStarted`].
+//! * **Call order.** `start` once, then any sequence of `apply`, `advance`, `sample`,
+//!   `disable` and `enable`; `shutdown` last. Calls before `start` fail with
+//!   [`BackendError::NotStarted`] (`disable` and `shutdown` do nothing then).
 //! * **Real-time safety.** After `start`, no call may allocate, block longer than a small fraction
 //!   of a period, or log: they run on the SCHED_FIFO loop thread. Errors are `Copy` values.
 //! * **Inputs.** `apply` accepts the kinds listed in [`BackendInfo::inputs`]; any other kind fails
 //!   with [`BackendError::InputMismatch`] and a non-finite input with
 //!   [`BackendError::NonFiniteInput`], both leaving the previous input in force. An accepted input
-//!   stays in force until the next `apply` or `safe_stop` (zero-order hold): the backend never
-//!   invents a command.
+//!   stays in force until the next `apply` (zero-order hold): the backend never invents a
+//!   command.
 //! * **Zero.** The zero input of an accepted kind produces no actuation effort: a robot at rest
 //!   stays at rest, exactly for a simulator.
-//! * **`safe_stop`** is infallible, idempotent, and takes effect immediately: afterwards the
-//!   actuators exert no effort (zero torque, or zero wheel speed for a speed-controlled drive)
-//!   until the next `apply`, which resumes normal operation without any re-arming call (the
-//!   loop's watchdog clears automatically when commands return). A drive that latches a fault on
-//!   stop must re-enable inside `apply`, or report [`BackendError::Fault`].
+//! * **`disable`** is infallible, idempotent, and takes effect immediately: afterwards the
+//!   drives exert no effort (torque off) and no `apply` moves the robot until `enable`, which
+//!   brings them back holding the last input (the core applies its own right after).
+//! * **Wheel angles.** [`Sample::wheel_angles`], when the wheels are valid, is each wheel's
+//!   angle since start (continuous, no wrap), so that its change over a period agrees with the
+//!   wheel speeds: the controlled stop holds a position with them.
 //! * **Samples.** [`Sample::t_s`] increases strictly from one `advance` to the next;
 //!   [`Sample::measured_ns`] (hardware) is `CLOCK_MONOTONIC` and never decreases. Quantities the
 //!   backend could not measure this period are marked invalid in [`Sample::validity`] rather
@@ -51,8 +60,9 @@
 //!   quantity is finite; wheel speeds, when valid, agree with (ν, ω) through the geometry in
 //!   [`BackendInfo::geometry`]: `w_r = (ν + L ω / 2) / R`, `w_l = (ν − L ω / 2) / R`.
 //! * **Errors** from `apply`, `advance` or `sample` are faults the run cannot continue through
-//!   (lost bus, drive fault, mismatched input from a buggy caller): the loop calls `safe_stop`,
-//!   publishes a final state and exits with a runtime failure.
+//!   (lost bus, drive fault, mismatched input from a buggy caller): no working drive is left to
+//!   stop with, so the loop shuts the backend down (torque off), publishes a final state and
+//!   exits with a runtime failure.
 
 use rtdrive_control::delay::{DelayLine, LoopDelay};
 use rtdrive_control::noise::MeasurementNoise;
@@ -136,7 +146,7 @@ pub struct Validity {
     pub pose: bool,
     /// `v`, `omega`.
     pub velocity: bool,
-    /// The wheel speeds.
+    /// The wheel speeds and angles.
     pub wheels: bool,
 }
 
@@ -176,7 +186,9 @@ pub struct Sample {
     pub state: PlantState,
     /// Wheel angular speeds `[w_r, w_l]`, rad/s.
     pub wheel_speeds: [f64; 2],
-    /// Which of the above are measurements.
+    /// Wheel angles `[φ_r, φ_l]` since start, rad, continuous (valid with the wheel speeds).
+    pub wheel_angles: [f64; 2],
+    /// Which of the above are measurements (`wheels`: speeds and angles).
     pub validity: Validity,
     /// The pose is an external measurement (`rtdrive/<instance>/pose`), not odometry; sets
     /// `StateSample::POSE_EXTERNAL`. Always false for a simulator.
@@ -287,12 +299,15 @@ pub trait PlantBackend {
     /// The latest measurement.
     fn sample(&mut self) -> Result<Sample, BackendError>;
 
-    /// Zero actuation effort now, until the next `apply`. Infallible, idempotent.
-    fn safe_stop(&mut self);
+    /// Torque off at once (stop category 0: a fault that leaves no working drive, or a robot at
+    /// rest whose torque may go). Infallible, idempotent; until [`enable`](Self::enable) no
+    /// input moves the robot.
+    fn disable(&mut self);
 
-    /// Leaves the robot safe for good (end of run). Default: [`safe_stop`](Self::safe_stop).
+    /// Leaves the robot for good (end of run, at rest; or after a failure). Default:
+    /// [`disable`](Self::disable).
     fn shutdown(&mut self) {
-        self.safe_stop();
+        self.disable();
     }
 
     /// A fault the robot has now that keeps it from moving (found at start or since, e.g. a
@@ -302,27 +317,21 @@ pub trait PlantBackend {
         None
     }
 
-    /// Torque off at once (stop category 0: a latched fault that leaves no working drive).
-    /// Infallible, idempotent; until [`enable`](Self::enable) no input moves the robot.
-    /// Default: [`safe_stop`](Self::safe_stop).
-    fn disable(&mut self) {
-        self.safe_stop();
-    }
-
-    /// An operator's reset: clears what the drives latched (a servo's hardware error, a tripped
-    /// watchdog), configures them again and enables torque, holding the zero input. `Err` when
-    /// a drive cannot be brought back (the cause persists). Default: nothing to do.
-    fn enable(&mut self) -> Result<(), BackendError> {
-        Ok(())
-    }
+    /// Brings the drives back after [`disable`](Self::disable) (an operator's reset, or motion
+    /// after a rest with torque off): clears what they latched (a servo's hardware error, a
+    /// tripped watchdog), configures them again and enables torque, holding the zero input.
+    /// `Err` when a drive cannot be brought back (the cause persists).
+    fn enable(&mut self) -> Result<(), BackendError>;
 }
 
 /// The simulated robot: [`rtdrive_control::Unicycle`] (kinematic or dynamic), integrated by RK4
 /// exactly as the offline simulator does, including the scenario's loop delay (SPEC §7.1): the
 /// input applied at a tick acts from `delay` after it, through the same
-/// [`DelayLine`] the offline simulator uses. `safe_stop` is not delayed. With the scenario's
-/// `[noise]` its samples are measurements of the state ([`MeasurementNoise`], period by period),
-/// as the offline simulator's controller sees them.
+/// [`DelayLine`] the offline simulator uses; with the scenario's wheel friction. `disable` is
+/// not delayed. With the scenario's `[noise]` its samples are measurements of the state
+/// ([`MeasurementNoise`], period by period), as the offline simulator's controller sees them.
+/// Its wheel angles are the distance and heading it integrated, through the true geometry
+/// (`φ_r,l = (s ± L ψ/2)/R`), exact for a held input on the frictionless models.
 #[derive(Debug, Clone)]
 pub struct SimulatorBackend {
     plant: Unicycle,
@@ -336,6 +345,12 @@ pub struct SimulatorBackend {
     periods: u64,
     t_s: f64,
     started: bool,
+    /// Torque off: the zero input acts, whatever is applied, until `enable`.
+    disabled: bool,
+    /// Distance rolled since start (trapezoid of v over each period).
+    distance: f64,
+    /// Heading at start (ψ = θ − θ0).
+    theta0: f64,
 }
 
 impl SimulatorBackend {
@@ -359,6 +374,9 @@ impl SimulatorBackend {
             periods: 0,
             t_s: 0.0,
             started: false,
+            disabled: false,
+            distance: 0.0,
+            theta0: initial.theta,
         }
     }
 
@@ -371,7 +389,23 @@ impl SimulatorBackend {
             setup.delay,
         );
         sim.noise = setup.noise;
+        sim.plant = setup.plant();
         sim
+    }
+
+    /// The same simulator with friction and a slope on its (dynamic) robot.
+    pub fn with_resistance(mut self, r: rtdrive_control::plant::Resistance) -> Self {
+        self.plant = self.plant.clone().with_resistance(r);
+        self
+    }
+
+    /// Wheel angles of distance `s` and heading change `psi`.
+    fn wheel_angles(&self, s: f64, psi: f64) -> [f64; 2] {
+        let p = self.plant.params();
+        [
+            (s + p.axle_length * psi / 2.0) / p.wheel_radius,
+            (s - p.axle_length * psi / 2.0) / p.wheel_radius,
+        ]
     }
 
     /// The model's own zero input.
@@ -424,6 +458,9 @@ impl PlantBackend for SimulatorBackend {
         self.periods = 0;
         self.t_s = 0.0;
         self.started = true;
+        self.disabled = false;
+        self.distance = 0.0;
+        self.theta0 = self.initial.theta;
         self.sample()
     }
 
@@ -440,7 +477,9 @@ impl PlantBackend for SimulatorBackend {
         if !input.is_finite() {
             return Err(BackendError::NonFiniteInput);
         }
-        self.line.set(*input);
+        if !self.disabled {
+            self.line.set(*input);
+        }
         Ok(())
     }
 
@@ -448,12 +487,14 @@ impl PlantBackend for SimulatorBackend {
         if !self.started {
             return Err(BackendError::NotStarted);
         }
+        let v0 = self.plant.state().v;
         let line = &mut self.line;
         line.advance(&mut self.plant, period.s)
             .map_err(|InputMismatch| BackendError::InputMismatch {
                 backend: "simulator",
                 got: input_kind_name(&line.commanded()),
             })?;
+        self.distance += 0.5 * (v0 + self.plant.state().v) * period.s;
         self.periods += 1;
         // Accumulated like the loop's own clock would be: k · dt, not a running sum, so that
         // t_s is exactly the offline simulator's t_k.
@@ -473,18 +514,29 @@ impl PlantBackend for SimulatorBackend {
             }
             None => (self.plant.state(), self.plant.wheel_speeds()),
         };
+        let truth = self.plant.state();
         Ok(Sample {
             t_s: self.t_s,
             measured_ns: None,
             state,
             wheel_speeds: [wr, wl],
+            wheel_angles: self.wheel_angles(self.distance, truth.theta - self.theta0),
             validity: Validity::ALL,
             pose_external: false,
             bus_round_trip_ns: None,
         })
     }
 
-    fn safe_stop(&mut self) {
+    fn disable(&mut self) {
         self.line.clear();
+        self.disabled = true;
+    }
+
+    fn enable(&mut self) -> Result<(), BackendError> {
+        if !self.started {
+            return Err(BackendError::NotStarted);
+        }
+        self.disabled = false;
+        Ok(())
     }
 }

@@ -11,7 +11,8 @@
 //! # Why
 //!
 //! The plant loop trusts its backend on the points listed in the contract (zero means no effort,
-//! `safe_stop` really stops pushing, samples are finite and flagged honestly, time moves forward),
+//! `disable` really cuts the torque, wheel angles agree with wheel speeds so that the controlled
+//! stop can hold a position, samples are finite and flagged honestly, time moves forward),
 //! and a hardware bridge is the part of the system that is hardest to test on the robot. Writing
 //! the rules down as executable checks lets the simulator prove them now
 //! (`tests/conformance.rs`) and lets a bridge run the very same functions against its
@@ -24,6 +25,9 @@
 use rtdrive_control::PlantInput;
 
 use crate::backend::{BackendError, Period, PlantBackend, Sample, StartContext};
+use crate::stop::{motion_of, PlantStop, StopCause, StopConfig};
+
+pub mod stops;
 
 /// What the checks need to know about the robot under test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -40,11 +44,23 @@ pub struct Spec {
     pub rest_tolerance: f64,
     /// Relative tolerance of the wheel-speed/velocity consistency check.
     pub wheel_tolerance: f64,
+    /// The controlled stop the plant core runs over this backend (its input kind that of
+    /// `forward`).
+    pub stop: StopConfig,
+    /// How far a held robot may move from where its stop ended it, m.
+    pub hold_tolerance_m: f64,
 }
 
 impl Spec {
-    /// A spec for the simulator: exact rest, tight wheel consistency.
-    pub fn exact(period: Period, periods: usize, forward: PlantInput, turn: PlantInput) -> Self {
+    /// A spec for the simulator: exact rest, tight wheel consistency, a held robot within a
+    /// micrometre.
+    pub fn exact(
+        period: Period,
+        periods: usize,
+        forward: PlantInput,
+        turn: PlantInput,
+        stop: StopConfig,
+    ) -> Self {
         Spec {
             period,
             periods,
@@ -52,6 +68,8 @@ impl Spec {
             turn,
             rest_tolerance: 0.0,
             wheel_tolerance: 1e-9,
+            stop,
+            hold_tolerance_m: 1e-6,
         }
     }
 }
@@ -107,12 +125,17 @@ pub fn checks<B: PlantBackend>() -> Vec<(&'static str, Check<B>)> {
             wheel_speeds_match_velocity::<B>,
         ),
         (
-            "safe_stop_zeroes_the_effect",
-            safe_stop_zeroes_the_effect::<B>,
+            "wheel_angles_follow_wheel_speeds",
+            wheel_angles_follow_wheel_speeds::<B>,
+        ),
+        ("disable_cuts_the_effort", disable_cuts_the_effort::<B>),
+        (
+            "enable_after_disable_resumes",
+            enable_after_disable_resumes::<B>,
         ),
         (
-            "apply_after_safe_stop_resumes",
-            apply_after_safe_stop_resumes::<B>,
+            "controlled_stop_comes_to_rest_within_its_bound_and_holds",
+            controlled_stop_comes_to_rest_within_its_bound_and_holds::<B>,
         ),
         (
             "rejects_foreign_and_non_finite_inputs",
@@ -216,7 +239,7 @@ pub fn calls_before_start_fail<B: PlantBackend>(
             return Err(fail(C, format!("{what} before start returned {r:?}")));
         }
     }
-    b.safe_stop(); // must not panic either
+    b.disable(); // must not panic either
     Ok(())
 }
 
@@ -385,64 +408,100 @@ pub fn wheel_speeds_match_velocity<B: PlantBackend>(
     Ok(())
 }
 
-/// After `safe_stop` the input has no effect: speeds no longer grow (torque drives coast or
-/// brake), and a speed drive is at rest from the second period on.
-///
-/// Why the second: the first sample after `safe_stop` may have been measured before the zero
-/// goal took effect. A bus delivers the write after its wire time, a servo's velocity loop
-/// needs time to brake, and an emulator thread the host did not schedule for a period reads the
-/// stop and the next period's request in one go. From then on the zero goal has been in force
-/// for a whole period.
-pub fn safe_stop_zeroes_the_effect<B: PlantBackend>(
+/// While turning, each wheel's angle changes by the integral of its measured speed (within 5 %
+/// and 0.01 rad): the controlled stop holds the robot by these angles.
+pub fn wheel_angles_follow_wheel_speeds<B: PlantBackend>(
     make: &mut dyn FnMut() -> B,
     spec: &Spec,
 ) -> CheckResult {
-    const C: &str = "safe_stop_zeroes_the_effect";
+    const C: &str = "wheel_angles_follow_wheel_speeds";
+    let (mut b, s0) = started(C, make, spec)?;
+    if !s0.validity.wheels {
+        return Err(fail(C, "the start sample has no valid wheels"));
+    }
+    let mut prev = s0;
+    let mut integral = [0.0; 2];
+    for s in drive(C, &mut b, &spec.turn, spec.periods, spec.period)? {
+        if !(s.validity.wheels && prev.validity.wheels) {
+            prev = s;
+            continue;
+        }
+        for w in 0..2 {
+            integral[w] += 0.5 * (prev.wheel_speeds[w] + s.wheel_speeds[w]) * spec.period.s;
+        }
+        prev = s;
+    }
+    for (w, side) in ["right", "left"].iter().enumerate() {
+        let turned = prev.wheel_angles[w] - s0.wheel_angles[w];
+        if !turned.is_finite() || (turned - integral[w]).abs() > 0.05 * turned.abs() + 0.01 {
+            return Err(fail(
+                C,
+                format!(
+                    "{side} wheel turned {turned} rad by its angles, {} rad by its speeds",
+                    integral[w]
+                ),
+            ));
+        }
+    }
+    if integral[0].abs().max(integral[1].abs()) <= 0.01 {
+        return Err(fail(
+            C,
+            format!("the turning input barely turned the wheels: {integral:?} rad"),
+        ));
+    }
+    Ok(())
+}
+
+/// After `disable` nothing pushes: the speeds never grow (the robot coasts, brakes or, driven
+/// by speeds, stops), not even under an `apply` of the forward input, until `enable`.
+pub fn disable_cuts_the_effort<B: PlantBackend>(
+    make: &mut dyn FnMut() -> B,
+    spec: &Spec,
+) -> CheckResult {
+    const C: &str = "disable_cuts_the_effort";
     let (mut b, _) = started(C, make, spec)?;
     let pushed = drive(C, &mut b, &spec.forward, spec.periods, spec.period)?;
     let v_stop = pushed.last().map(speed).unwrap_or(0.0);
     let w_stop = pushed.last().map(|s| s.state.omega.abs()).unwrap_or(0.0);
-    b.safe_stop();
-    b.safe_stop(); // idempotent
-    let speed_drive = b.info().inputs.accepts(&spec.forward)
-        && matches!(spec.forward, PlantInput::WheelSpeeds { .. });
+    b.disable();
+    b.disable(); // idempotent
     let tol = spec.rest_tolerance + 1e-12 * v_stop.max(1.0);
-    for k in 0..spec.periods {
-        call(C, "advance", b.advance(spec.period))?;
-        let s = call(C, "sample", b.sample())?;
-        if speed(&s) > v_stop + tol || s.state.omega.abs() > w_stop + tol {
+    let after = drive(C, &mut b, &spec.forward, spec.periods, spec.period)?;
+    for (k, s) in after.iter().enumerate() {
+        if speed(s) > v_stop + tol || s.state.omega.abs() > w_stop + tol {
             return Err(fail(
                 C,
                 format!(
-                    "period {} after safe_stop: speed {} (was {v_stop}), yaw rate {} (was {w_stop})",
+                    "period {} after disable (and the forward input applied): speed {} (was \
+                     {v_stop}), yaw rate {} (was {w_stop})",
                     k + 1,
                     s.state.v,
                     s.state.omega
                 ),
             ));
         }
-        if speed_drive && k >= 1 && speed(&s) > tol {
-            return Err(fail(
-                C,
-                format!(
-                    "period {} after safe_stop: a speed-driven robot still moves at {}",
-                    k + 1,
-                    s.state.v
-                ),
-            ));
-        }
+    }
+    // A speed drive that still drove would hold its speed: without torque it rolls out.
+    let speed_drive = matches!(spec.forward, PlantInput::WheelSpeeds { .. });
+    let end = after.last().map(speed).unwrap_or(0.0);
+    if speed_drive && end > 0.9 * v_stop + tol {
+        return Err(fail(
+            C,
+            format!("a speed drive still moves at {end} m/s after disable (was {v_stop})"),
+        ));
     }
     Ok(())
 }
 
-/// `apply` after `safe_stop` resumes: the robot is pushed again, without any re-arming call.
-pub fn apply_after_safe_stop_resumes<B: PlantBackend>(
+/// `enable` after `disable` brings the drives back: the forward input pushes again.
+pub fn enable_after_disable_resumes<B: PlantBackend>(
     make: &mut dyn FnMut() -> B,
     spec: &Spec,
 ) -> CheckResult {
-    const C: &str = "apply_after_safe_stop_resumes";
+    const C: &str = "enable_after_disable_resumes";
     let (mut b, s0) = started(C, make, spec)?;
-    b.safe_stop();
+    b.disable();
+    call(C, "enable", b.enable())?;
     let samples = drive(C, &mut b, &spec.forward, spec.periods, spec.period)?;
     let last = samples.last().ok_or_else(|| fail(C, "spec.periods is 0"))?;
     let along = (last.state.x - s0.state.x) * s0.state.theta.cos()
@@ -451,8 +510,96 @@ pub fn apply_after_safe_stop_resumes<B: PlantBackend>(
         return Err(fail(
             C,
             format!(
-                "after safe_stop + apply(forward): moved {along} m, v = {}",
+                "after disable + enable + apply(forward): moved {along} m, v = {}",
                 last.state.v
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The plant core's controlled stop over this backend, from the speed the forward input gave:
+/// the robot comes to rest within `v²/(2A) + v·A/(2J) + v·T` (T one period: the stop's first
+/// command acts from the next), plus 10 % and `rest_tolerance`, never passes that bound on its
+/// way, and is then held within `hold_tolerance_m` for one second.
+pub fn controlled_stop_comes_to_rest_within_its_bound_and_holds<B: PlantBackend>(
+    make: &mut dyn FnMut() -> B,
+    spec: &Spec,
+) -> CheckResult {
+    const C: &str = "controlled_stop_comes_to_rest_within_its_bound_and_holds";
+    let (mut b, _) = started(C, make, spec)?;
+    let g = b.info().geometry;
+    let dt = spec.period.s;
+    let pushed = drive(C, &mut b, &spec.forward, spec.periods, spec.period)?;
+    let mut now = *pushed.last().ok_or_else(|| fail(C, "spec.periods is 0"))?;
+    if !now.validity.wheels {
+        return Err(fail(C, "no valid wheels when the stop began"));
+    }
+    let began = motion_of(&now, &g);
+    if began.v <= spec.rest_tolerance {
+        return Err(fail(
+            C,
+            format!("the forward input gave no speed ({})", began.v),
+        ));
+    }
+    let lim = &spec.stop.motion.linear;
+    let bound = 1.1 * (lim.stop_distance(began.v) + began.v * dt) + spec.rest_tolerance;
+    let profile_s = began.v / lim.accel + lim.accel / lim.jerk;
+    let hold = (1.0 / dt).ceil() as usize;
+    let budget = ((3.0 * profile_s + 2.0) / dt).ceil() as usize + hold;
+    let mut stop = PlantStop::begin(&spec.stop, g, dt, &now, StopCause::Held);
+    let mut rested: Option<(usize, f64)> = None;
+    let mut farthest: f64 = 0.0;
+    let mut held_within: f64 = 0.0;
+    for k in 0..budget {
+        let (u, _) = stop.input(&now);
+        call(C, "apply", b.apply(&u))?;
+        call(C, "advance", b.advance(spec.period))?;
+        now = call(C, "sample", b.sample())?;
+        if !now.validity.wheels {
+            continue;
+        }
+        let travel = motion_of(&now, &g).s - began.s;
+        farthest = farthest.max(travel);
+        if travel < -spec.rest_tolerance - spec.hold_tolerance_m {
+            return Err(fail(
+                C,
+                format!("period {}: the stop reversed to {travel} m", k + 1),
+            ));
+        }
+        match rested {
+            None if stop.at_rest(&now) => rested = Some((k, travel)),
+            Some((at, rest)) => {
+                held_within = held_within.max((travel - rest).abs());
+                if k - at >= hold {
+                    break;
+                }
+            }
+            None => {}
+        }
+    }
+    let Some((at, rest)) = rested else {
+        return Err(fail(
+            C,
+            format!("not at rest after {budget} periods from {} m/s", began.v),
+        ));
+    };
+    if rest > bound || farthest > bound {
+        return Err(fail(
+            C,
+            format!(
+                "from {} m/s: at rest after {rest} m (farthest {farthest} m), bound {bound} m",
+                began.v
+            ),
+        ));
+    }
+    if held_within > spec.hold_tolerance_m {
+        return Err(fail(
+            C,
+            format!(
+                "held after period {}: moved {held_within} m, tolerance {} m",
+                at + 1,
+                spec.hold_tolerance_m
             ),
         ));
     }

@@ -17,6 +17,7 @@
 //! | [`operating`] | the operating states (held, active, stopping, fault): whether the law's output is applied | controller loop |
 //! | [`plant`] | per-tick rules: fresh/late/missing commands, watchdog, end of run | plant loop |
 //! | [`plant_loop`] | the plant's clocks around the core: tick, publish, listen window | plant loop |
+//! | [`stop`] | the controlled stop over any backend: wheels in, the law's input kind out | plant loop |
 //! | [`backend`] | the robot: trait, contract, simulator | plant loop |
 //! | [`conformance`] | the executable contract every backend passes | tests |
 //! | [`command`] | wire ⇄ law conversions: command kinds, plant inputs, modes | both |
@@ -52,6 +53,7 @@
 //!     incarnation: 1,
 //!     limits: Default::default(),
 //!     latched_fault: None,
+//!     stop: rtdrive_loop::stop::StopConfig::for_robot(&robot, zero, 0.05),
 //! };
 //! let mut core = PlantCore::new(cfg, backend, records, events, Arc::new(SharedStatus::default()));
 //! core.start().unwrap();
@@ -67,5 +69,6 @@ pub mod controller;
 pub mod operating;
 pub mod plant;
 pub mod plant_loop;
+pub mod stop;
 pub mod timing;
 pub mod transport;

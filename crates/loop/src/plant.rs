@@ -25,9 +25,17 @@
 //! * A period without a fresh command is a **missing command**: the previous input is held
 //!   (zero-order hold; before the first command that is the zero input). When the run of
 //!   consecutive missing periods reaches `watchdog_periods`, that period and every following one
-//!   get the zero input instead (`watchdog_periods_zeroed`), the backend is `safe_stop`ped, and
-//!   one **watchdog trip** is counted and reported; the next fresh command clears it. In lockstep a
-//!   timeout trips the watchdog at once ([`PlantCore::lockstep_timeout`]).
+//!   run the controlled stop instead (`watchdog_periods_zeroed`), and one **watchdog trip** is
+//!   counted and reported; the next fresh command clears it. In lockstep a timeout trips the
+//!   watchdog at once ([`PlantCore::lockstep_timeout`]).
+//! * **Controlled stops** ([`crate::stop`]): a command that asks for one (the controller
+//!   holds: mode `Hold`; its input was stale or invalid: `SafeStop`), the controller's `LEAVING`,
+//!   a watchdog trip, a latched fault that leaves the drives working, and the end of the run
+//!   ([`PlantCore::settle`]) all bring the robot to rest along the `[motion]` profile and hold it
+//!   there by its wheel positions; states carry `STANDSTILL` once it is at rest. A law command
+//!   ends the stop. Only a fault that leaves no working drive switches torque off at once (stop
+//!   category 0); otherwise torque goes off at rest only: after `[stop] torque_off_after_s`
+//!   while the run goes on (back on, holding, if the robot starts to roll), and at the end.
 //! * After `steps` periods, or when a state is non-finite or beyond the offline simulator's
 //!   divergence bound ([`rtdrive_control::sim::diverged`]), the published state carries
 //!   `END_OF_RUN` and the run is over.
@@ -52,6 +60,8 @@ use crate::backend::{
     BackendError, BackendInfo, CommandTiming, Period, PlantBackend, Sample, StartContext,
 };
 use crate::command::{to_plant_input, CommandReject};
+use crate::stop::{PlantStop, StopCause, StopConfig, REST_CONFIRM_S};
+use rtdrive_ipc::ControlMode;
 
 /// Fixed parameters of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,6 +87,8 @@ pub struct CoreConfig {
     /// A fault latched before this process started (kept in the instance's runtime directory):
     /// the run starts faulted, with the drives off when the cause leaves no working drive.
     pub latched_fault: Option<FaultCause>,
+    /// The controlled stop: limits, feedback, what it commands.
+    pub stop: StopConfig,
 }
 
 impl CoreConfig {
@@ -97,6 +109,7 @@ impl CoreConfig {
             incarnation: 1,
             limits: setup.limits,
             latched_fault: None,
+            stop: StopConfig::for_setup(setup, crate::controller::DEFAULT_REST_WHEEL_SPEED),
         }
     }
 }
@@ -124,7 +137,7 @@ pub struct Counters {
     pub missing_commands: u64,
     /// Times the watchdog tripped (once per run of missing periods that reached the limit).
     pub watchdog_trips: u64,
-    /// Periods advanced under the watchdog's zero input.
+    /// Periods advanced under the watchdog (its controlled stop).
     pub watchdog_periods_zeroed: u64,
     /// Every command received.
     pub commands_received: u64,
@@ -164,6 +177,41 @@ pub struct Counters {
     pub command_poll_hits: u64,
     /// Time spent polling, over all windows, ns: the CPU the windows cost.
     pub command_poll_ns: u64,
+    /// Controlled stops begun (the end of the run's included).
+    pub stops: u64,
+    /// Periods the controlled stop commanded the drives (settling after the end included).
+    pub stop_periods: u64,
+    /// Periods advanced after the end of the run, to bring the robot to rest before its torque
+    /// went off (not in `periods`).
+    pub settle_periods: u64,
+    /// Times torque went off at rest while the run went on (`[stop] torque_off_after_s`), and
+    /// times it came back on because the robot started to roll.
+    pub torque_off_at_rest: u64,
+    pub torque_back_on: u64,
+}
+
+/// The last controlled stop, for `plant.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StopRecord {
+    /// Why it began.
+    pub cause: StopCause,
+    /// The tick it began at.
+    pub began_tick: u64,
+    /// Speeds it began from, by the wheels.
+    pub v0: f64,
+    pub omega0: f64,
+    /// Where its profile brings the robot, from where it began, m.
+    pub planned_m: f64,
+    /// The distance the wheels rolled since it began (to rest, once `at_rest`), m, and the
+    /// heading they turned, rad.
+    pub travelled_m: f64,
+    pub turned_rad: f64,
+    /// Periods from its beginning to rest (`None`: not at rest yet).
+    pub periods_to_rest: Option<u64>,
+    /// The robot came to rest.
+    pub at_rest: bool,
+    /// It ended with the run's end: torque off at rest (or after `settle_max_s` regardless).
+    pub torque_off: bool,
 }
 
 /// How a run ended.
@@ -297,6 +345,33 @@ pub enum PlantEvent {
         /// Why.
         reason: EndReason,
     },
+    /// A controlled stop began at `tick`, from speeds (v, ω).
+    StopBegan {
+        tick: u64,
+        cause: StopCause,
+        v: f64,
+        omega: f64,
+    },
+    /// The stopped robot came to rest at `tick`, `travelled_m` from where the stop began
+    /// (`planned_m` the profile's distance).
+    AtRest {
+        tick: u64,
+        cause: StopCause,
+        travelled_m: f64,
+        planned_m: f64,
+    },
+    /// A law command ended the stop at `tick`.
+    StopLeft { tick: u64 },
+    /// Torque went off at rest (`[stop] torque_off_after_s`), or came back on (`on`) because
+    /// the robot started to roll or a law command came.
+    TorqueAtRest { tick: u64, on: bool },
+    /// The end of the run left the robot with torque off, `at_rest` or not (after
+    /// `settle_max_s`).
+    Settled {
+        periods: u64,
+        at_rest: bool,
+        travelled_m: f64,
+    },
 }
 
 /// Live values the non-RT thread reads for `PlantStatus` (relaxed atomics, written once per tick).
@@ -311,6 +386,8 @@ pub struct SharedStatus {
     ended: AtomicBool,
     fault: AtomicU32,
     torque_off: AtomicBool,
+    stopping: AtomicBool,
+    standstill: AtomicBool,
 }
 
 /// A snapshot of [`SharedStatus`].
@@ -334,6 +411,10 @@ pub struct StatusSnapshot {
     pub fault: Option<FaultCause>,
     /// The drives are without torque.
     pub torque_off: bool,
+    /// The plant's controlled stop commands the drives.
+    pub stopping: bool,
+    /// The robot is held at rest.
+    pub standstill: bool,
 }
 
 impl SharedStatus {
@@ -353,6 +434,8 @@ impl SharedStatus {
                 Err(_) => Some(FaultCause::DriveFault),
             },
             torque_off: self.torque_off.load(Ordering::Relaxed),
+            stopping: self.stopping.load(Ordering::Relaxed),
+            standstill: self.standstill.load(Ordering::Relaxed),
         }
     }
 }
@@ -469,6 +552,24 @@ pub struct PlantCore<B: PlantBackend> {
     torque_off: bool,
     /// Period count at the last reset attempt (attempts are spaced by [`RESET_SPACING`]).
     last_reset_attempt: Option<u64>,
+    /// The fresh command asks for a stop, and why; the command in force does.
+    fresh_stop: Option<StopCause>,
+    held_stop: Option<StopCause>,
+    /// The controlled stop in progress.
+    stop: Option<PlantStop>,
+    /// Its record (the last stop's, once it ended).
+    stop_record: Option<StopRecord>,
+    /// Consecutive periods at rest under the stop.
+    rest_periods: u64,
+    /// The stop's robot has been at rest for [`REST_CONFIRM_S`]: it is held (`STANDSTILL`)
+    /// until the stop ends.
+    standstill: bool,
+    /// Torque off at rest (`[stop] torque_off_after_s`; the stop goes on when it comes back).
+    parked: bool,
+    /// The end of the run has left the robot (torque off).
+    settled: bool,
+    /// The sample that ended the run (what `last_sample` reports after it).
+    final_sample: Option<(Sample, f64)>,
 }
 
 /// Periods between two attempts of a pending reset (the controller asks every period for up
@@ -516,6 +617,7 @@ impl<B: PlantBackend> PlantCore<B> {
                     omega: 0.0,
                 },
                 wheel_speeds: [0.0; 2],
+                wheel_angles: [0.0; 2],
                 validity: Default::default(),
                 pose_external: false,
                 bus_round_trip_ns: None,
@@ -537,6 +639,15 @@ impl<B: PlantBackend> PlantCore<B> {
             fault: None,
             torque_off: false,
             last_reset_attempt: None,
+            fresh_stop: None,
+            held_stop: None,
+            stop: None,
+            stop_record: None,
+            rest_periods: 0,
+            standstill: false,
+            parked: false,
+            settled: false,
+            final_sample: None,
         }
     }
 
@@ -580,11 +691,12 @@ impl<B: PlantBackend> PlantCore<B> {
         self.held = self.cfg.zero;
         self.held_seq = 0;
         if cause.leaves_no_drive() {
+            // Stop category 0: no working drive is left to stop with.
             self.backend.disable();
             self.torque_off = true;
-        } else {
-            self.backend.safe_stop();
+            self.end_stop(tick);
         }
+        // Otherwise the controlled stop takes over from the next period.
         self.events.push(PlantEvent::FaultLatched {
             tick,
             cause,
@@ -648,9 +760,32 @@ impl<B: PlantBackend> PlantCore<B> {
         self.counters
     }
 
-    /// The newest sample and its simulated time.
+    /// The newest sample and its simulated time; after the end of the run, the sample that
+    /// ended it (not what settling the robot measured after).
     pub fn last_sample(&self) -> (Sample, f64) {
-        (self.sample, self.s)
+        self.final_sample.unwrap_or((self.sample, self.s))
+    }
+
+    /// The newest sample the backend gave (after the end of the run, what settling the robot
+    /// measured).
+    pub fn current_sample(&self) -> Sample {
+        self.sample
+    }
+
+    /// The controlled stop in progress, if any.
+    pub fn stop(&self) -> Option<&PlantStop> {
+        self.stop.as_ref()
+    }
+
+    /// The last controlled stop (the one in progress, or the last that ended).
+    pub fn stop_record(&self) -> Option<StopRecord> {
+        self.stop_record
+    }
+
+    /// The end of the run has left the robot: at rest and torque off (or after
+    /// `settle_max_s`, torque off regardless).
+    pub fn settled(&self) -> bool {
+        self.settled
     }
 
     /// Seq of the newest published state.
@@ -786,7 +921,9 @@ impl<B: PlantBackend> PlantCore<B> {
                 if self.fresh.is_some() {
                     self.counters.superseded_commands += 1;
                 }
+                let stop = stop_asked_by(cmd);
                 self.fresh = Some(input);
+                self.fresh_stop = stop;
                 self.fresh_seq = cmd.seq;
                 self.fresh_received = (t_recv_ns, self.t_pub);
                 if !self.answered {
@@ -795,7 +932,14 @@ impl<B: PlantBackend> PlantCore<B> {
                         rec.set_end_to_end_ns(Some(t_recv_ns.saturating_sub(self.t_pub)));
                     }
                 }
-                if self.info.timing == CommandTiming::OnArrival && self.fault.is_none() {
+                // A law's command acts on arrival; a stop is the core's, at the tick (as is a
+                // command that must first bring the torque back).
+                if self.info.timing == CommandTiming::OnArrival
+                    && self.fault.is_none()
+                    && stop.is_none()
+                    && !self.torque_off
+                    && !self.parked
+                {
                     self.backend.apply(&input)?;
                 }
                 return Ok(());
@@ -819,8 +963,9 @@ impl<B: PlantBackend> PlantCore<B> {
         Ok(())
     }
 
-    /// The controller's last command: whatever it carries, the input is zero from now on (a
-    /// torque held for `watchdog_periods` after the controller is gone is what this avoids).
+    /// The controller's last command: whatever it carries, the controlled stop runs from the
+    /// next tick on (a torque held for `watchdog_periods` after the controller is gone is what
+    /// this avoids).
     fn controller_left(&mut self, cmd: &WheelTorqueCommand) -> Result<(), BackendError> {
         self.counters.controller_left += 1;
         // A fresh command of this period that the LEAVING one replaces is counted as superseded,
@@ -830,11 +975,9 @@ impl<B: PlantBackend> PlantCore<B> {
         }
         self.held = self.cfg.zero;
         self.held_seq = 0;
+        self.held_stop = Some(StopCause::ControllerLeft);
         self.events
             .push(PlantEvent::ControllerLeft { seq: cmd.seq });
-        if self.info.timing == CommandTiming::OnArrival && self.fault.is_none() {
-            self.backend.apply(&self.cfg.zero)?;
-        }
         Ok(())
     }
 
@@ -871,6 +1014,7 @@ impl<B: PlantBackend> PlantCore<B> {
             self.missing_run = 0;
             self.held = u;
             self.held_seq = self.fresh_seq;
+            self.held_stop = self.fresh_stop.take();
             if self.tripped {
                 self.tripped = false;
                 self.events.push(PlantEvent::WatchdogCleared {
@@ -892,7 +1036,6 @@ impl<B: PlantBackend> PlantCore<B> {
         if !self.tripped {
             self.tripped = true;
             self.counters.watchdog_trips += 1;
-            self.backend.safe_stop();
             self.events.push(PlantEvent::WatchdogTripped {
                 tick,
                 missing: self.missing_run,
@@ -907,11 +1050,35 @@ impl<B: PlantBackend> PlantCore<B> {
     /// periods of this tick follow); returns true if the state diverged.
     fn advance_one(&mut self, tick: u64, late: bool) -> Result<bool, BackendError> {
         let choice = self.choose(tick);
-        let input = match choice {
-            Choice::Fresh(u) | Choice::Hold(u) => u,
-            Choice::Zero | Choice::Faulted => self.cfg.zero,
+        let stop = match choice {
+            Choice::Fresh(_) | Choice::Hold(_) => self.held_stop,
+            Choice::Zero => Some(StopCause::Watchdog),
+            Choice::Faulted => Some(StopCause::Fault),
         };
-        if self.info.timing == CommandTiming::AtTick {
+        let zero = self.cfg.zero;
+        let (input, apply_now) = if self.torque_off {
+            (zero, false)
+        } else if let Some(cause) = stop {
+            match self.stop_input(tick, cause) {
+                Some(u) => (u, true),
+                None => (zero, false), // torque off at rest
+            }
+        } else {
+            let u = match choice {
+                Choice::Fresh(u) | Choice::Hold(u) => u,
+                Choice::Zero | Choice::Faulted => zero,
+            };
+            self.end_stop(tick);
+            let unparked = self.parked;
+            if self.parked {
+                self.torque_back_on(tick);
+            }
+            // Bringing the torque back may have failed (a fault latched).
+            let drives = !self.torque_off && !self.parked && self.fault.is_none();
+            let at_tick = self.info.timing == CommandTiming::AtTick || unparked;
+            (if drives { u } else { zero }, drives && at_tick)
+        };
+        if apply_now {
             self.backend.apply(&input)?;
         }
         if late {
@@ -920,6 +1087,7 @@ impl<B: PlantBackend> PlantCore<B> {
             self.backend.advance(self.cfg.period)?;
         }
         self.sample = self.backend.sample()?;
+        self.after_sample(tick);
         self.counters.periods += 1;
         self.s = self.counters.periods as f64 * self.cfg.period.s;
         if let Some(ticks) = &mut self.ticks {
@@ -1011,12 +1179,16 @@ impl<B: PlantBackend> PlantCore<B> {
         if let Some(cause) = self.fault {
             flags |= StateSample::fault_flags(cause);
         }
+        if self.standstill {
+            flags |= StateSample::STANDSTILL;
+        }
         if let Some(reason) = end {
             flags |= StateSample::END_OF_RUN;
             if !reason.run_is_over() {
                 flags |= StateSample::STOPPED_EARLY;
             }
             self.end = end;
+            self.final_sample = Some((self.sample, self.s));
         }
         Ok(Tick {
             sample: self.state_sample(seq, flags),
@@ -1062,17 +1234,21 @@ impl<B: PlantBackend> PlantCore<B> {
         self.share();
     }
 
-    /// Ends the run at once after a fault (the backend can no longer be advanced): returns the
-    /// final state to publish — the next seq at the next period's time, so the sequence stays
-    /// consistent, with `END_OF_RUN` and `STOPPED_EARLY`, the fault's cause when it is one
-    /// (`fault`), and *no* validity flags (nothing was measured for that time) — and leaves the
-    /// robot safe. A signal ends the run through [`request_end`](Self::request_end) instead.
+    /// Ends the run at once after a failure: returns the final state to publish — the next seq
+    /// at the next period's time, so the sequence stays consistent, with `END_OF_RUN` and
+    /// `STOPPED_EARLY`, the fault's cause when it is one (`fault`), and *no* validity flags
+    /// (nothing was measured for that time). A backend's fault (`fault` set) leaves no working
+    /// drive: torque goes off at once. Any other failure (the transport's) leaves the drives to
+    /// [`settle`](Self::settle). A signal ends the run through
+    /// [`request_end`](Self::request_end) instead.
     pub fn finish(&mut self, reason: EndReason, fault: Option<FaultCause>) -> StateSample {
         self.end = Some(reason);
+        self.final_sample = Some((self.sample, self.s));
         if let Some(cause) = fault {
             self.latch(cause, self.published.map_or(0, |s| s + 1));
+            self.backend.shutdown();
+            self.settled = true;
         }
-        self.backend.shutdown();
         let seq = self.published.map_or(0, |s| s + 1);
         let mut flags = StateSample::END_OF_RUN | StateSample::STOPPED_EARLY;
         if let Some(cause) = self.fault {
@@ -1086,10 +1262,11 @@ impl<B: PlantBackend> PlantCore<B> {
         sample
     }
 
-    /// Marks the run failed when the final state could not be published.
+    /// Marks the run failed when the final state could not be published (the drives are left
+    /// to [`settle`](Self::settle)).
     pub fn abandon(&mut self, reason: EndReason) {
         self.end = Some(reason);
-        self.backend.shutdown();
+        self.final_sample.get_or_insert((self.sample, self.s));
         if let Some(rec) = self.pending.take() {
             self.records.push(rec);
         }
@@ -1101,7 +1278,6 @@ impl<B: PlantBackend> PlantCore<B> {
     }
 
     fn finish_records(&mut self, seq: u64, reason: EndReason) {
-        self.backend.shutdown();
         if let Some(rec) = self.pending.take() {
             self.records.push(rec);
         }
@@ -1120,7 +1296,207 @@ impl<B: PlantBackend> PlantCore<B> {
         s.ended.store(self.end.is_some(), Ordering::Relaxed);
         s.fault
             .store(self.fault.map_or(0, |c| c as u32), Ordering::Relaxed);
-        s.torque_off.store(self.torque_off, Ordering::Relaxed);
+        s.torque_off
+            .store(self.torque_off || self.parked, Ordering::Relaxed);
+        s.stopping.store(self.stop.is_some(), Ordering::Relaxed);
+        s.standstill.store(self.standstill, Ordering::Relaxed);
+    }
+
+    /// The controlled stop's input for the coming period (`cause`: why a stop is asked for);
+    /// begins one when none is in progress. `None`: the torque is off at rest.
+    fn stop_input(&mut self, tick: u64, cause: StopCause) -> Option<PlantInput> {
+        if self.stop.is_none() {
+            let st = PlantStop::begin(
+                &self.cfg.stop,
+                self.info.geometry,
+                self.cfg.period.s,
+                &self.sample,
+                cause,
+            );
+            let m = *st.start();
+            self.counters.stops += 1;
+            self.rest_periods = 0;
+            self.standstill = false;
+            self.stop_record = Some(StopRecord {
+                cause,
+                began_tick: tick,
+                v0: m.v,
+                omega0: m.omega,
+                planned_m: 0.0,
+                travelled_m: 0.0,
+                turned_rad: 0.0,
+                periods_to_rest: None,
+                at_rest: false,
+                torque_off: false,
+            });
+            self.events.push(PlantEvent::StopBegan {
+                tick,
+                cause,
+                v: m.v,
+                omega: m.omega,
+            });
+            self.stop = Some(st);
+        }
+        if self.parked {
+            return None;
+        }
+        let st = self.stop.as_mut()?;
+        self.counters.stop_periods += 1;
+        Some(st.input(&self.sample).0)
+    }
+
+    /// A law command ends the stop in progress.
+    fn end_stop(&mut self, tick: u64) {
+        if self.stop.take().is_some() {
+            self.rest_periods = 0;
+            self.standstill = false;
+            self.events.push(PlantEvent::StopLeft { tick });
+        }
+    }
+
+    /// Torque back on after a rest with it off; a drive that cannot be brought back latches a
+    /// fault.
+    fn torque_back_on(&mut self, tick: u64) {
+        match self.backend.enable() {
+            Ok(()) => {
+                self.parked = false;
+                self.counters.torque_back_on += 1;
+                self.events
+                    .push(PlantEvent::TorqueAtRest { tick, on: true });
+            }
+            Err(e) => {
+                self.parked = false;
+                self.latch(e.fault_cause(), tick);
+                if !self.torque_off {
+                    self.backend.disable();
+                    self.torque_off = true;
+                }
+            }
+        }
+    }
+
+    /// Periods of rest under the stop, torque off after `torque_off_after_s` at rest, back on
+    /// when a parked robot starts to roll.
+    fn after_sample(&mut self, tick: u64) {
+        let Some(st) = &self.stop else { return };
+        if st.at_rest(&self.sample) {
+            self.rest_periods += 1;
+        } else {
+            self.rest_periods = 0;
+        }
+        let confirm = rest_confirm_periods(self.cfg.period);
+        if self.rest_periods >= confirm {
+            self.standstill = true;
+        }
+        if let Some(rec) = &mut self.stop_record {
+            let [d, psi] = st.travel();
+            if rec.periods_to_rest.is_none() {
+                rec.travelled_m = d;
+                rec.turned_rad = psi;
+                rec.planned_m = st.planned_travel()[0];
+            }
+            if self.rest_periods == confirm && rec.periods_to_rest.is_none() {
+                // At rest since `confirm` periods: the stop ended then.
+                let periods = (tick - rec.began_tick + 1).saturating_sub(confirm);
+                rec.periods_to_rest = Some(periods);
+                rec.at_rest = true;
+                self.events.push(PlantEvent::AtRest {
+                    tick,
+                    cause: rec.cause,
+                    travelled_m: d,
+                    planned_m: rec.planned_m,
+                });
+            }
+        }
+        if self.parked && !st.at_rest(&self.sample) {
+            // It rolls with its torque off (a slope, a push): hold it again, from where it is.
+            self.torque_back_on(tick);
+            self.standstill = false;
+            self.rest_periods = 0;
+            if let Some(st) = &mut self.stop {
+                *st = PlantStop::begin(
+                    &self.cfg.stop,
+                    self.info.geometry,
+                    self.cfg.period.s,
+                    &self.sample,
+                    st.cause(),
+                );
+            }
+        } else if let Some(after) = self.cfg.stop.torque_off_after_s {
+            let at_rest_s = self.rest_periods as f64 * self.cfg.period.s;
+            if !self.parked && at_rest_s >= after {
+                self.backend.disable();
+                self.parked = true;
+                self.counters.torque_off_at_rest += 1;
+                self.events
+                    .push(PlantEvent::TorqueAtRest { tick, on: false });
+            }
+        }
+    }
+
+    /// Torque off now, for good (a backend error while settling).
+    pub fn shutdown_now(&mut self) {
+        self.backend.shutdown();
+        self.settled = true;
+        self.share();
+    }
+
+    /// After the end of the run: one period of the controlled stop (the run's stop goes on, or
+    /// one begins), until the robot has been at rest for [`REST_CONFIRM_S`]; then its torque
+    /// goes off (`shutdown`) — also after `[stop] settle_max_s` without rest. Returns `true`
+    /// once the robot is left. Nothing is published: the run is over; the periods count in
+    /// `settle_periods`, not `periods`.
+    pub fn settle(&mut self) -> Result<bool, BackendError> {
+        if self.settled {
+            return Ok(true);
+        }
+        let tick = self.published.unwrap_or(0) + 1 + self.counters.settle_periods;
+        let max = (self.cfg.stop.settle_max_s / self.cfg.period.s).ceil() as u64;
+        let confirm = rest_confirm_periods(self.cfg.period);
+        let done =
+            self.torque_off || self.rest_periods >= confirm || self.counters.settle_periods >= max;
+        if done {
+            let at_rest = self.rest_periods >= confirm;
+            self.backend.shutdown();
+            self.settled = true;
+            let travelled_m = self.stop.as_ref().map_or(0.0, |st| st.travel()[0]);
+            if let Some(rec) = &mut self.stop_record {
+                rec.torque_off = true;
+            }
+            self.events.push(PlantEvent::Settled {
+                periods: self.counters.settle_periods,
+                at_rest,
+                travelled_m,
+            });
+            self.share();
+            return Ok(true);
+        }
+        self.counters.settle_periods += 1;
+        // A stop in progress goes on (its cause stays); otherwise the end of the run begins one.
+        if let Some(u) = self.stop_input(tick, StopCause::EndOfRun) {
+            self.backend.apply(&u)?;
+        }
+        self.backend.advance(self.cfg.period)?;
+        self.sample = self.backend.sample()?;
+        self.after_sample(tick);
+        Ok(false)
+    }
+}
+
+/// Periods of [`REST_CONFIRM_S`] at `period` (at least one).
+fn rest_confirm_periods(period: Period) -> u64 {
+    ((REST_CONFIRM_S / period.s).ceil() as u64).max(1)
+}
+
+/// The stop a command asks for: its controller holds the robot (`Hold`), or its input was stale
+/// or invalid (`SafeStop`).
+fn stop_asked_by(cmd: &WheelTorqueCommand) -> Option<StopCause> {
+    let unsafe_input = WheelTorqueCommand::STALE_INPUT | WheelTorqueCommand::INVALID_INPUT;
+    match cmd.control_mode() {
+        Ok(ControlMode::Hold) => Some(StopCause::Held),
+        Ok(ControlMode::SafeStop) => Some(StopCause::SafeStop),
+        _ if cmd.flags & unsafe_input != 0 => Some(StopCause::SafeStop),
+        _ => None,
     }
 }
 
@@ -1172,6 +1548,14 @@ mod tests {
             incarnation: 1,
             limits: Default::default(),
             latched_fault: None,
+            stop: StopConfig::for_robot(
+                &robot,
+                PlantInput::ForceMoment {
+                    force: 0.0,
+                    moment: 0.0,
+                },
+                0.05,
+            ),
         };
         let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));
         core.start().unwrap();
@@ -1255,8 +1639,11 @@ mod tests {
         fn sample(&mut self) -> Result<Sample, BackendError> {
             self.sim.sample()
         }
-        fn safe_stop(&mut self) {
-            self.sim.safe_stop()
+        fn disable(&mut self) {
+            self.sim.disable()
+        }
+        fn enable(&mut self) -> Result<(), BackendError> {
+            self.sim.enable()
         }
     }
 
@@ -1291,12 +1678,9 @@ mod tests {
         fn sample(&mut self) -> Result<Sample, BackendError> {
             self.sim.sample()
         }
-        fn safe_stop(&mut self) {
-            self.sim.safe_stop()
-        }
         fn disable(&mut self) {
             self.torque_off = true;
-            self.sim.safe_stop()
+            self.sim.disable()
         }
         fn enable(&mut self) -> Result<(), BackendError> {
             self.enables += 1;
@@ -1309,7 +1693,7 @@ mod tests {
                 });
             }
             self.torque_off = false;
-            Ok(())
+            self.sim.enable()
         }
     }
 
@@ -1508,7 +1892,7 @@ mod tests {
     }
 
     #[test]
-    fn a_leaving_controller_zeroes_the_input_at_once_not_after_the_watchdog() {
+    fn a_leaving_controller_starts_the_controlled_stop_at_once_not_after_the_watchdog() {
         let mut r = rig(20, 5);
         r.tick(0);
         r.command(0, 5.0, 100_000);
@@ -1529,8 +1913,12 @@ mod tests {
         r.core.on_command(&cmd, r.now + 2_000, 12 * P).unwrap();
         let v1 = t1.sample.v;
         let t2 = r.tick(2);
-        // Zero force over the very next period: no push (the dynamic plant keeps its speed).
-        assert_eq!(t2.sample.v, v1, "no force after the controller left");
+        // The stop brakes over the very next period: its +7 N is not applied.
+        assert!(t2.sample.v < v1, "braking after the controller left");
+        assert_eq!(
+            r.core.stop().map(|s| s.cause()),
+            Some(StopCause::ControllerLeft)
+        );
         let c = r.core.counters();
         assert_eq!(
             (c.controller_left, c.commands, c.missing_commands),
@@ -1631,8 +2019,9 @@ mod tests {
         assert_eq!((c.commands, c.missing_commands), (1, 1));
         let v3 = r.tick(3).sample.v; // missing 2: held
         assert!(v3 > v1);
-        let v4 = r.tick(4).sample.v; // missing 3: zeroed, trip
-        assert!((v4 - v3).abs() < 1e-15, "zero force keeps the speed");
+        let v4 = r.tick(4).sample.v; // missing 3: the watchdog's stop, trip
+        assert!(v4 < v3, "the watchdog's stop brakes");
+        assert_eq!(r.core.stop().map(|s| s.cause()), Some(StopCause::Watchdog));
         let c = r.core.counters();
         assert_eq!(
             (
@@ -1652,6 +2041,8 @@ mod tests {
             missing: 3
         }));
         assert!(ev.contains(&PlantEvent::WatchdogCleared { tick: 6, zeroed: 2 }));
+        assert!(ev.contains(&PlantEvent::StopLeft { tick: 6 }));
+        assert!(r.core.stop().is_none(), "a law command ends the stop");
         let c = r.core.counters();
         assert_eq!(c.commands + c.missing_commands, c.periods);
     }
@@ -1801,6 +2192,7 @@ mod tests {
                 axle_length: 0.5,
                 mass: Some(5.0),
                 inertia: Some(1.0),
+                ..Default::default()
             },
             estimate: EstimateSection::default(),
             initial: InitialSection {
@@ -1843,6 +2235,7 @@ mod tests {
             noise: None,
             goals: Vec::new(),
             goal_tolerance: None,
+            motion: None,
         }
         .build()
         .unwrap()
@@ -1875,6 +2268,7 @@ mod tests {
                 incarnation: 1,
                 limits: setup.limits,
                 latched_fault: None,
+                stop: StopConfig::for_setup(&setup, 0.05),
             };
             let backend = SimulatorBackend::from_setup(&setup);
             let mut core = PlantCore::new(cfg, backend, rp, ep, Arc::new(SharedStatus::default()));

@@ -30,6 +30,10 @@
 //!
 //! Both check the shutdown flag once per tick (and in every wake of a wait); once it is raised,
 //! the next tick is the last: a normal state, at most a period later, carrying `END_OF_RUN`.
+//!
+//! After the last state the run is over but the robot may still move: both runs go on
+//! [settling](PlantCore::settle) it on the same clock — the controlled stop, nothing
+//! published — until it has been at rest for a moment, and only then switch its torque off.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -160,10 +164,43 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
     }
 
     /// Ends the run after a failure: best effort to tell the controller (with `fault`, the cause
-    /// a backend's error latches), robot safe in any case.
+    /// a backend's error latches: torque off at once, no drive is left to stop with); a
+    /// failure of anything else (the transport) leaves working drives, which settle the robot
+    /// before their torque goes off.
     pub fn fail(&mut self, fault: Option<FaultCause>) {
         if self.core.end().is_none() && self.finish(EndReason::Failed, fault).is_err() {
             self.core.abandon(EndReason::Failed);
+        }
+        if !self.core.settled() {
+            let realtime = self.core.config().realtime;
+            let _ = self.settle(realtime);
+        }
+    }
+
+    /// Settles the robot after the end of the run (see [`PlantCore::settle`]): one period of
+    /// the controlled stop per period of the clock (`realtime`: on a fresh grid; lockstep: as
+    /// fast as the backend advances), until it is left at rest with its torque off. A backend
+    /// error ends it at once with the torque off.
+    pub fn settle(&mut self, realtime: bool) -> Result<(), LoopError<T::Error>> {
+        let mut ticker = if realtime {
+            let period_ns = self.core.config().period.ns;
+            Some(Ticker::new(period_ns, monotonic_now_ns() + period_ns)?)
+        } else {
+            None
+        };
+        loop {
+            if let Some(t) = &mut ticker {
+                t.wait();
+            }
+            match self.core.settle() {
+                Ok(true) => return Ok(()),
+                Ok(false) => {}
+                Err(e) => {
+                    self.core.abandon(EndReason::Failed);
+                    self.core.shutdown_now();
+                    return Err(e.into());
+                }
+            }
         }
     }
 
@@ -248,11 +285,13 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
         timing: RealtimeTiming,
     ) -> Result<EndReason, LoopError<T::Error>> {
         let mut clock = self.start_realtime(timing)?;
-        loop {
+        let end = loop {
             if let Some(end) = self.realtime_cycle(&mut clock, shutdown)? {
-                return Ok(end);
+                break end;
             }
-        }
+        };
+        self.settle(true)?;
+        Ok(end)
     }
 
     /// Blocks on the command wait until the absolute time `close`,
@@ -344,11 +383,13 @@ impl<B: PlantBackend, T: PlantTransport> PlantLoop<B, T> {
         timeout: Duration,
     ) -> Result<EndReason, LoopError<T::Error>> {
         let mut clock = self.start_lockstep(timeout);
-        loop {
+        let end = loop {
             if let Some(end) = self.lockstep_cycle(&mut clock, shutdown)? {
-                return Ok(end);
+                break end;
             }
-        }
+        };
+        self.settle(false)?;
+        Ok(end)
     }
 }
 

@@ -66,6 +66,12 @@ struct Args {
     /// Pose heading noise (standard deviation), rad.
     #[arg(long, default_value_t = 0.0)]
     pose_noise_rad: f64,
+    /// Floor slope, degrees (0: flat).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    slope_deg: f64,
+    /// World heading the floor falls towards, degrees.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    downhill_deg: f64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -73,6 +79,21 @@ fn main() -> anyhow::Result<()> {
     let loaded = rtdrive_config::load(&a.scenario)
         .with_context(|| format!("reading {}", a.scenario.display()))?;
     let mut c = EmulatorConfig::new(loaded.setup.robot);
+    // The scenario's [robot] is the true robot, its wheel friction included.
+    c.friction = loaded.setup.friction;
+    if !(a.slope_deg.is_finite() && a.slope_deg.abs() <= 30.0) {
+        anyhow::bail!(
+            "--slope-deg must be in [-30, 30] degrees, got {}",
+            a.slope_deg
+        );
+    }
+    if !a.downhill_deg.is_finite() {
+        anyhow::bail!("--downhill-deg must be finite, got {}", a.downhill_deg);
+    }
+    c.slope = rtdrive_control::plant::Slope {
+        angle: a.slope_deg.to_radians(),
+        downhill: a.downhill_deg.to_radians(),
+    };
     // The robot stands (at rest) at the scenario's initial pose.
     let s0 = loaded.setup.initial_state;
     c.initial = rtdrive_control::PlantState {
