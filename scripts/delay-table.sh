@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The loop-delay table of the README (SPEC §7.1): final error and peak torques of 6.2
+# The loop-delay table of docs/scenarios.md (SPEC §7.1): final error and peak torques of 6.2
 # (config/dynamic-adaptive.toml) and 6.4 (config/tracking-bounded-torque.toml) against the loop
 # delay, at 1 kHz and 200 Hz, each cell one `rtdrive sim ... --json` run. Prints a Markdown table
 # and, for every run, the exact command on stderr.
