@@ -143,6 +143,21 @@ def markdown_files(root: Path) -> list[Path]:
         return found
 
 
+def top_level_directories(root: Path) -> set[str]:
+    """The repository's top-level directories: those of its tracked files (so that a local
+    `target/` or output directory is not taken for part of the repository), else those on disk."""
+    try:
+        listed = subprocess.run(
+            ["git", "-C", str(root), "ls-files", "-z"], check=True, capture_output=True
+        ).stdout.decode()
+        dirs = {name.split("/", 1)[0] for name in listed.split("\0") if "/" in name}
+        if dirs:
+            return dirs
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    return {p.name for p in root.iterdir() if p.is_dir() and p.name not in (".git", "target")}
+
+
 class Checker:
     def __init__(self, root: Path):
         self.root = root.resolve()
@@ -150,13 +165,7 @@ class Checker:
         self.dead: list[str] = []
         self.links = 0
         self.references = 0
-        top_dirs = sorted(
-            (p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".") and p.name != "target"),
-            key=len,
-            reverse=True,
-        )
-        if (self.root / ".ci").is_dir():
-            top_dirs.append(".ci")
+        top_dirs = sorted(top_level_directories(self.root), key=len, reverse=True)
         dirs = "|".join(re.escape(d) for d in top_dirs)
         self.file_reference = re.compile(r"(?<![\w./\-$~@])((?:" + dirs + r")/" + PATH_WORD + ")")
 
