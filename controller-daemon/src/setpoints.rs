@@ -77,7 +77,7 @@ pub fn spawn(
             let mut round: u32 = 0;
             let mut second = Instant::now();
             while !done.load(Ordering::Acquire) {
-                if let (Some(node), true) = (&node, round % RETRY_EVERY == 0) {
+                if let (Some(node), true) = (&node, round.is_multiple_of(RETRY_EVERY)) {
                     if rx.is_none() {
                         match SetpointSubscriber::create(node, &ipc) {
                             Ok(s) => {

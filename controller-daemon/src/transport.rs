@@ -93,7 +93,7 @@ impl ControllerTransport for IpcControllerTransport {
     }
 
     fn next_setpoint(&mut self) -> Result<Option<Setpoint>, IpcError> {
-        Ok(self.setpoints.next())
+        Ok(self.setpoints.take())
     }
 
     fn publish_command(&mut self, command: &WheelTorqueCommand) -> Result<(), IpcError> {

@@ -186,7 +186,7 @@ pub fn spawn(
             let mut failed_once = false;
             loop {
                 let ending = done.load(Ordering::Acquire);
-                if publisher.is_none() && round % RETRY_EVERY == 0 {
+                if publisher.is_none() && round.is_multiple_of(RETRY_EVERY) {
                     if let Some(node) = &node {
                         match StatePublisher::create(node, &ipc) {
                             Ok(p) => publisher = Some(p),
@@ -214,7 +214,7 @@ pub fn spawn(
                 }
                 // The controller's process every round (a crashed one's commands count no more
                 // within a millisecond), the file every WATCH_EVERY rounds.
-                if round % WATCH_EVERY == 0 {
+                if round.is_multiple_of(WATCH_EVERY) {
                     watch.check();
                 } else {
                     watch.check_controller();

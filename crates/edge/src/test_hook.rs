@@ -301,8 +301,8 @@ fn supervise(
         };
         // SAFETY: a valid `struct seccomp_notif_resp` for the notification just received.
         unsafe { libc::ioctl(fd, NOTIF_SEND, &mut resp as *mut SeccompNotifResp) };
-        let nr = i64::from(notif.data.nr);
-        if nr == libc::SYS_getppid as i64 {
+        let nr = libc::c_long::from(notif.data.nr);
+        if nr == libc::SYS_getppid {
             append(path, "end\n");
         } else {
             append(path, &format!("{nr} {}\n", syscall_name(nr)));
@@ -311,7 +311,7 @@ fn supervise(
 }
 
 /// The name of a few calls a test may meet (the number otherwise).
-pub fn syscall_name(nr: i64) -> &'static str {
+pub fn syscall_name(nr: libc::c_long) -> &'static str {
     const NAMES: &[(libc::c_long, &str)] = &[
         (libc::SYS_openat, "openat"),
         (libc::SYS_close, "close"),
@@ -345,6 +345,6 @@ pub fn syscall_name(nr: i64) -> &'static str {
     ];
     NAMES
         .iter()
-        .find(|(n, _)| i64::from(*n) == nr)
+        .find(|(n, _)| *n == nr)
         .map_or("?", |(_, name)| name)
 }

@@ -16,7 +16,7 @@
 //!   dropped on the way: what the ring cannot take now waits on the non-RT side and goes first
 //!   next time. They are not rate-limited; a run of identical ones is one command.
 //!
-//! [`SetpointInlet`] is the cycle's end: [`SetpointInlet::next`] returns the operator commands
+//! [`SetpointInlet`] is the cycle's end: [`SetpointInlet::take`] returns the operator commands
 //! first, in order, then the new target if there is one. It allocates nothing, takes no lock and
 //! makes no system call.
 //!
@@ -122,7 +122,7 @@ pub struct SetpointInlet {
 impl SetpointInlet {
     /// The next setpoint for the cycle: the oldest operator command waiting, else the newest
     /// target if it is new since the last call. Wait-free, no allocation, no system call.
-    pub fn next(&mut self) -> Option<Setpoint> {
+    pub fn take(&mut self) -> Option<Setpoint> {
         if let Some(sp) = self.operator.pop() {
             return Some(sp);
         }
@@ -365,10 +365,10 @@ mod tests {
         let cell = TargetCell::default();
         assert!(cell.load().is_none());
         let (mut feed, mut inlet) = setpoint_channel(100.0).unwrap();
-        assert_eq!(inlet.next(), None);
+        assert_eq!(inlet.take(), None);
         feed.offer(goal(1.0, 1), 7, 10 * MS);
-        assert_eq!(inlet.next().map(|s| s.goal[0]), Some(1.0));
-        assert_eq!(inlet.next(), None, "taken once");
+        assert_eq!(inlet.take().map(|s| s.goal[0]), Some(1.0));
+        assert_eq!(inlet.take(), None, "taken once");
         cell.store(&goal(2.5, 3));
         assert_eq!(cell.load().map(|(_, s)| s.goal[0]), Some(2.5));
     }
@@ -383,7 +383,7 @@ mod tests {
             feed.offer(goal(k as f64, now), 1, now);
             if k % 10 == 9 {
                 feed.flush(now);
-                while let Some(sp) = inlet.next() {
+                while let Some(sp) = inlet.take() {
                     taken.push(sp.goal[0]);
                 }
             }
@@ -410,13 +410,13 @@ mod tests {
     fn another_publishers_target_is_not_held_back_by_a_flood() {
         let (mut feed, mut inlet) = setpoint_channel(100.0).unwrap();
         feed.offer(goal(1.0, 1), 1, MS);
-        assert!(inlet.next().is_some());
+        assert!(inlet.take().is_some());
         // Publisher 1 floods; publisher 2 sends once in the middle: taken at once.
         for k in 0..50u64 {
             feed.offer(goal(100.0 + k as f64, MS + k), 1, MS + k * 10_000);
         }
         feed.offer(goal(-3.0, MS + 60), 2, MS + 600_000);
-        assert_eq!(inlet.next().map(|s| s.goal[0]), Some(-3.0));
+        assert_eq!(inlet.take().map(|s| s.goal[0]), Some(-3.0));
     }
 
     #[test]
@@ -441,7 +441,7 @@ mod tests {
         let mut got = Vec::new();
         for _ in 0..10 {
             feed.flush(u64::MAX / 2);
-            while let Some(sp) = inlet.next() {
+            while let Some(sp) = inlet.take() {
                 if is_operator_command(&sp) {
                     got.push(sp.seq);
                 }
@@ -460,12 +460,12 @@ mod tests {
         }
         assert_eq!(feed.backlog(), 500);
         let mut n = 0;
-        while inlet.next().is_some() {
+        while inlet.take().is_some() {
             n += 1;
         }
         assert_eq!(n, OPERATOR_RING);
         feed.flush(2 * MS);
-        while inlet.next().is_some() {
+        while inlet.take().is_some() {
             n += 1;
         }
         assert_eq!(n, OPERATOR_RING + 500);
@@ -478,11 +478,11 @@ mod tests {
         for k in 0..10_000 {
             feed.offer(op(SetpointKind::Stop, k), 1, MS);
         }
-        assert_eq!(inlet.next().map(|s| s.seq), Some(0));
-        assert_eq!(inlet.next(), None);
+        assert_eq!(inlet.take().map(|s| s.seq), Some(0));
+        assert_eq!(inlet.take(), None);
         assert_eq!(feed.counters().operator_repeats, 9_999);
         // Taken, the next stop is a command again.
         feed.offer(op(SetpointKind::Stop, 10_000), 1, MS);
-        assert_eq!(inlet.next().map(|s| s.seq), Some(10_000));
+        assert_eq!(inlet.take().map(|s| s.seq), Some(10_000));
     }
 }

@@ -122,7 +122,7 @@ fn the_setpoint_inlet_hands_over_targets_and_operator_commands_without_allocatin
         feed.offer(goal, 1, (round + 1) * 20_000_000);
         feed.offer(stop, 2, (round + 1) * 20_000_000);
         let n = count_allocations(|| {
-            got = [inlet.next(), inlet.next(), inlet.next()];
+            got = [inlet.take(), inlet.take(), inlet.take()];
         });
         assert_eq!(n, 0, "round {round}: the inlet allocated");
         assert_eq!(got[0].map(|s| s.kind), Some(SetpointKind::Stop as u32));
