@@ -53,6 +53,7 @@
 //!     incarnation: 1,
 //!     limits: Default::default(),
 //!     latched_fault: None,
+//!     origin: rtdrive_loop::controller::DEFAULT_ORIGIN,
 //!     stop: rtdrive_loop::stop::StopConfig::for_robot(&robot, zero, 0.05),
 //! };
 //! let mut core = PlantCore::new(cfg, backend, records, events, Arc::new(SharedStatus::default()));
