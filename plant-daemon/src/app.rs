@@ -131,8 +131,31 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
             dxl.resume = odometry.as_ref().and_then(|o| o.saved());
             let anchor_out = odometry.as_ref().map(|o| o.cell());
             let probe = DynamixelBackend::new(dxl.clone(), law);
+            // The port, before anything else is started: another plant's (or an exclusive
+            // opener's) is refused here with whom it belongs to, having changed nothing on it.
+            // A port that cannot be opened otherwise (an unplugged adapter) is the bridge's
+            // start to find: a lost bus, latched.
+            let port = match rtdrive_dynamixel::serial::SerialPort::open(&dxl.port, dxl.baud) {
+                Ok(p) => {
+                    log(format_args!(
+                        "serial port {}: opened for this plant alone (flock, TIOCEXCL)",
+                        dxl.port
+                    ));
+                    Some(p)
+                }
+                Err(e @ rtdrive_dynamixel::serial::OpenError::Busy { .. }) => {
+                    return Err(anyhow::anyhow!("plant.dynamixel.port: {e}"));
+                }
+                Err(e) => {
+                    log(format_args!("error: plant.dynamixel.port: {e}"));
+                    None
+                }
+            };
             let make = move |node: &IpcNode, ipc: &IpcConfig| {
                 let mut b = DynamixelBackend::new(dxl, law);
+                if let Some(port) = port {
+                    b.set_port(port);
+                }
                 if pose_input {
                     b.set_pose_input(crate::bridge::pose_subscriber(node, ipc)?);
                 }

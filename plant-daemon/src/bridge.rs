@@ -90,7 +90,8 @@ const BUS_BUDGET: f64 = 0.5;
 /// Refuses a baud rate too slow for one transaction per period at `rate_hz`: such a bus would
 /// overrun every period (the loop skipping ticks), which no later setting recovers.
 fn check_bus_budget(c: &DynamixelConfig, law: Law, rate_hz: f64) -> Result<(), ConfigError> {
-    let bytes = c.period_bytes(law);
+    // The busiest period: its transaction, the command's goal write and a check of the tables.
+    let bytes = c.period_bytes(law) + rtdrive_dynamixel::DynamixelBackend::check_bytes(c);
     let busy_s = rtdrive_dynamixel::serial::wire_time_ns(bytes, c.baud) as f64 * 1e-9;
     let period_s = 1.0 / rate_hz;
     if busy_s <= BUS_BUDGET * period_s {

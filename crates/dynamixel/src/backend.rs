@@ -11,9 +11,10 @@
 //!   (set 0 when allowed) and the Baud Rate register, read the limits, arm the Bus Watchdog, zero
 //!   the goals, Torque Enable = 1 last, then the first reading. What it found and changed is in
 //!   [`DynamixelBackend::start_report`].
-//! * **Every period** ([`advance`](crate::plant_api::backend::PlantBackend::advance)): exactly one
-//!   bus transaction, a Sync Write of both goals followed by one Sync Read (or Fast Sync Read) of
-//!   Present Current, Velocity and Position of both servos (10 bytes each). A missing or corrupt
+//! * **Every period** ([`advance`](crate::plant_api::backend::PlantBackend::advance)): one bus
+//!   transaction, a Sync Write of both goals followed by one Sync Read (or Fast Sync Read) of
+//!   Present Current, Velocity and Position of both servos (10 bytes each); every
+//!   [`CHECK_EVERY_PERIODS`]th period a one-byte check of the tables besides (below). A missing or corrupt
 //!   reply costs at most `reply_timeout_us` and leaves the period's sample invalid; nothing is
 //!   replayed or made up. `max_missed_periods` misses in a row are a lost bus.
 //! * **Odometry** from Present Position (32-bit wrap handled) and Present Velocity with the
@@ -28,6 +29,22 @@
 //!   ([`PlantBackend::fault`]). Only [`PlantBackend::enable`], an operator's reset, clears them:
 //!   a Reboot of a servo with a hardware error, the configuration again, the odometry re-anchored
 //!   on the rebooted positions, then Torque Enable.
+//! * **Tables changed behind the bridge.** The port is the bridge's alone ([`crate::serial`]:
+//!   `flock`, `TIOCEXCL`), but root, or a process that opened the tty before, can still write to
+//!   the servos. So while torque is on, every [`CHECK_EVERY_PERIODS`]th period the bridge reads
+//!   one register of both servos, in turn Torque Enable, Bus Watchdog, Torque Enable, Operating
+//!   Mode, and compares it with what it set: torque switched off, a disarmed or changed Bus
+//!   Watchdog, another mode (a reboot or a factory reset of a servo shows as all three) fail the
+//!   run with [`FaultCause::ServoTableChanged`] (a tripped watchdog with
+//!   [`FaultCause::BusWatchdogTripped`]), the path every other fault takes: latched, torque off
+//!   on both servos until an operator's reset configures them again. The check is a transaction
+//!   of its own (a second read before the first's reply would collide on the half-duplex bus),
+//!   made right after a command's goal write, when the period's reading is out and the bus idle
+//!   until the next tick, so that no state and no goal waits for it; when no command comes, at
+//!   the latest [`CHECK_EVERY_PERIODS`] periods later after the period's reading. Torque switched
+//!   off is seen within `4 × CHECK_EVERY_PERIODS` periods (`2 ×` while commands come every
+//!   period), every checked register within twice that. Its bus time is in
+//!   [`BusStats::checks`] and the fields after it.
 //! * **A power cycle** since the saved odometry shows in the Bus Watchdog register (RAM, 0 after
 //!   power-up; the bridge arms it and never clears it at its end): the resume is refused and the
 //!   pose is unknown until one is given ([`crate::odometry`]).
@@ -311,6 +328,106 @@ pub struct BusStats {
     pub max_round_trip_ns: u64,
     /// Sum of round trips, ns (mean = sum / (transactions − missed)).
     pub sum_round_trip_ns: u64,
+    /// Checks of the servos' tables made (see the module docs, "Tables changed behind the
+    /// bridge"): one transaction each, beside the periods'.
+    pub checks: u64,
+    /// Of those, without a complete reply (asked again at the next check).
+    pub checks_missed: u64,
+    /// Sum of the answered checks' round trips (request written → reply read), ns.
+    pub check_sum_round_trip_ns: u64,
+    /// Largest check round trip, ns.
+    pub check_max_round_trip_ns: u64,
+}
+
+/// Every how many periods the bridge checks one register of its servos' tables (module docs,
+/// "Tables changed behind the bridge").
+pub const CHECK_EVERY_PERIODS: u64 = 4;
+
+/// The registers checked, in turn: Torque Enable every other check.
+const CHECKED: [Field; 4] = [
+    table::TORQUE_ENABLE,
+    table::BUS_WATCHDOG,
+    table::TORQUE_ENABLE,
+    table::OPERATING_MODE,
+];
+
+/// `BackendError::Fault::axis` of a check that found a register changed, by checked register
+/// and servo.
+fn changed_axis(f: Field, side: usize) -> &'static str {
+    const TORQUE: [&str; 2] = [
+        "right wheel: torque switched off behind the bridge",
+        "left wheel: torque switched off behind the bridge",
+    ];
+    const WATCHDOG: [&str; 2] = [
+        "right wheel: bus watchdog changed behind the bridge",
+        "left wheel: bus watchdog changed behind the bridge",
+    ];
+    const MODE: [&str; 2] = [
+        "right wheel: operating mode changed behind the bridge",
+        "left wheel: operating mode changed behind the bridge",
+    ];
+    let names = if f == table::TORQUE_ENABLE {
+        TORQUE
+    } else if f == table::BUS_WATCHDOG {
+        WATCHDOG
+    } else {
+        MODE
+    };
+    names[side.min(1)]
+}
+
+/// Reads the status(es) answering a (Fast) Sync Read of `len` bytes of both servos `ids` from
+/// `port` until both came or `deadline` passed; each servo's data into `data[s][..len]`, its
+/// error byte into `errors[s]`. Returns which servos answered.
+#[allow(clippy::too_many_arguments)]
+fn read_sync_reply(
+    port: &SerialPort,
+    dec: &mut Decoder,
+    rx: &mut [u8],
+    ids: &[u8; 2],
+    fast: bool,
+    len: usize,
+    deadline: u64,
+    data: &mut [[u8; 10]; 2],
+    errors: &mut [u8; 2],
+) -> Result<[bool; 2], crate::serial::IoError> {
+    let mut got = [false; 2];
+    'read: while !(got[0] && got[1]) {
+        let k = port.read_until(rx, deadline)?;
+        if k == 0 {
+            break;
+        }
+        for i in 0..k {
+            if let Some(Ok(())) = dec.push(rx[i]) {
+                let p = dec.packet();
+                if p.instruction != inst::STATUS {
+                    continue;
+                }
+                if fast {
+                    let mut blocks: [Option<FastBlock<'_>>; 2] = [None; 2];
+                    if protocol::fast_sync_blocks(&p, len, &mut blocks).is_ok() {
+                        for b in blocks.iter().flatten() {
+                            if let Some(s) = ids.iter().position(|&id| id == b.id) {
+                                data[s][..len].copy_from_slice(b.data);
+                                errors[s] = b.error;
+                                got[s] = true;
+                            }
+                        }
+                    }
+                } else if let Some(s) = ids.iter().position(|&id| id == p.id) {
+                    if p.data().len() == len {
+                        data[s][..len].copy_from_slice(p.data());
+                        errors[s] = p.error().unwrap_or(0);
+                        got[s] = true;
+                    }
+                }
+                if got[0] && got[1] {
+                    break 'read;
+                }
+            }
+        }
+    }
+    Ok(got)
 }
 
 const SIDES: [&str; 2] = ["right wheel", "left wheel"];
@@ -418,6 +535,12 @@ pub struct DynamixelBackend {
     start_fault: Option<FaultCause>,
     /// Torque is on.
     enabled: bool,
+    /// The Bus Watchdog value the bridge armed (0: off).
+    watchdog_units: u32,
+    /// Periods since the last check of the servos' tables.
+    periods_since_check: u64,
+    /// How many checks were answered: the index of the next register in [`CHECKED`].
+    checks_answered: u64,
 }
 
 impl std::fmt::Debug for DynamixelBackend {
@@ -477,7 +600,106 @@ impl DynamixelBackend {
             pose_unknown: false,
             start_fault: None,
             enabled: false,
+            watchdog_units: 0,
+            periods_since_check: 0,
+            checks_answered: 0,
         }
+    }
+
+    /// Gives the bridge its port, opened already ([`SerialPort::open`]: exclusive): `start`
+    /// uses it instead of opening `port` itself. A daemon opens it before its real-time setup,
+    /// so that a port held by another plant is refused with [`crate::serial::OpenError`]'s
+    /// whole message, before anything else is started.
+    pub fn set_port(&mut self, port: SerialPort) {
+        self.port = Some(port);
+    }
+
+    /// Bytes on the bus of one check of the servos' tables (a one-byte read of both, with its
+    /// reply).
+    pub fn check_bytes(cfg: &DynamixelConfig) -> usize {
+        let mut buf = [0u8; 64];
+        let ids = [cfg.right_id, cfg.left_id];
+        let f = table::TORQUE_ENABLE;
+        if cfg.fast_sync_read {
+            protocol::fast_sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + protocol::fast_sync_status(&mut buf, &[(ids[0], 0, &[0]), (ids[1], 0, &[0])])
+                    .unwrap_or(0)
+        } else {
+            protocol::sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + 2 * protocol::status(&mut buf, ids[0], 0, &[0]).unwrap_or(0)
+        }
+    }
+
+    /// Reads the next register of [`CHECKED`] of both servos and compares it with what the
+    /// bridge set (module docs, "Tables changed behind the bridge"). A check without a whole
+    /// reply is counted and asked again next time; a lost bus is the periods' to find.
+    fn check_tables(&mut self) -> Result<(), BackendError> {
+        self.periods_since_check = 0;
+        let f = CHECKED[(self.checks_answered % CHECKED.len() as u64) as usize];
+        let io = BackendError::Communication { device: "bus" };
+        let n = if self.cfg.fast_sync_read {
+            protocol::fast_sync_read(&mut self.tx, f.addr, f.len, &self.ids)
+        } else {
+            protocol::sync_read(&mut self.tx, f.addr, f.len, &self.ids)
+        }
+        .map_err(|_| io)?;
+        let timeout = self.timeout_ns();
+        let Some(port) = self.port.as_ref() else {
+            return Err(BackendError::NotStarted);
+        };
+        port.discard_input();
+        self.dec.reset();
+        let t_send = monotonic_ns();
+        port.write_all(&self.tx[..n], t_send + timeout)
+            .map_err(|_| io)?;
+        let mut data = [[0u8; 10]; 2];
+        let mut errors = [0u8; 2];
+        let got = read_sync_reply(
+            port,
+            &mut self.dec,
+            &mut self.rx,
+            &self.ids,
+            self.cfg.fast_sync_read,
+            f.len as usize,
+            t_send + timeout,
+            &mut data,
+            &mut errors,
+        )
+        .map_err(|_| io)?;
+        self.stats.checks += 1;
+        if !(got[0] && got[1]) {
+            self.stats.checks_missed += 1;
+            return Ok(());
+        }
+        let rt = monotonic_ns() - t_send;
+        self.stats.check_sum_round_trip_ns += rt;
+        self.stats.check_max_round_trip_ns = self.stats.check_max_round_trip_ns.max(rt);
+        self.checks_answered += 1;
+        let want = if f == table::TORQUE_ENABLE {
+            1
+        } else if f == table::BUS_WATCHDOG {
+            self.watchdog_units
+        } else {
+            self.law.operating_mode() as u32
+        };
+        for s in 0..2 {
+            let v = data[s][0] as u32;
+            if f == table::BUS_WATCHDOG && v == table::WATCHDOG_TRIPPED as u32 {
+                return Err(BackendError::Fault {
+                    axis: WATCHDOG_AXIS[s],
+                    code: v,
+                    cause: FaultCause::BusWatchdogTripped,
+                });
+            }
+            if v != want {
+                return Err(BackendError::Fault {
+                    axis: changed_axis(f, s),
+                    code: v,
+                    cause: FaultCause::ServoTableChanged,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Publishes the odometry anchor (pose and Present Positions) into `cell` every period, and
@@ -780,44 +1002,20 @@ impl DynamixelBackend {
         let deadline = t_send + self.timeout_ns();
         let io = BackendError::Communication { device: "bus" };
         port.write_all(&self.tx[..n], deadline).map_err(|_| io)?;
-        let mut got = [false; 2];
         let mut data = [[0u8; 10]; 2];
         let mut errors = [0u8; 2];
-        'read: while !(got[0] && got[1]) {
-            let k = port.read_until(&mut self.rx, deadline).map_err(|_| io)?;
-            if k == 0 {
-                break;
-            }
-            for i in 0..k {
-                if let Some(Ok(())) = self.dec.push(self.rx[i]) {
-                    let p = self.dec.packet();
-                    if p.instruction != inst::STATUS {
-                        continue;
-                    }
-                    if self.cfg.fast_sync_read {
-                        let mut blocks: [Option<FastBlock<'_>>; 2] = [None; 2];
-                        if protocol::fast_sync_blocks(&p, f.len as usize, &mut blocks).is_ok() {
-                            for b in blocks.iter().flatten() {
-                                if let Some(s) = self.ids.iter().position(|&id| id == b.id) {
-                                    data[s].copy_from_slice(b.data);
-                                    errors[s] = b.error;
-                                    got[s] = true;
-                                }
-                            }
-                        }
-                    } else if let Some(s) = self.ids.iter().position(|&id| id == p.id) {
-                        if p.data().len() == f.len as usize {
-                            data[s].copy_from_slice(p.data());
-                            errors[s] = p.error().unwrap_or(0);
-                            got[s] = true;
-                        }
-                    }
-                    if got[0] && got[1] {
-                        break 'read;
-                    }
-                }
-            }
-        }
+        let got = read_sync_reply(
+            port,
+            &mut self.dec,
+            &mut self.rx,
+            &self.ids,
+            self.cfg.fast_sync_read,
+            f.len as usize,
+            deadline,
+            &mut data,
+            &mut errors,
+        )
+        .map_err(|_| io)?;
         let now = monotonic_ns();
         self.stats.transactions += 1;
         if !(got[0] && got[1]) {
@@ -942,9 +1140,11 @@ impl DynamixelBackend {
         self.velocity_limit[s] = self.read_reg(s, table::VELOCITY_LIMIT)?;
         // 0 clears a tripped watchdog; then arm it.
         self.write_reg(s, table::BUS_WATCHDOG, 0)?;
+        self.watchdog_units = 0;
         if self.cfg.bus_watchdog_ms > 0 {
             let units = (self.cfg.bus_watchdog_ms / table::WATCHDOG_UNIT_MS).clamp(1, 127);
             self.write_reg(s, table::BUS_WATCHDOG, units)?;
+            self.watchdog_units = units;
         }
         Ok(())
     }
@@ -1070,12 +1270,16 @@ impl PlantBackend for DynamixelBackend {
         if let Some(w) = latency_timer_warning(&self.cfg.port) {
             self.report.notes.push(w);
         }
-        let port = SerialPort::open(&self.cfg.port, self.cfg.baud).map_err(|_| {
-            BackendError::Communication {
-                device: "serial port",
-            }
-        })?;
-        self.port = Some(port);
+        if self.port.is_none() {
+            let port = SerialPort::open(&self.cfg.port, self.cfg.baud).map_err(|_| {
+                BackendError::Communication {
+                    device: "serial port",
+                }
+            })?;
+            self.port = Some(port);
+        }
+        self.periods_since_check = 0;
+        self.checks_answered = 0;
         self.start_fault = None;
         self.pose_unknown = false;
         self.bring_up(ctx.torque_off)?;
@@ -1129,12 +1333,23 @@ impl PlantBackend for DynamixelBackend {
         self.goal_steps = self.goal_steps_of(input);
         self.round_goals();
         self.rounded_since_cycle = true;
-        self.send_goals()
+        self.send_goals()?;
+        // The goal is out and the period's reading too: the bus is idle until the next tick.
+        if self.enabled && self.periods_since_check >= CHECK_EVERY_PERIODS {
+            self.check_tables()?;
+        }
+        Ok(())
     }
 
     fn advance(&mut self, period: Period) -> Result<(), BackendError> {
         self.count_period(period)?;
-        self.cycle()
+        self.cycle()?;
+        self.periods_since_check += 1;
+        // No command came to make the check after: make it here, after the reading.
+        if self.enabled && self.periods_since_check >= 2 * CHECK_EVERY_PERIODS {
+            self.check_tables()?;
+        }
+        Ok(())
     }
 
     /// A period of a stall: counted, not measured. One bus transaction per skipped period

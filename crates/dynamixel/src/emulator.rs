@@ -1168,7 +1168,13 @@ fn handle(w: &mut World, p: &protocol::Packet<'_>, r: &mut Reply) -> bool {
             if ours.is_empty() {
                 return false;
             }
-            w.sampled_at_ns = Some(now);
+            // A reading of the present block (not the bridge's check of a register) starts the
+            // dead time that the next goal write ends.
+            let present = table::PRESENT_BLOCK;
+            if addr <= present.addr as usize && addr + len >= (present.addr + present.len) as usize
+            {
+                w.sampled_at_ns = Some(now);
+            }
             if p.instruction == inst::SYNC_READ {
                 let mut off = 0;
                 for &s in ours {

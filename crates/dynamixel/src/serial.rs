@@ -14,6 +14,20 @@
 //! after each partial read would stretch that budget by every wake-up's latency; computing the
 //! time left to one absolute deadline keeps a missing reply's cost at exactly the budget.
 //!
+//! # The port is the plant's alone
+//!
+//! [`SerialPort::open`] takes an exclusive `flock(2)` on the device before it changes anything on
+//! it, then sets `TIOCEXCL`. The lock refuses a second rtdrive plant (root's too: `flock` knows no
+//! privilege) before it has written a byte or touched the line settings the first one runs on —
+//! a second plant that got as far as its start-up would switch the servos' torque off under the
+//! first. `TIOCEXCL` makes the kernel refuse every later `open` of the tty with `EBUSY` to
+//! processes without `CAP_SYS_ADMIN` (a terminal program, a script of another member of the
+//! adapter's group), which take no lock. Dropping the port clears `TIOCEXCL` again (the flag
+//! belongs to the tty, which outlives this descriptor when another one is open, as a pty's is).
+//! Root can still open the tty, and a process that opened it before the plant keeps its
+//! descriptor: for those the bridge checks the servos' tables itself
+//! ([`crate::backend`], "Tables changed behind the bridge").
+//!
 //! # USB adapters
 //!
 //! FTDI-based adapters (the U2D2 among them) hold received bytes for up to their *latency timer*
@@ -47,6 +61,18 @@ pub enum OpenError {
         step: &'static str,
         /// The OS error.
         source: std::io::Error,
+    },
+    /// Another process holds the port: its `flock` (another rtdrive plant), or its
+    /// `TIOCEXCL` (`open` failed with `EBUSY`).
+    #[error(
+        "cannot open {path}: the port is in use by another process ({holder}); one plant per \
+         bus: stop the other one, or give this instance a port of its own"
+    )]
+    Busy {
+        /// The path.
+        path: String,
+        /// Who holds it, as far as can be seen (`pid 1234, rtdrive-plant`; or how it refused).
+        holder: String,
     },
     /// The baud rate is outside the supported range.
     #[error("baud rate {baud} outside 9600 ..= 4 500 000")]
@@ -163,10 +189,50 @@ fn configure_raw(fd: RawFd, baud: Option<u32>, path: &str) -> Result<(), OpenErr
 pub struct SerialPort {
     fd: OwnedFd,
     baud: u32,
+    /// This descriptor set `TIOCEXCL` (cleared again on drop).
+    exclusive: bool,
+}
+
+/// `dev:ino` of `/proc/locks` for the file open on `fd` (`MAJOR:MINOR:INODE` of the filesystem
+/// holding the node, major and minor in hex, as the kernel prints them).
+fn lock_key(fd: RawFd) -> Option<String> {
+    // SAFETY: fstat fills a plain struct.
+    let mut st: libc::stat = unsafe { std::mem::zeroed() };
+    if unsafe { libc::fstat(fd, &mut st) } != 0 {
+        return None;
+    }
+    let (major, minor) = (libc::major(st.st_dev), libc::minor(st.st_dev));
+    Some(format!("{major:02x}:{minor:02x}:{}", st.st_ino))
+}
+
+/// Who holds the `flock` on the file open on `fd`: `pid N, COMM` from `/proc/locks`, or why that
+/// cannot be seen (a unit with `ProcSubset=pid` has no `/proc/locks`).
+fn lock_holder(fd: RawFd) -> String {
+    let unseen =
+        "it holds an exclusive lock on it (flock), as a running rtdrive plant does".to_string();
+    let (Some(key), Ok(locks)) = (lock_key(fd), std::fs::read_to_string("/proc/locks")) else {
+        return unseen;
+    };
+    // `1: FLOCK  ADVISORY  WRITE 1234 00:05:87 0 EOF`
+    for line in locks.lines() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() >= 6 && f[1] == "FLOCK" && f[5] == key {
+            let comm = std::fs::read_to_string(format!("/proc/{}/comm", f[4]))
+                .map(|c| c.trim().to_string())
+                .unwrap_or_else(|_| "?".into());
+            return format!(
+                "pid {}, {comm}, holds an exclusive lock on it (flock)",
+                f[4]
+            );
+        }
+    }
+    unseen
 }
 
 impl SerialPort {
-    /// Opens `path` at `baud` (9600 ..= 4 500 000).
+    /// Opens `path` at `baud` (9600 ..= 4 500 000), for this process alone: an exclusive
+    /// `flock` first (refused: [`OpenError::Busy`], the port untouched), then `TIOCEXCL`, then
+    /// the line settings (see the [module docs](self)).
     pub fn open(path: &str, baud: u32) -> Result<Self, OpenError> {
         if !(9_600..=4_500_000).contains(&baud) {
             return Err(OpenError::Baud { baud });
@@ -183,17 +249,62 @@ impl SerialPort {
             )
         };
         if fd < 0 {
+            let source = std::io::Error::last_os_error();
+            if source.raw_os_error() == Some(libc::EBUSY) {
+                return Err(OpenError::Busy {
+                    path: path.to_string(),
+                    holder: "it opened the port exclusively (TIOCEXCL): open(2) says \
+                             \"Device or resource busy\""
+                        .into(),
+                });
+            }
             return Err(OpenError::Open {
                 path: path.to_string(),
-                source: std::io::Error::last_os_error(),
+                source,
             });
         }
         // SAFETY: fd was just opened and is owned here.
         let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-        configure_raw(fd.as_raw_fd(), Some(baud), path)?;
-        let port = SerialPort { fd, baud };
+        // Before anything is changed on the port: a second plant must leave the first one's
+        // line settings and bytes alone.
+        // SAFETY: flock on an owned fd.
+        if unsafe { libc::flock(fd.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let source = std::io::Error::last_os_error();
+            if source.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                return Err(OpenError::Busy {
+                    path: path.to_string(),
+                    holder: lock_holder(fd.as_raw_fd()),
+                });
+            }
+            return Err(OpenError::Configure {
+                path: path.to_string(),
+                step: "flock",
+                source,
+            });
+        }
+        // SAFETY: plain ioctl on an owned fd.
+        if unsafe { libc::ioctl(fd.as_raw_fd(), libc::TIOCEXCL) } != 0 {
+            return Err(OpenError::Configure {
+                path: path.to_string(),
+                step: "TIOCEXCL",
+                source: std::io::Error::last_os_error(),
+            });
+        }
+        let port = SerialPort {
+            fd,
+            baud,
+            exclusive: true,
+        };
+        configure_raw(port.fd.as_raw_fd(), Some(baud), path)?;
         port.discard_input();
         Ok(port)
+    }
+
+    /// Whether the tty is in exclusive mode (`TIOCGEXCL`): no further `open` but root's.
+    pub fn is_exclusive(&self) -> bool {
+        let mut v: libc::c_int = 0;
+        // SAFETY: TIOCGEXCL writes one int.
+        unsafe { libc::ioctl(self.fd.as_raw_fd(), libc::TIOCGEXCL, &mut v) == 0 && v != 0 }
     }
 
     /// Wraps an already open descriptor (a pty master): non-blocking, raw when it is a tty.
@@ -206,7 +317,11 @@ impl SerialPort {
         }
         // A pty master takes termios calls for its slave; ignore failure on non-ttys.
         let _ = configure_raw(raw, None, "fd");
-        Ok(SerialPort { fd, baud })
+        Ok(SerialPort {
+            fd,
+            baud,
+            exclusive: false,
+        })
     }
 
     /// The configured baud rate.
@@ -321,6 +436,18 @@ impl SerialPort {
             if n == 0 {
                 break;
             }
+        }
+    }
+}
+
+impl Drop for SerialPort {
+    /// Clears `TIOCEXCL`: the tty may stay open elsewhere (a pty's other descriptors), and the
+    /// next plant, without `CAP_SYS_ADMIN`, must be able to open it. The `flock` goes with the
+    /// descriptor.
+    fn drop(&mut self) {
+        if self.exclusive {
+            // SAFETY: plain ioctl on an owned fd.
+            unsafe { libc::ioctl(self.fd.as_raw_fd(), libc::TIOCNXCL) };
         }
     }
 }

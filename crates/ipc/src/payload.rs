@@ -175,6 +175,10 @@ u32_enum! {
         ScenarioMismatch = 5,
         /// Another fault of the drive backend.
         DriveFault = 6,
+        /// A servo's control table no longer holds what the bridge set (torque switched off,
+        /// the Bus Watchdog or the mode changed, a reboot or a reset): another process reached
+        /// the bus. Stop category 0.
+        ServoTableChanged = 7,
     }
 }
 
@@ -189,12 +193,13 @@ impl FaultCause {
             FaultCause::OdometryRefused => "odometry_refused",
             FaultCause::ScenarioMismatch => "scenario_mismatch",
             FaultCause::DriveFault => "drive_fault",
+            FaultCause::ServoTableChanged => "servo_table_changed",
         }
     }
 
     /// The cause of `name` ([`as_str`](Self::as_str)), if it is one.
     pub fn from_name(name: &str) -> Option<FaultCause> {
-        (0..=6)
+        (0..=7)
             .filter_map(|v| FaultCause::try_from(v).ok())
             .find(|c| c.as_str() == name)
     }
@@ -208,6 +213,7 @@ impl FaultCause {
                 | FaultCause::BusLost
                 | FaultCause::BusWatchdogTripped
                 | FaultCause::DriveFault
+                | FaultCause::ServoTableChanged
         )
     }
 }
@@ -824,7 +830,7 @@ mod tests {
         for v in 0..4 {
             assert_eq!(u32::from(OperatingState::try_from(v).unwrap()), v);
         }
-        for v in 0..7 {
+        for v in 0..8 {
             let c = FaultCause::try_from(v).unwrap();
             assert_eq!(FaultCause::from_name(c.as_str()), Some(c));
         }
