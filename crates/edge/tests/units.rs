@@ -147,3 +147,172 @@ fn the_judge_follows_systemd_service_5() {
     };
     assert!(!plain.restarts("0"));
 }
+
+/// Every `key=value` of a unit's `[Service]` section, in order (comments left out).
+fn service_settings(unit: &str) -> Vec<(String, String)> {
+    let path = rtdrive_testkit::repo_path(&format!("deploy/systemd/{unit}"));
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut section = String::new();
+    let mut out = Vec::new();
+    for line in text.lines().map(str::trim) {
+        if line.starts_with('[') {
+            section = line.to_string();
+            continue;
+        }
+        if section != "[Service]" || line.starts_with('#') {
+            continue;
+        }
+        if let Some((k, v)) = line.split_once('=') {
+            out.push((k.trim().to_string(), v.trim().to_string()));
+        }
+    }
+    out
+}
+
+fn values<'a>(settings: &'a [(String, String)], key: &str) -> Vec<&'a str> {
+    settings
+        .iter()
+        .filter(|(k, _)| k == key)
+        .map(|(_, v)| v.as_str())
+        .collect()
+}
+
+#[test]
+fn the_plant_unit_reaches_its_devices_through_an_allow_list_and_not_the_dialout_group() {
+    let plant = service_settings("rtdrive-plant@.service");
+    for (k, v) in &plant {
+        assert!(
+            !v.split_whitespace().any(|w| w == "dialout"),
+            "{k}={v}: the plant is not in dialout (its adapter is group rtdrive's)"
+        );
+    }
+    assert_eq!(values(&plant, "DevicePolicy"), ["closed"]);
+    let allowed = values(&plant, "DeviceAllow");
+    for want in ["char-tty* rw", "char-pts rw", "/dev/cpu_dma_latency rw"] {
+        assert!(
+            allowed.contains(&want),
+            "DeviceAllow={want} missing: {allowed:?}"
+        );
+    }
+    assert_eq!(allowed.len(), 3, "no other device: {allowed:?}");
+    // With an allow-list of its own, ProtectClock= (which adds char-rtc r) costs nothing.
+    assert_eq!(values(&plant, "ProtectClock"), ["yes"]);
+    let controller = service_settings("rtdrive-controller@.service");
+    assert_eq!(values(&controller, "DevicePolicy"), ["closed"]);
+    assert_eq!(
+        values(&controller, "DeviceAllow"),
+        ["/dev/cpu_dma_latency rw"]
+    );
+    for s in [&plant, &controller] {
+        assert_eq!(values(s, "PrivateNetwork"), ["yes"]);
+        assert_eq!(values(s, "IPAddressDeny"), ["any"]);
+    }
+}
+
+#[test]
+fn the_packaged_udev_rule_gives_the_u2d2_by_usb_id_to_group_rtdrive() {
+    let rules = std::fs::read_to_string(rtdrive_testkit::repo_path("deploy/udev/60-rtdrive.rules"))
+        .unwrap();
+    let adapter: Vec<&str> = rules
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#') && l.contains("idVendor"))
+        .collect();
+    assert_eq!(adapter.len(), 1, "{adapter:?}");
+    let rule = adapter[0];
+    for part in [
+        r#"SUBSYSTEM=="tty""#,
+        r#"ATTRS{idVendor}=="0403""#,
+        r#"ATTRS{idProduct}=="6014""#,
+        r#"GROUP="rtdrive""#,
+        r#"MODE="0660""#,
+    ] {
+        assert!(rule.contains(part), "{part} missing from {rule}");
+    }
+    // The package ships that file (beside the units).
+    let script =
+        std::fs::read_to_string(rtdrive_testkit::repo_path("scripts/package-deb.sh")).unwrap();
+    assert!(
+        script.contains(
+            "deploy/udev/60-rtdrive.rules \"$root/usr/lib/udev/rules.d/60-rtdrive.rules\""
+        ),
+        "scripts/package-deb.sh installs deploy/udev/60-rtdrive.rules"
+    );
+}
+
+/// `systemd-analyze security --offline=yes` of a unit file as installed for instance robot1
+/// (`None` without systemd-analyze: reported, not a failure).
+fn security_score(unit: &str, dir: &std::path::Path) -> Option<String> {
+    let instance = unit.replace("@.service", "@robot1.service");
+    std::fs::copy(
+        rtdrive_testkit::repo_path(&format!("deploy/systemd/{unit}")),
+        dir.join(&instance),
+    )
+    .unwrap();
+    let out = std::process::Command::new("systemd-analyze")
+        .args(["security", "--offline=yes", &instance])
+        .current_dir(dir)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let line = text
+        .lines()
+        .find(|l| l.contains("Overall exposure level"))?;
+    // `→ Overall exposure level for rtdrive-plant@robot1.service: 1.1 OK 🙂`
+    let score = line.rsplit(": ").next()?.split_whitespace().next()?;
+    Some(score.to_string())
+}
+
+#[test]
+fn docs_install_md_gives_each_units_measured_security_score_and_no_device_list_left_out_on_purpose()
+{
+    let docs = std::fs::read_to_string(rtdrive_testkit::repo_path("docs/install.md")).unwrap();
+    let not_set = docs
+        .split("Not set, on purpose:")
+        .nth(1)
+        .map(|t| t.split("\n\n").next().unwrap_or(""))
+        .unwrap_or("");
+    assert!(
+        !not_set.contains("DevicePolicy")
+            && !not_set.contains("DeviceAllow")
+            && !not_set.contains("device allow-list"),
+        "docs/install.md still leaves the plant's device allow-list out: {not_set}"
+    );
+    let unit = std::fs::read_to_string(rtdrive_testkit::repo_path(
+        "deploy/systemd/rtdrive-plant@.service",
+    ))
+    .unwrap();
+    // The comment: its first line's rest and the comment lines after it.
+    let mut lines = unit
+        .split("Not set, on purpose:")
+        .nth(1)
+        .unwrap_or("")
+        .lines();
+    let first = lines.next().unwrap_or("").to_string();
+    let unit_not_set: String = std::iter::once(first)
+        .chain(lines.take_while(|l| l.starts_with('#')).map(str::to_string))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(
+        !unit_not_set.contains("DevicePolicy"),
+        "the plant unit still leaves DevicePolicy= out: {unit_not_set}"
+    );
+    let dir = std::env::temp_dir().join(format!("rtdrive-units-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (unit, name) in [
+        ("rtdrive-controller@.service", "controller"),
+        ("rtdrive-plant@.service", "plant"),
+    ] {
+        let Some(score) = security_score(unit, &dir) else {
+            eprintln!("skipped: no systemd-analyze to measure {unit}");
+            continue;
+        };
+        eprintln!("systemd-analyze security --offline=yes: {unit} {score}");
+        let said = format!("the {name} unit {score}");
+        assert!(
+            docs.contains("`systemd-analyze security --offline=yes`") && docs.contains(&said),
+            "docs/install.md must say `systemd-analyze security --offline=yes` rates \"{said}\" \
+             (the measured score)"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
