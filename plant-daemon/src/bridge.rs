@@ -353,15 +353,18 @@ mod tests {
     #[test]
     fn a_baud_too_slow_for_one_transaction_per_period_is_refused_naming_the_minimum() {
         let mut c = DynamixelConfig::new("/dev/null", 0.033, 0.287);
-        // Current mode, Fast Sync Read: 2 × 20 + 16 + 36 bytes, 920 µs at 1 Mbps.
+        // Current mode, Fast Sync Read: 2 × 20 + 16 + 36 bytes, and a check of the tables
+        // (16 + 18 bytes) in the busiest period: 1260 µs at 1 Mbps.
         assert_eq!(c.period_bytes(Law::Torque), 92);
+        assert_eq!(rtdrive_dynamixel::DynamixelBackend::check_bytes(&c), 34);
         c.baud = 1_000_000;
         let err = check_bus_budget(&c, Law::Torque, 1000.0)
             .unwrap_err()
             .to_string();
         assert!(err.contains("plant.dynamixel.baud"), "{err}");
-        assert!(err.contains("920 µs of the 1000 µs period"), "{err}");
-        assert!(err.contains("use at least 1840000 baud"), "{err}");
+        assert!(err.contains("126 bytes per period"), "{err}");
+        assert!(err.contains("1260 µs of the 1000 µs period"), "{err}");
+        assert!(err.contains("use at least 2520000 baud"), "{err}");
         // The same bus at 500 Hz, and 4 Mbps at 1 kHz, fit.
         check_bus_budget(&c, Law::Torque, 500.0).unwrap();
         c.baud = 4_000_000;
