@@ -150,7 +150,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     });
     let service = config("robot-dynamixel.toml");
     let s0 = setup.initial_state;
-    let sets = [
+    let mut sets = vec![
         root,
         format!("ipc.prefix={prefix}"),
         format!("plant.dynamixel.port=\"{}\"", emu.path()),
@@ -163,6 +163,10 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         "plant.dynamixel.reply_timeout_us=20000".into(),
         "plant.dynamixel.max_missed_periods=200".into(),
     ];
+    if spec.pose_feed {
+        // The emulator's feed is the one pose source (its node's name).
+        sets.push("plant.dynamixel.pose_source=\"rtdrive-dxl-emu\"".into());
+    }
     let mut args: Vec<String> = vec![
         "run".into(),
         cfg.display().to_string(),

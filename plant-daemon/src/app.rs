@@ -123,6 +123,7 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
                 &probe,
                 move |_node, _ipc| Ok(SimulatorBackend::from_setup(&setup)),
                 None,
+                None,
             )
         }
         BackendKind::Dynamixel => {
@@ -151,20 +152,36 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
                     None
                 }
             };
-            let make = move |node: &IpcNode, ipc: &IpcConfig| {
+            // The external pose, received off the loop thread (one source, a bounded rate).
+            let pose = match pose_input {
+                true => Some(crate::bridge::pose_input(&cfg, &dxl)?),
+                false => None,
+            };
+            let pose_ends = pose
+                .as_ref()
+                .map(|p| (Arc::clone(&p.cell), Arc::clone(&p.counters)));
+            let pose_counters = pose.as_ref().map(|p| Arc::clone(&p.counters));
+            let make = move |_node: &IpcNode, _ipc: &IpcConfig| {
                 let mut b = DynamixelBackend::new(dxl, law);
                 if let Some(port) = port {
                     b.set_port(port);
                 }
-                if pose_input {
-                    b.set_pose_input(crate::bridge::pose_subscriber(node, ipc)?);
+                if let Some((cell, counters)) = pose_ends {
+                    b.set_pose_input(cell, counters);
                 }
                 if let Some(cell) = anchor_out {
                     b.set_anchor_output(cell);
                 }
                 Ok(b)
             };
-            run_with(args, &cfg, &probe, make, odometry)
+            let exit = run_with(args, &cfg, &probe, make, odometry, pose_counters);
+            if let Some(p) = pose {
+                log(format_args!(
+                    "pose: {}",
+                    crate::bridge::pose_counts_line(&p.stop())
+                ));
+            }
+            exit
         }
     }
 }
@@ -180,6 +197,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     probe: &P,
     make: impl MakeBackend<B> + 'static,
     mut odometry: Option<crate::bridge::OdometryFile>,
+    pose: Option<Arc<rtdrive_dynamixel::pose::PoseCounters>>,
 ) -> anyhow::Result<Exit> {
     let setup = &cfg.scenario.setup;
     let service = &cfg.service;
@@ -279,6 +297,9 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     let shared = Arc::new(SharedStatus::default());
     let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
     monitor.set_runtime_dir(runtime);
+    if let Some(p) = pose {
+        monitor.set_pose_counters(p);
+    }
     monitor.set_identity(
         cfg.scenario.digest(),
         (1e9 / cfg.scenario.setup.rate_hz).round() as u64,
@@ -565,6 +586,7 @@ fn write_report(
         fault: outcome.fault.map(FaultCause::as_str),
         warnings: &setup.warnings,
         recording: monitor.recording_report(),
+        pose: monitor.pose_counts(),
     };
     match report::write_outputs(dir, &report, monitor) {
         Ok(files) => {

@@ -11,11 +11,10 @@ use rtdrive_config::service::{DynamixelMode, DynamixelSettings};
 use rtdrive_config::ConfigError;
 use rtdrive_dynamixel::{DynamixelConfig, Law};
 use rtdrive_edge::args::DaemonConfig;
-use rtdrive_ipc::{IpcConfig, IpcNode, PoseSubscriber, Subscriber};
 
-use crate::app::StartError;
 use crate::monitor::log;
 use rtdrive_dynamixel::odometry::{AnchorCell, OdometryAnchor};
+use rtdrive_dynamixel::pose::{PoseCounts, PoseInput, ReceiverConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -151,6 +150,15 @@ fn convert(
     c.zero_return_delay = d.zero_return_delay;
     c.start_pose = d.start_pose;
     c.pose_max_age_ms = d.pose_max_age_ms;
+    c.pose_source = d.pose_source.clone();
+    c.pose_max_rate_hz = d.pose_max_rate_hz;
+    c.pose_future_ms = d.pose_future_ms;
+    c.pose_max_jump_m = d.pose_max_jump_m;
+    c.pose_max_jump_rad = d.pose_max_jump_rad;
+    c.pose_relocalize_fixes = d.pose_relocalize_fixes;
+    // A fix beyond the robot's workspace is refused (a hardware run has one: the scenario's
+    // `[workspace]` is required there).
+    c.workspace_position_max = cfg.scenario.setup.workspace.map(|w| w.position_max);
     c.resume_max_travel_m =
         Some(
             d.resume_travel_for_radius(r)
@@ -163,10 +171,63 @@ fn convert(
     Ok((c, law, d.pose_max_age_ms > 0.0))
 }
 
-/// The bridge's subscriber of `rtdrive/<instance>/pose` (newest sample only; the history slot
-/// gives a start pose published before the plant started).
-pub fn pose_subscriber(node: &IpcNode, ipc: &IpcConfig) -> Result<PoseSubscriber, StartError> {
-    Ok(Subscriber::builder(node, ipc).history(true).create()?)
+/// The bridge's external pose input: `rtdrive/<instance>/pose` received on a thread of its own
+/// (`rtdrive_dynamixel::pose`: the one source `pose_source`, at most `pose_max_rate_hz`, the
+/// rest counted and logged once a second), its first wake-up done (a pose published before the
+/// plant started is there for the bridge's start).
+pub fn pose_input(cfg: &DaemonConfig, d: &DynamixelConfig) -> anyhow::Result<PoseInput> {
+    let ipc = &cfg.service.ipc;
+    let node = match ipc.instance_name() {
+        Ok(i) => rtdrive_ipc::node_name(rtdrive_ipc::Role::Plant, &i),
+        Err(_) => "rtdrive-plant".into(),
+    };
+    if d.pose_source.is_empty() {
+        log(format_args!(
+            "pose: no plant.dynamixel.pose_source: no localiser's pose is taken, only the \
+             operator's (`rtdrive reset --pose`); every other publisher's is counted and dropped"
+        ));
+    } else {
+        log(format_args!(
+            "pose: taken from the node `{}` only, at most {} Hz; future > {} ms, jumps > {} m / {} \
+             rad refused ({} agreeing fixes re-localise), |x|, |y| <= {} m",
+            d.pose_source,
+            d.pose_max_rate_hz,
+            d.pose_future_ms,
+            d.pose_max_jump_m,
+            d.pose_max_jump_rad,
+            d.pose_relocalize_fixes,
+            d.pose_limits().position_max
+        ));
+    }
+    let rc = ReceiverConfig {
+        source: d.pose_source.clone(),
+        max_rate_hz: d.pose_max_rate_hz,
+    };
+    PoseInput::spawn(ipc, &node, rc, |line| log(format_args!("{line}")))
+        .map_err(|e| anyhow::anyhow!("cannot start the pose input: {e}"))
+}
+
+/// The pose counts in one line (the plant's log at its end).
+pub fn pose_counts_line(c: &PoseCounts) -> String {
+    format!(
+        "{} samples received ({} more overwritten unread), {} handed to the bridge, {} superseded \
+         (above pose_max_rate_hz), {} foreign, {} not valid; the bridge took {} ({} the \
+         operator's, {} re-localisations) and refused {} in the future, {} outside the \
+         workspace, {} jumps, {} stale",
+        c.received,
+        c.overwritten,
+        c.handed,
+        c.superseded,
+        c.foreign,
+        c.not_valid,
+        c.accepted,
+        c.operator,
+        c.relocalizations,
+        c.future,
+        c.outside,
+        c.jumps,
+        c.stale
+    )
 }
 
 /// How often the saved odometry is brought up to date while the bridge runs.

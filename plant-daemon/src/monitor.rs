@@ -82,6 +82,8 @@ pub struct Monitor {
     runtime: Option<InstanceDir>,
     /// What the latched fault's file should say of it (the backend's error, once known).
     fault_detail: String,
+    /// A bridge's external pose counts, for the report.
+    pose: Option<Arc<rtdrive_dynamixel::pose::PoseCounters>>,
 }
 
 impl Monitor {
@@ -118,7 +120,18 @@ impl Monitor {
             alarm: OutputAlarm::default(),
             runtime: None,
             fault_detail: String::new(),
+            pose: None,
         })
+    }
+
+    /// Reports these external pose counts (a bridge's).
+    pub fn set_pose_counters(&mut self, counters: Arc<rtdrive_dynamixel::pose::PoseCounters>) {
+        self.pose = Some(counters);
+    }
+
+    /// The external pose counts now, when there are any.
+    pub fn pose_counts(&self) -> Option<rtdrive_dynamixel::pose::PoseCounts> {
+        self.pose.as_ref().map(|c| c.snapshot())
     }
 
     /// Keeps the plant's latched faults in `dir` (written when one latches, removed when a reset

@@ -198,6 +198,10 @@ pub struct PlantReport<'a> {
     /// The MCAP recording, when one was made.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<&'a rtdrive_edge::record::RecordingReport>,
+    /// A bridge's external pose: what came, what was dropped or refused and why
+    /// (`rtdrive_dynamixel::pose`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pose: Option<rtdrive_dynamixel::pose::PoseCounts>,
 }
 
 use rtdrive_edge::files::write_bytes_atomically as write_atomic;

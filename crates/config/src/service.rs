@@ -201,6 +201,21 @@ pub struct DynamixelSettings {
     pub start_pose: [f64; 3],
     /// An external pose (`rtdrive/<instance>/pose`) older than this is not used, ms; 0: never.
     pub pose_max_age_ms: f64,
+    /// The one pose source: the iceoryx2 node name its publisher's node has (≤ 128 bytes);
+    /// every other publisher's poses are counted and dropped. "": none (only the operator's
+    /// `rtdrive reset --pose`).
+    pub pose_source: String,
+    /// The source's poses taken at most this often, Hz (the newest wins).
+    pub pose_max_rate_hz: f64,
+    /// A pose stamped further than this in the future is refused, ms.
+    pub pose_future_ms: f64,
+    /// A pose further than this from the odometry is refused, m, until `pose_relocalize_fixes`
+    /// of them agree with each other (a re-localisation).
+    pub pose_max_jump_m: f64,
+    /// The same for the heading, rad.
+    pub pose_max_jump_rad: f64,
+    /// Refused poses in a row that agree with each other to re-localise.
+    pub pose_relocalize_fixes: u32,
     /// Where the bridge keeps its odometry across restarts (pose and servo positions, saved
     /// every 200 ms and at exit); relative to `--out`, else the working directory; "": off.
     pub odometry_file: String,
@@ -235,6 +250,12 @@ impl Default for DynamixelSettings {
             axle_length: None,
             start_pose: [0.0; 3],
             pose_max_age_ms: 50.0,
+            pose_source: String::new(),
+            pose_max_rate_hz: 400.0,
+            pose_future_ms: 2.0,
+            pose_max_jump_m: 0.25,
+            pose_max_jump_rad: 0.5,
+            pose_relocalize_fixes: 5,
             odometry_file: String::new(),
             resume_max_travel_m: None,
         }
@@ -342,6 +363,62 @@ impl DynamixelSettings {
             return Err((
                 key("pose_max_age_ms"),
                 format!("must be in [0, 10000] ms, got {}", self.pose_max_age_ms),
+            ));
+        }
+        if self.pose_source.len() > 128 || self.pose_source.chars().any(char::is_control) {
+            return Err((
+                key("pose_source"),
+                format!(
+                    "must be an iceoryx2 node name of at most 128 bytes without control \
+                     characters (\"\": no pose source), got {:?}",
+                    self.pose_source
+                ),
+            ));
+        }
+        let ranges = [
+            (
+                "pose_max_rate_hz",
+                self.pose_max_rate_hz,
+                1.0,
+                1000.0,
+                "[1, 1000] Hz",
+                true,
+            ),
+            (
+                "pose_future_ms",
+                self.pose_future_ms,
+                0.0,
+                1000.0,
+                "[0, 1000] ms",
+                true,
+            ),
+            (
+                "pose_max_jump_m",
+                self.pose_max_jump_m,
+                0.0,
+                1000.0,
+                "(0, 1000] m",
+                false,
+            ),
+            (
+                "pose_max_jump_rad",
+                self.pose_max_jump_rad,
+                0.0,
+                std::f64::consts::PI,
+                "(0, 3.14159] rad",
+                false,
+            ),
+        ];
+        for (k, v, lo, hi, range, closed_below) in ranges {
+            let above_lo = if closed_below { v >= lo } else { v > lo };
+            if !(v.is_finite() && above_lo && v <= hi) {
+                return Err((key(k), format!("must be in {range}, got {v}")));
+            }
+        }
+        if !(2..=1000).contains(&self.pose_relocalize_fixes) {
+            return Err((
+                key("pose_relocalize_fixes"),
+                format!("must be in [2, 1000], got {}", self.pose_relocalize_fixes),
             ));
         }
         if let Some(t) = self.resume_max_travel_m {

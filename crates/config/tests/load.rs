@@ -394,6 +394,67 @@ fn the_dynamixel_service_file_loads_without_the_tick_window_and_bad_values_name_
             "{set}: {text}"
         );
     }
+    // The pose keys: file, key and the allowed range.
+    for (set, key, range) in [
+        (
+            "plant.dynamixel.pose_max_rate_hz=5000",
+            "plant.dynamixel.pose_max_rate_hz",
+            "[1, 1000] Hz",
+        ),
+        (
+            "plant.dynamixel.pose_future_ms=-1",
+            "plant.dynamixel.pose_future_ms",
+            "[0, 1000] ms",
+        ),
+        (
+            "plant.dynamixel.pose_max_jump_m=0",
+            "plant.dynamixel.pose_max_jump_m",
+            "(0, 1000] m",
+        ),
+        (
+            "plant.dynamixel.pose_max_jump_rad=4",
+            "plant.dynamixel.pose_max_jump_rad",
+            "(0, 3.14159] rad",
+        ),
+        (
+            "plant.dynamixel.pose_relocalize_fixes=1",
+            "plant.dynamixel.pose_relocalize_fixes",
+            "[2, 1000]",
+        ),
+        (
+            "plant.dynamixel.pose_source=\"mocap\\u0007\"",
+            "plant.dynamixel.pose_source",
+            "at most 128 bytes without control characters",
+        ),
+    ] {
+        let e = rtdrive_config::load_service(Some(&path), &[set]).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("robot-dynamixel.toml") && text.contains(key) && text.contains(range),
+            "{set}: {text}"
+        );
+    }
+    let s = rtdrive_config::load_service(
+        Some(&path),
+        &[
+            "plant.dynamixel.pose_source=\"mocap\"",
+            "plant.dynamixel.pose_relocalize_fixes=3",
+        ],
+    )
+    .unwrap();
+    let d = s.plant.dynamixel.unwrap();
+    assert_eq!(
+        (d.pose_source.as_str(), d.pose_relocalize_fixes),
+        ("mocap", 3)
+    );
+    for (set, key) in [("plant.dynamixel.baud=12345", "plant.dynamixel.baud")] {
+        let e = rtdrive_config::load_service(Some(&path), &[set]).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("robot-dynamixel.toml") && text.contains(key),
+            "{set}: {text}"
+        );
+    }
     // The backend without its table.
     let e = rtdrive_config::load_service(None, &["plant.backend=\"dynamixel\""]).unwrap_err();
     assert!(e.to_string().contains("plant.dynamixel"), "{e}");

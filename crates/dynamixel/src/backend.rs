@@ -65,7 +65,8 @@ use crate::plant_api::backend::{
     input_kind_name, BackendError, BackendInfo, CommandTiming, Geometry, InputKinds, Period,
     PlantBackend, Sample, StartContext, Validity,
 };
-use rtdrive_ipc::{FaultCause, PoseSample, PoseSubscriber};
+use crate::pose::{PoseCell, PoseCounters, PoseGate, PoseLimits, Verdict};
+use rtdrive_ipc::FaultCause;
 use std::sync::Arc;
 
 use crate::odometry::{self, AnchorCell, OdometryAnchor, Resumed};
@@ -121,6 +122,21 @@ fn d_missed() -> u32 {
 }
 fn d_pose_age() -> f64 {
     50.0
+}
+fn d_pose_future() -> f64 {
+    2.0
+}
+fn d_pose_jump_m() -> f64 {
+    0.25
+}
+fn d_pose_jump_rad() -> f64 {
+    0.5
+}
+fn d_pose_fixes() -> u32 {
+    5
+}
+fn d_pose_rate() -> f64 {
+    400.0
 }
 /// The `[plant.dynamixel]` service table.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -186,6 +202,31 @@ pub struct DynamixelConfig {
     /// An external pose older than this is not used (odometry is), ms; 0: never used.
     #[serde(default = "d_pose_age")]
     pub pose_max_age_ms: f64,
+    /// The iceoryx2 node name of the one pose source ([`crate::pose`]); empty: none (the
+    /// operator's `rtdrive reset --pose` only).
+    #[serde(default)]
+    pub pose_source: String,
+    /// At most this many fixes a second are taken from the source (newest wins), Hz.
+    #[serde(default = "d_pose_rate")]
+    pub pose_max_rate_hz: f64,
+    /// A fix stamped further than this in the future is refused, ms.
+    #[serde(default = "d_pose_future")]
+    pub pose_future_ms: f64,
+    /// A fix further than this from the odometry's pose is refused (until agreeing fixes
+    /// re-localise), m.
+    #[serde(default = "d_pose_jump_m")]
+    pub pose_max_jump_m: f64,
+    /// Likewise for the heading, rad.
+    #[serde(default = "d_pose_jump_rad")]
+    pub pose_max_jump_rad: f64,
+    /// Refused jumps in a row that agree with each other before the newest is taken as a
+    /// re-localisation.
+    #[serde(default = "d_pose_fixes")]
+    pub pose_relocalize_fixes: u32,
+    /// The workspace's bound on |x| and |y| (`[workspace] position_max`), m; `None`: the
+    /// default workspace's.
+    #[serde(skip)]
+    pub workspace_position_max: Option<f64>,
     /// The saved odometry of a previous run of the bridge: the start continues from it instead
     /// of `start_pose` ([`crate::odometry`]).
     #[serde(skip)]
@@ -262,8 +303,29 @@ impl DynamixelConfig {
             zero_return_delay: true,
             max_missed_periods: d_missed(),
             pose_max_age_ms: d_pose_age(),
+            pose_source: String::new(),
+            pose_max_rate_hz: d_pose_rate(),
+            pose_future_ms: d_pose_future(),
+            pose_max_jump_m: d_pose_jump_m(),
+            pose_max_jump_rad: d_pose_jump_rad(),
+            pose_relocalize_fixes: d_pose_fixes(),
+            workspace_position_max: None,
             resume: None,
             resume_max_travel_m: None,
+        }
+    }
+
+    /// The bridge's bounds on an external fix ([`crate::pose::PoseGate`]).
+    pub fn pose_limits(&self) -> PoseLimits {
+        PoseLimits {
+            max_age_ns: (self.pose_max_age_ms * 1e6) as u64,
+            future_ns: (self.pose_future_ms * 1e6) as u64,
+            max_jump_m: self.pose_max_jump_m,
+            max_jump_rad: self.pose_max_jump_rad,
+            relocalize_fixes: self.pose_relocalize_fixes,
+            position_max: self
+                .workspace_position_max
+                .unwrap_or(rtdrive_control::scenario::DEFAULT_WORKSPACE.position_max),
         }
     }
 
@@ -516,12 +578,20 @@ pub struct DynamixelBackend {
     consecutive_missed: u32,
     stats: BusStats,
     report: StartReport,
-    /// `rtdrive/<instance>/pose`, when attached ([`DynamixelBackend::set_pose_input`]).
-    pose_in: Option<PoseSubscriber>,
-    /// Newest external pose received.
-    external: Option<PoseSample>,
-    /// `(seq, t_measured_ns)` of the fix the pose was last reset to.
-    external_applied: Option<(u64, u64)>,
+    /// The fixes of `rtdrive/<instance>/pose` and the counts, when attached
+    /// ([`DynamixelBackend::set_pose_input`]).
+    pose_in: Option<(Arc<PoseCell>, Arc<PoseCounters>)>,
+    /// The judge of every new fix.
+    gate: PoseGate,
+    /// The cell's generation last judged.
+    fix_generation: u64,
+    /// `t_measured_ns` of the fix the pose last grew from.
+    applied_fix_ns: Option<u64>,
+    /// The pose is a measured one (a fix was taken, or the saved odometry resumed): a fix far
+    /// from it is a jump.
+    pose_known: bool,
+    /// The start pose is set: fixes may be judged.
+    fuse_ready: bool,
     /// This period's pose is anchored on a fresh external fix.
     pose_external: bool,
     /// Where each period's odometry anchor goes ([`DynamixelBackend::set_anchor_output`]).
@@ -556,6 +626,7 @@ impl std::fmt::Debug for DynamixelBackend {
 impl DynamixelBackend {
     /// A bridge for `law` (see [`Law::of_model`]). Nothing is opened until `start`.
     pub fn new(cfg: DynamixelConfig, law: Law) -> Self {
+        let limits = cfg.pose_limits();
         DynamixelBackend {
             units: cfg.units(),
             ids: [cfg.right_id, cfg.left_id],
@@ -592,8 +663,11 @@ impl DynamixelBackend {
             stats: BusStats::default(),
             report: StartReport::default(),
             pose_in: None,
-            external: None,
-            external_applied: None,
+            gate: PoseGate::new(limits),
+            fix_generation: 0,
+            applied_fix_ns: None,
+            pose_known: false,
+            fuse_ready: false,
             pose_external: false,
             anchor_out: None,
             armed_since_power_up: [false; 2],
@@ -612,6 +686,13 @@ impl DynamixelBackend {
     /// whole message, before anything else is started.
     pub fn set_port(&mut self, port: SerialPort) {
         self.port = Some(port);
+    }
+
+    /// Ends the bridge as a killed process would (tests of a restart): its port closed, and
+    /// nothing more sent — the goals stay in force until the servos' Bus Watchdog stops them.
+    pub fn abandon(mut self) {
+        drop(self.port.take());
+        std::mem::forget(self);
     }
 
     /// Bytes on the bus of one check of the servos' tables (a one-byte read of both, with its
@@ -747,12 +828,12 @@ impl DynamixelBackend {
         }
     }
 
-    /// Attaches the external pose input (`rtdrive/<instance>/pose`). Create the subscriber on
-    /// the thread that runs the bridge (iceoryx2 ports are not `Send`). While its newest valid
-    /// pose is at most `pose_max_age_ms` old the bridge reports it as the pose (flag
-    /// `POSE_EXTERNAL`) and dead-reckons on from it; otherwise odometry alone.
-    pub fn set_pose_input(&mut self, sub: PoseSubscriber) {
-        self.pose_in = Some(sub);
+    /// Attaches the external pose input: the fixes a [`crate::pose::PoseReceiver`] hands on
+    /// (in the daemon, on a thread of its own: [`crate::pose::PoseInput`]) and the counts both
+    /// keep. While the last fix taken is at most `pose_max_age_ms` old the bridge reports it as
+    /// the pose (flag `POSE_EXTERNAL`) and dead-reckons on from it; otherwise odometry alone.
+    pub fn set_pose_input(&mut self, cell: Arc<PoseCell>, counters: Arc<PoseCounters>) {
+        self.pose_in = Some((cell, counters));
     }
 
     /// Whether the newest sample's pose is the external one.
@@ -760,31 +841,72 @@ impl DynamixelBackend {
         self.pose_external
     }
 
-    /// Takes the newest external pose; a new fix that is fresh at `now` becomes the pose, and
-    /// odometry carries the pose on from it until the next fix. The pose counts as external while
-    /// the fix it grew from is fresh (a pose feed slower than the loop, 200 Hz against 1 kHz, must
-    /// not hold the pose still between its fixes).
+    /// Judges the newest fix once ([`PoseGate`]); one taken becomes the pose, and odometry
+    /// carries the pose on from it until the next. The pose counts as external while the fix it
+    /// grew from is fresh (a pose feed slower than the loop, 200 Hz against 1 kHz, must not hold
+    /// the pose still between its fixes).
     fn fuse_external(&mut self, now: u64) {
         self.pose_external = false;
-        let Some(sub) = self.pose_in.as_mut() else {
+        if !self.fuse_ready {
+            return;
+        }
+        let Some((cell, counters)) = self.pose_in.as_ref() else {
             return;
         };
-        if let Ok(Some(p)) = sub.take_latest() {
-            if p.is_usable() {
-                self.external = Some(p);
-            }
-        }
-        let max_age = (self.cfg.pose_max_age_ms * 1e6) as u64;
-        if let Some(p) = self.external {
-            let fresh = max_age > 0 && now.saturating_sub(p.t_measured_ns) <= max_age;
-            let id = Some((p.seq, p.t_measured_ns));
-            if fresh && self.external_applied != id {
-                self.pose = [p.x, p.y, p.theta];
-                self.external_applied = id;
+        let (fix, counters) = (cell.read(), Arc::clone(counters));
+        if let Some(fix) = fix.filter(|f| f.generation != self.fix_generation) {
+            self.fix_generation = fix.generation;
+            let known = self.pose_known && !self.pose_unknown;
+            let bump = |a: &std::sync::atomic::AtomicU64| {
+                a.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            };
+            let taken = match self.gate.judge(&fix, now, &self.pose, known) {
+                Verdict::Accepted(p) => Some(p),
+                Verdict::Operator(p) => {
+                    bump(&counters.operator);
+                    Some(p)
+                }
+                Verdict::Relocalized(p) => {
+                    let moved = (p[0] - self.pose[0]).hypot(p[1] - self.pose[1]);
+                    for (cell, v) in counters
+                        .last_relocalization
+                        .iter()
+                        .zip([p[0], p[1], p[2], moved])
+                    {
+                        cell.store(v.to_bits(), std::sync::atomic::Ordering::Release);
+                    }
+                    bump(&counters.relocalizations);
+                    Some(p)
+                }
+                Verdict::Outside => {
+                    bump(&counters.outside);
+                    None
+                }
+                Verdict::Future => {
+                    bump(&counters.future);
+                    None
+                }
+                Verdict::Stale => {
+                    bump(&counters.stale);
+                    None
+                }
+                Verdict::Jump => {
+                    bump(&counters.jumps);
+                    None
+                }
+            };
+            if let Some(p) = taken {
+                bump(&counters.accepted);
+                self.pose = p;
+                self.applied_fix_ns = Some(fix.pose.t_measured_ns);
+                self.pose_known = true;
                 // A fix is the pose a refused resume lacked.
                 self.pose_unknown = false;
             }
-            self.pose_external = fresh && self.external_applied == id;
+        }
+        let max_age = self.gate.limits().max_age_ns;
+        if let Some(t) = self.applied_fix_ns {
+            self.pose_external = max_age > 0 && now.saturating_sub(t) <= max_age;
         }
     }
 
@@ -1282,6 +1404,7 @@ impl PlantBackend for DynamixelBackend {
         self.checks_answered = 0;
         self.start_fault = None;
         self.pose_unknown = false;
+        self.fuse_ready = false;
         self.bring_up(ctx.torque_off)?;
         self.realtime = ctx.realtime;
         self.period_ns = ctx.period.ns;
@@ -1303,8 +1426,10 @@ impl PlantBackend for DynamixelBackend {
             self.report.notes.push(format!("odometry: {resumed}"));
         }
         self.pose_unknown = resumed.refused();
-        self.external = None;
-        self.external_applied = None;
+        self.pose_known = matches!(resumed, Resumed::Resumed { .. });
+        self.fix_generation = 0;
+        self.applied_fix_ns = None;
+        self.fuse_ready = true;
         self.fuse_external(monotonic_ns());
         if let Some(cell) = &self.anchor_out {
             cell.set_resumed(resumed);

@@ -12,6 +12,7 @@
 //! | [`emulator`] | two servos on a pty, moving a true [`rtdrive_control::Unicycle`], with faults |
 //! | [`backend`] | [`DynamixelBackend`], the [`plant_api::backend::PlantBackend`] of the loop |
 //! | [`odometry`] | the odometry anchor that carries the pose across a restart of the bridge |
+//! | [`pose`] | the external pose: one source, a bounded rate, fixes refused that would steer |
 //!
 //! The binary `rtdrive-dxl-emu --scenario FILE` runs the emulator on its own and prints the pty
 //! path to give the bridge as `port`.
@@ -74,6 +75,7 @@ pub mod backend;
 pub use backend::{DynamixelBackend, DynamixelConfig, Law};
 pub mod emulator;
 pub mod odometry;
+pub mod pose;
 pub mod protocol;
 pub mod serial;
 pub mod table;

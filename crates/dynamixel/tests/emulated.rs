@@ -399,18 +399,23 @@ fn an_external_pose_anchors_the_pose_and_odometry_carries_it_between_fixes() {
             let mut c = config(&emu);
             c.wheel_radius = ROBOT.wheel_radius * 1.1;
             c.pose_max_age_ms = 50.0;
-            let mut b = DynamixelBackend::new(c, Law::Speed);
-            let node = rtdrive_ipc::open_node(&ipc.config, "pose-test").unwrap();
-            b.set_pose_input(
-                rtdrive_ipc::Subscriber::builder(&node, &ipc.config)
-                    .history(true)
-                    .create()
-                    .unwrap(),
-            );
+            c.pose_source = "rtdrive-dxl-emu".into();
+            let mut b = DynamixelBackend::new(c.clone(), Law::Speed);
             let mut feed = PoseFeed::new(ipc.config.clone());
             feed.rate_hz = 100.0; // slower than the loop: odometry fills in between fixes
             let feed = emu.publish_pose(feed).unwrap();
             std::thread::sleep(std::time::Duration::from_millis(100));
+            let input = rtdrive_dynamixel::pose::PoseInput::spawn(
+                &ipc.config,
+                "pose-test",
+                rtdrive_dynamixel::pose::ReceiverConfig {
+                    source: c.pose_source.clone(),
+                    max_rate_hz: c.pose_max_rate_hz,
+                },
+                |line| println!("{line}"),
+            )
+            .unwrap();
+            b.set_pose_input(input.cell.clone(), input.counters.clone());
             b.start(&ctx()).unwrap();
             b.apply(&PlantInput::WheelSpeeds {
                 right: 3.0,
@@ -575,7 +580,7 @@ fn a_killed_and_restarted_bridge_carries_its_odometry_on_with_the_wheel_turns_si
     // a word (SIGKILL: the goals stay until the servos' Bus Watchdog stops the wheels).
     let saved = cell.read().expect("an anchor every period");
     paced(&mut a, 100).unwrap();
-    std::mem::forget(a);
+    a.abandon();
     std::thread::sleep(std::time::Duration::from_millis(300));
     let truth = emu.state();
 

@@ -41,7 +41,12 @@ fn steady_state_calls_make_no_allocation() {
         let mut c = DynamixelConfig::new(emu.path(), ROBOT.wheel_radius, ROBOT.axle_length);
         c.reply_timeout_us = 20_000;
         c.fast_sync_read = law == Law::Speed; // both read paths
+        c.pose_source = "localiser".into();
         let mut b = DynamixelBackend::new(c, law);
+        // The pose input's bridge end, fed here: judging and taking fixes allocates nothing.
+        let cell = std::sync::Arc::new(rtdrive_dynamixel::pose::PoseCell::default());
+        let counters = std::sync::Arc::new(rtdrive_dynamixel::pose::PoseCounters::default());
+        b.set_pose_input(cell.clone(), counters.clone());
         let period = Period::from_rate(500.0);
         b.start(&StartContext {
             period,
@@ -55,6 +60,20 @@ fn steady_state_calls_make_no_allocation() {
                 if k % 50 == 0 {
                     b.safe_stop();
                 }
+                if k % 10 == 0 {
+                    // Alternately taken and refused (10 m away: a jump).
+                    let now = rtdrive_dynamixel::serial::monotonic_ns();
+                    cell.publish(
+                        &rtdrive_ipc::PoseSample {
+                            seq: k,
+                            t_measured_ns: now,
+                            x: if k % 20 == 0 { 0.0 } else { 10.0 },
+                            flags: rtdrive_ipc::PoseSample::VALID,
+                            ..Default::default()
+                        },
+                        false,
+                    );
+                }
                 b.apply(&input).unwrap();
                 b.advance(period).unwrap();
                 if b.sample().unwrap().validity.pose {
@@ -65,5 +84,8 @@ fn steady_state_calls_make_no_allocation() {
         assert_eq!(n, 0, "{law:?}: {n} allocations in 200 periods");
         assert!(ok > 150, "{law:?}: only {ok} valid samples");
         assert!(b.bus_stats().last_round_trip_ns > 0);
+        assert!(b.bus_stats().checks >= 40, "{:?}", b.bus_stats());
+        let pc = counters.snapshot();
+        assert!(pc.accepted >= 5 && pc.jumps >= 5, "{pc:?}");
     }
 }

@@ -95,6 +95,29 @@ pub fn list_processes(config: &IpcConfig) -> Result<Vec<ProcessInfo>, DiscoveryE
     }
 }
 
+/// The unique id and name of every live iceoryx2 node under `config`'s root path and prefix
+/// (rtdrive's or not; nodes without readable details are left out). For telling which process
+/// sent a sample ([`crate::Origin::node`]).
+pub fn alive_node_names(config: &IpcConfig) -> Result<Vec<(u128, String)>, DiscoveryError> {
+    let iox = config.iceoryx_config()?;
+    let mut found = Vec::new();
+    let listed = Node::<ipc::Service>::list(&iox, |state| {
+        if let NodeState::Alive(view) = &state {
+            if let Some(d) = view.details() {
+                found.push((view.id().value(), d.name().as_str().to_string()));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    match listed {
+        Ok(()) => Ok(found),
+        Err(source) => Err(DiscoveryError::List {
+            root_path: config.root_path.clone(),
+            source,
+        }),
+    }
+}
+
 /// Whether a live process of `role` exists for `config`'s instance.
 pub fn role_alive(config: &IpcConfig, role: Role) -> Result<bool, DiscoveryError> {
     Ok(live_pid(config, role)?.is_some())

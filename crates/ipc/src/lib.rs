@@ -93,8 +93,8 @@ pub use claim::{
 };
 pub use config::{open_node, ConfigError, IpcConfig, NodeError};
 pub use discovery::{
-    instance_alive, list_processes, live_pid, remove_dead_nodes, role_alive, running_instances,
-    DeadNodeCleanup, DiscoveryError, Liveness, ProcessInfo,
+    alive_node_names, instance_alive, list_processes, live_pid, remove_dead_nodes, role_alive,
+    running_instances, DeadNodeCleanup, DiscoveryError, Liveness, ProcessInfo,
 };
 pub use error::{NotifyError, OpenError, PublishError, ReceiveError, WaitError};
 pub use event::{Listener, Notifier, Wake};
@@ -105,10 +105,10 @@ pub use payload::{
     UnknownDiscriminant, WheelTorqueCommand,
 };
 pub use pubsub::{
-    CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, PlantStatusPublisher,
-    PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher, PublisherBuilder,
-    SetpointPublisher, SetpointSubscriber, StatePublisher, StateSubscriber, StatusPublisher,
-    StatusSubscriber, Subscriber, SubscriberBuilder, SubscriberStats,
+    CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, Origin,
+    PlantStatusPublisher, PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher,
+    PublisherBuilder, SetpointPublisher, SetpointSubscriber, StatePublisher, StateSubscriber,
+    StatusPublisher, StatusSubscriber, Subscriber, SubscriberBuilder, SubscriberStats,
 };
 
 /// The iceoryx2 crate this crate is built on, for callers that need its types

@@ -359,6 +359,17 @@ pub struct SubscriberStats {
     pub restarts: u64,
 }
 
+/// Where a received sample came from: the iceoryx2 node and publisher port that sent it (their
+/// unique ids, as in the sample's header). A node's name is found with
+/// [`crate::discovery::alive_node_names`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Origin {
+    /// The sending node's `UniqueNodeId`.
+    pub node: u128,
+    /// The sending publisher's `UniquePublisherId`.
+    pub publisher: u128,
+}
+
 /// Zero-copy subscriber of `T` on its service of the configured instance.
 ///
 /// Not `Send`: use it on the thread that created it.
@@ -413,6 +424,31 @@ impl<T: Payload> Subscriber<T> {
             self.stats.received += 1;
         }
         Ok(value)
+    }
+
+    /// Takes the oldest pending sample with its [`Origin`], if any (a service several
+    /// publishers may send on: each publisher's samples queue apart, so one that floods
+    /// overwrites only its own).
+    pub fn try_receive_with_origin(&mut self) -> Result<Option<(T, Origin)>, ReceiveError> {
+        use iceoryx2::service::header::payload_header::PayloadHeader;
+        let sample = self.port.receive().map_err(|source| ReceiveError {
+            service: self.service,
+            source,
+        })?;
+        let Some(sample) = sample else {
+            return Ok(None);
+        };
+        let header = *sample.header();
+        let value = *sample.payload();
+        drop(sample);
+        self.stats.received += 1;
+        Ok(Some((
+            value,
+            Origin {
+                node: header.node_id().value(),
+                publisher: header.publisher_id().value(),
+            },
+        )))
     }
 
     /// Drains the queue and returns only the newest sample, if any.

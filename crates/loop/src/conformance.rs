@@ -483,6 +483,8 @@ pub fn rejects_foreign_and_non_finite_inputs<B: PlantBackend>(
     // Reference: zero input held.
     let (mut reference, _) = started(C, make, spec)?;
     let want = drive(C, &mut reference, &spec.forward.zero_like(), 3, spec.period)?;
+    // One backend at a time: a hardware bridge holds its bus alone.
+    drop(reference);
 
     let (mut b, _) = started(C, make, spec)?;
     call(C, "apply", b.apply(&spec.forward.zero_like()))?;
@@ -610,6 +612,7 @@ pub fn input_is_held_between_applies<B: PlantBackend>(
     const C: &str = "input_is_held_between_applies";
     let (mut once, _) = started(C, make, spec)?;
     let held = drive(C, &mut once, &spec.forward, spec.periods, spec.period)?;
+    drop(once);
     let (mut every, _) = started(C, make, spec)?;
     for (k, h) in held.iter().enumerate() {
         call(C, "apply", every.apply(&spec.forward))?;
