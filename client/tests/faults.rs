@@ -1,7 +1,9 @@
 //! The fault suite: the real daemons under crashes and restarts (SIGKILL), stop signals, SIGSTOP,
-//! two starts of one instance at the same moment, mutated configuration files, and foreign
-//! payloads on their services. Nothing is stubbed: every test runs `rtdrive-controller` and
-//! `rtdrive-plant` as a service manager would, and reads what they report, record and publish.
+//! two starts of one instance at the same moment, mutated configuration files, foreign
+//! payloads on their services, hostile recordings, and a hardware plant's bus and pose under
+//! other processes (on the DYNAMIXEL emulator). Nothing is stubbed: every test runs
+//! `rtdrive-controller` and `rtdrive-plant` as a service manager would, and reads what they
+//! report, record and publish.
 //!
 //! Every assertion is on counts and on bounds in periods, never on wall times (the reference VM
 //! is shared and noisy: stalls of 2–10 ms happen). Waits poll for a state with a generous
@@ -3119,5 +3121,289 @@ fn hostile_recordings_are_refused_with_one_line_errors_and_exit_1_never_a_panic_
         problems.len()
     );
     assert!(problems.is_empty(), "{}", problems.join("\n"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+// ---------------------------------------------------------------------------------------------
+// 9. The bus and the pose of a hardware plant.
+
+/// A pose publisher of the test: a node named `name` on `ipc`'s pose service.
+struct PoseTx {
+    publisher: rtdrive_ipc::PosePublisher,
+    seq: u64,
+    // Declared last: dropped after the port.
+    _node: IpcNode,
+}
+
+impl PoseTx {
+    fn new(ipc: &IpcConfig, name: &str) -> PoseTx {
+        let node = open_node(ipc, name).unwrap();
+        let publisher = rtdrive_ipc::PosePublisher::builder(&node, ipc)
+            .notifier(false)
+            .create()
+            .unwrap();
+        PoseTx {
+            publisher,
+            seq: 0,
+            _node: node,
+        }
+    }
+
+    /// Publishes `(x, y, theta)` stamped `ahead_ns` after now.
+    fn send(&mut self, x: f64, y: f64, theta: f64, ahead_ns: u64) {
+        self.seq += 1;
+        let _ = self.publisher.publish(&rtdrive_ipc::PoseSample {
+            seq: self.seq,
+            t_measured_ns: now_ns() + ahead_ns,
+            x,
+            y,
+            theta,
+            flags: rtdrive_ipc::PoseSample::VALID,
+            ..Default::default()
+        });
+    }
+}
+
+/// The DYNAMIXEL plant on the wire-level emulator (a pty), its localiser a test publisher, under
+/// what another process on the machine could do to it: a second plant pointed at the same port;
+/// a localiser's fixes stamped a second ahead, 1 m off the odometry, beyond the workspace; a
+/// second publisher flooding the pose service 5 m off as fast as it can; and (as root, whom
+/// `TIOCEXCL` does not stop) Torque Enable switched off behind the bridge through a descriptor
+/// of the pty of its own. The second plant exits 1 naming the first and touches nothing; no
+/// hostile pose moves the published pose off the robot, which stands still; each is counted in
+/// `plant.json`; the torque switched off ends the plant with the latched fault
+/// `servo_table_changed` (exit 4), both servos' torque off.
+#[test]
+fn a_second_bus_opener_hostile_poses_and_torque_switched_off_behind_the_bridge_are_refused_and_counted(
+) {
+    use rtdrive_dynamixel::emulator::{Emulator, EmulatorConfig};
+    use rtdrive_dynamixel::table;
+    let _one = daemons();
+    let dir = temp_dir("dxl-hostile");
+    let cfg = config("dynamixel-regulation.toml");
+    let setup = rtdrive_config::load(&cfg).unwrap().setup;
+    let x0 = setup.initial_state;
+    let baud = 4_000_000;
+    let mut ec = EmulatorConfig::new(setup.robot);
+    ec.baud = baud;
+    ec.initial = rtdrive_control::PlantState {
+        v: 0.0,
+        omega: 0.0,
+        ..x0
+    };
+    let emu = Emulator::spawn(ec).unwrap();
+    let service = config("robot-dynamixel.toml");
+    let service_sets = [
+        format!("plant.dynamixel.port=\"{}\"", emu.path()),
+        format!("plant.dynamixel.baud={baud}"),
+        format!(
+            "plant.dynamixel.start_pose=[{}, {}, {}]",
+            x0.x, x0.y, x0.theta
+        ),
+        "plant.dynamixel.reply_timeout_us=20000".into(),
+        "plant.dynamixel.max_missed_periods=200".into(),
+        "plant.dynamixel.pose_source=\"localiser\"".into(),
+    ];
+    let mut extra: Vec<String> = vec![
+        "--service".into(),
+        service.display().to_string(),
+        "--set".into(),
+        "duration_s=600".into(),
+    ];
+    for s in &service_sets {
+        extra.extend(["--service-set".into(), s.clone()]);
+    }
+    let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+    let inst = instance();
+    let out = dir.join("plant");
+    std::fs::create_dir_all(&out).unwrap();
+    let log = dir.join("plant.log");
+    let mut plant = spawn_daemon_logged("rtdrive-plant", &cfg, &inst, &extra, &out, &log);
+    let mut watch = Watch::new(&inst);
+    watch.wait_plant("the plant running", |s| s.ticks > 200);
+    let ipc = ipc(&inst);
+    let state_node =
+        open_node(&ipc, &node_name(Role::Bench, &ipc.instance_name().unwrap())).unwrap();
+    // The deepest queue: at 1 kHz a look every 10 ms finds ~10 new states.
+    let mut states = StateSubscriber::builder(&state_node, &ipc)
+        .buffer_size(rtdrive_ipc::qos::STATE.subscriber_max_buffer_size)
+        .create()
+        .unwrap();
+    // The largest distance of a published pose from the robot, which stands still.
+    let mut off = 0.0f64;
+    let (mut seen, mut looks) = (0u64, 0u64);
+    let mut watch_states = |states: &mut StateSubscriber| {
+        looks += 1;
+        while let Ok(Some(s)) = states.try_receive() {
+            if s.flags & StateSample::VALID_POSE != 0 {
+                off = off.max((s.x - x0.x).hypot(s.y - x0.y));
+                seen += 1;
+            }
+        }
+    };
+
+    // 1. A second plant, of another instance, pointed at the same port.
+    let inst2 = instance();
+    let out2 = dir.join("second");
+    std::fs::create_dir_all(&out2).unwrap();
+    let log2 = dir.join("second.log");
+    let mut second = spawn_daemon_logged("rtdrive-plant", &cfg, &inst2, &extra, &out2, &log2);
+    let second_exit = wait_exit_logged(&mut second.0, "the second plant", &log2);
+    let second_log = std::fs::read_to_string(&log2).unwrap_or_default();
+    let holder = format!("pid {}, rtdrive-plant", plant.0.id());
+    let named = second_log.contains("the port is in use by another process")
+        && second_log.contains(&holder);
+    let torque_on = (0..2).all(|s| emu.register(s, table::TORQUE_ENABLE) == 1);
+    assert_eq!(second_exit.code(), Some(1), "{second_log}");
+    assert!(named, "the refusal names {holder}: {second_log}");
+    assert!(
+        plant.0.try_wait().unwrap().is_none(),
+        "the first plant ended:\n{}",
+        log_tail(&log)
+    );
+    assert!(
+        torque_on,
+        "the second plant switched the first's torque off"
+    );
+
+    // 2. The localiser: fixes of the robot at 100 Hz, and between them hostile ones, each on
+    // its own (the plant takes the newest per wake-up).
+    let mut localiser = PoseTx::new(&ipc, "localiser");
+    let (mut future, mut jumping, mut outside) = (0u64, 0u64, 0u64);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let intruder = {
+        let (ipc, stop) = (ipc.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut tx = PoseTx::new(&ipc, "intruder");
+            let t0 = Instant::now();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                tx.send(5.0, -5.0, 1.0, 0);
+                std::thread::yield_now();
+            }
+            (tx.seq, t0.elapsed().as_secs_f64())
+        })
+    };
+    let tick = Duration::from_millis(10);
+    for k in 0..60u64 {
+        localiser.send(x0.x, x0.y, x0.theta, 0);
+        std::thread::sleep(tick);
+        watch_states(&mut states);
+        match k % 3 {
+            0 => {
+                localiser.send(x0.x, x0.y, x0.theta, 1_000_000_000);
+                future += 1;
+            }
+            1 => {
+                localiser.send(x0.x + 1.0, x0.y, x0.theta, 0);
+                jumping += 1;
+            }
+            _ => {
+                localiser.send(if k % 2 == 0 { 3.0 } else { 1e300 }, x0.y, x0.theta, 0);
+                outside += 1;
+            }
+        }
+        std::thread::sleep(tick);
+        watch_states(&mut states);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let (flood, flood_s) = intruder.join().unwrap();
+    for _ in 0..10 {
+        localiser.send(x0.x, x0.y, x0.theta, 0);
+        std::thread::sleep(tick);
+        watch_states(&mut states);
+    }
+
+    // 3. Torque switched off behind the bridge (root only: TIOCEXCL refuses everyone else).
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    let tamper = if root {
+        let mut buf = [0u8; 32];
+        let n = rtdrive_dynamixel::protocol::write(&mut buf, 2, table::TORQUE_ENABLE.addr, &[0])
+            .unwrap();
+        use std::io::Write as _;
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(emu.path())
+            .unwrap()
+            .write_all(&buf[..n])
+            .unwrap();
+        let status = wait_exit_logged(
+            &mut plant.0,
+            "the plant after its torque was switched off",
+            &log,
+        );
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        assert_eq!(status.code(), Some(4), "{}", log_tail(&log));
+        assert!(
+            text.contains("torque switched off behind the bridge"),
+            "{}",
+            log_tail(&log)
+        );
+        assert!(
+            (0..2).all(|s| emu.register(s, table::TORQUE_ENABLE) == 0),
+            "torque off on both servos"
+        );
+        format!(
+            "plant exit {:?}, fault servo_table_changed, both servos' torque off",
+            status.code()
+        )
+    } else {
+        signal(&plant.0, libc::SIGTERM);
+        assert_exit_0(&mut plant.0, "the plant", &log);
+        "skipped (needs root: TIOCEXCL refuses other users' descriptors)".into()
+    };
+    watch_states(&mut states);
+    let report = json_file(&out.join("plant.json"));
+    let p = &report["pose"];
+    let n = |k: &str| {
+        p[k].as_u64()
+            .unwrap_or_else(|| panic!("plant.json pose.{k}: {p}"))
+    };
+    summary!(
+        "dynamixel bus: a second plant on the port exit {:?}, naming the holder ({holder}): \
+         {named}, the first's torque on after it: {torque_on}; torque switched off behind the \
+         bridge: {tamper}",
+        second_exit.code(),
+    );
+    summary!(
+        "dynamixel poses: the source sent {future} stamped 1 s ahead, {jumping} 1 m off, \
+         {outside} beyond the workspace; a second publisher {flood} ({:.0}/s) 5 m off; the plant \
+         counted future {}, jumps {}, outside {}, foreign {} (+{} overwritten unread), \
+         superseded {}, taken {}; {seen} published poses in {looks} looks, at most {off:.2e} m \
+         from the robot",
+        flood as f64 / flood_s,
+        n("future"),
+        n("jumps"),
+        n("outside"),
+        n("foreign"),
+        n("overwritten"),
+        n("superseded"),
+        n("accepted"),
+    );
+    // Each hostile fix is judged once, unless a stall of the receiver or the loop let the next
+    // fix replace it unjudged (newest wins): never more, and most of them.
+    for (k, sent) in [("future", future), ("jumps", jumping), ("outside", outside)] {
+        assert!(
+            n(k) <= sent && n(k) * 2 >= sent,
+            "{k}: {} of {sent} counted: {p}",
+            n(k)
+        );
+    }
+    assert_eq!(n("relocalizations"), 0, "{p}");
+    assert!(
+        (n("foreign") + n("overwritten")) * 10 >= flood * 9,
+        "{flood} sent by the second publisher: {p}"
+    );
+    // A pose in every state (a refused fix does not invalidate it), ~10 states a look: 4 leave
+    // room for the plant's and the test's stalls.
+    assert!(
+        seen >= 4 * looks,
+        "{seen} states with a pose in {looks} looks"
+    );
+    assert!(
+        off < 1e-3,
+        "a hostile pose moved the published pose {off} m"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
