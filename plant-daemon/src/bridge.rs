@@ -426,7 +426,13 @@ mod tests {
         assert!(err.contains("126 bytes per period"), "{err}");
         assert!(err.contains("1260 µs of the 1000 µs period"), "{err}");
         assert!(err.contains("use at least 2520000 baud"), "{err}");
-        // The same bus at 500 Hz, and 4 Mbps at 1 kHz, fit.
+        // At 500 Hz 1 Mbps is refused too (1260 µs of 2000 µs); 2 Mbps at 500 Hz and 4 Mbps
+        // at 1 kHz fit.
+        let err = check_bus_budget(&c, Law::Torque, 500.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("use at least 1260000 baud"), "{err}");
+        c.baud = 2_000_000;
         check_bus_budget(&c, Law::Torque, 500.0).unwrap();
         c.baud = 4_000_000;
         check_bus_budget(&c, Law::Torque, 1000.0).unwrap();

@@ -58,7 +58,7 @@ fn steady_state_calls_make_no_allocation() {
         let n = count_allocations(|| {
             for k in 0..200 {
                 if k % 50 == 0 {
-                    b.safe_stop();
+                    b.apply(&input.zero_like()).unwrap();
                 }
                 if k % 10 == 0 {
                     // Alternately taken and refused (10 m away: a jump).

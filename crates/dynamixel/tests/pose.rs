@@ -249,7 +249,7 @@ fn future_jumping_and_out_of_workspace_fixes_are_refused_and_agreeing_ones_reloc
         .notifier(false)
         .create()
         .unwrap();
-    let mut publish = |x: f64, y: f64, ahead_ns: u64| {
+    let publish = |x: f64, y: f64, ahead_ns: u64| {
         let k = CRAFTED.fetch_add(1, Ordering::Relaxed) + 1;
         publisher
             .publish(&PoseSample {
@@ -264,7 +264,7 @@ fn future_jumping_and_out_of_workspace_fixes_are_refused_and_agreeing_ones_reloc
             .unwrap();
     };
     // Each fix gets 10 periods (20 ms): the receiver wakes at 400 Hz.
-    let mut step = |b: &mut DynamixelBackend| {
+    let step = |b: &mut DynamixelBackend| {
         run(b, &emu, 10, [0.0, 0.0]);
         b.sample().unwrap().state
     };
