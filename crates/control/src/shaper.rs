@@ -133,6 +133,13 @@ impl Axis {
             *self = Axis { v: target, a: 0.0 };
             return *self;
         }
+        // A speed past zero by a rounding error (a target moved beyond zero just as a stop
+        // ends, where v + a|a|/(2J) is zero) is zero: the sign never reverses between steps.
+        let v = if v * self.v < 0.0 && v.abs() <= eps {
+            0.0
+        } else {
+            v
+        };
         *self = Axis { v, a };
         *self
     }
@@ -351,6 +358,29 @@ mod tests {
         let (_, at) = crossed_at.expect("it crossed zero");
         assert_eq!(at, Axis { v: 0.0, a: 0.0 }, "at rest when it passed zero");
         assert_eq!(axis, Axis { v: -0.4, a: 0.0 });
+    }
+
+    #[test]
+    fn a_target_moved_past_zero_as_a_stop_ends_never_reverses_by_rounding() {
+        // One step before a stop at zero ends, the target moves to the speed's own side: the
+        // profile first brings the acceleration to zero, at v + a|a|/(2J) = 0 exactly, which
+        // rounding put at +2.9e-18.
+        let lim = AxisLimits {
+            speed: 0.9530815737201932,
+            accel: 3.8859755007921915,
+            jerk: 51.09320695414983,
+        };
+        let mut axis = Axis {
+            v: -0.000408745655633196,
+            a: 0.20437282781659938,
+        };
+        let mut prev = axis.v;
+        for _ in 0..1000 {
+            let now = axis.step(-0.9624238159695411, &lim, 0.004);
+            assert!(now.v * prev >= 0.0, "{prev} -> {now:?}");
+            prev = now.v;
+        }
+        assert_eq!(axis, Axis::at(-0.9530815737201932));
     }
 
     #[test]
