@@ -12,6 +12,7 @@ use crate::kinematic::KinematicRegulator;
 use crate::plant::PlantInput;
 use crate::projection::OnBounds;
 use crate::tracking::{Reference, ReferenceState, Switch, Tracker, TrackingMode, TrackingState};
+use crate::velocity::{Start, Twist, VelocityError, VelocityReference};
 
 /// What the controller measures at a sample: time, pose and body velocities (physical ν).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,8 +102,21 @@ pub enum Law {
     Dynamic(DynamicRegulator),
     Tracking {
         tracker: Tracker,
+        /// The constant-twist reference (§6.6), tracked unless velocity control is engaged.
         reference: Reference,
+        /// The reference of velocity commands (SPEC §11): tracked when engaged.
+        velocity: VelocityReference,
     },
+}
+
+/// Why a velocity command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum CommandRefusal {
+    /// Regulation laws go to a pose; only the tracking laws follow velocity commands.
+    #[error("the law regulates to a goal pose: velocity commands need a tracking law")]
+    RegulationLaw,
+    #[error(transparent)]
+    Invalid(VelocityError),
 }
 
 /// Smallest ρ the dynamic law divides by (v = ν/ρ); far below any goal tolerance.
@@ -190,8 +204,28 @@ impl Controller {
                     on_bounds: d.on_bounds(),
                 }
             }
-            Law::Tracking { tracker, reference } => {
-                let r = reference.at(m.t);
+            Law::Tracking {
+                tracker,
+                reference,
+                velocity,
+            } => {
+                if velocity.is_engaged() && !velocity.is_started() {
+                    // Velocity control begins (or resumes) where the robot is. The caller checks
+                    // its samples; a non-finite one leaves the reference unstarted and the law's
+                    // output non-finite, which the limits turn into the safe output.
+                    let _ = velocity.begin(&Start {
+                        x: m.x,
+                        y: m.y,
+                        theta: m.theta,
+                        v: m.v,
+                        omega: m.omega,
+                    });
+                }
+                let r = if velocity.is_engaged() {
+                    velocity.step()
+                } else {
+                    reference.at(m.t)
+                };
                 let s = TrackingState {
                     x: m.x,
                     y: m.y,
@@ -237,7 +271,24 @@ impl Controller {
         match (&mut fresh.law, &self.law) {
             (Law::Kinematic(f), Law::Kinematic(c)) if keep_estimates => f.keep_estimate_of(c),
             (Law::Dynamic(f), Law::Dynamic(c)) if keep_estimates => f.keep_estimate_of(c),
-            (Law::Tracking { reference: f, .. }, Law::Tracking { reference: c, .. }) => *f = *c,
+            (
+                Law::Tracking {
+                    reference: f,
+                    velocity: fv,
+                    ..
+                },
+                Law::Tracking {
+                    reference: c,
+                    velocity: cv,
+                    ..
+                },
+            ) => {
+                *f = *c;
+                // Velocity control stays selected; it starts again from the next sample, with
+                // no command in force until a new one comes.
+                *fv = *cv;
+                fv.restart();
+            }
             _ => {}
         }
         *self = fresh;
@@ -270,10 +321,62 @@ impl Controller {
         }
     }
 
-    /// Replaces the tracking reference (a new setpoint). No effect on regulation laws.
+    /// Replaces the tracking reference (a new setpoint), leaving velocity control. No effect on
+    /// regulation laws.
     pub fn set_reference(&mut self, new: Reference) {
-        if let Law::Tracking { reference, .. } = &mut self.law {
+        if let Law::Tracking {
+            reference,
+            velocity,
+            ..
+        } = &mut self.law
+        {
             *reference = new;
+            velocity.disengage();
+        }
+    }
+
+    /// A velocity command received now (SPEC §11): a tracking law engages velocity control (its
+    /// reference starts from the next sample's measured pose) and shapes toward the twist. A
+    /// regulation law refuses it, as does a non-finite twist.
+    pub fn command_velocity(&mut self, twist: Twist) -> Result<(), CommandRefusal> {
+        match &mut self.law {
+            Law::Tracking { velocity, .. } => {
+                if !twist.is_finite() {
+                    return Err(CommandRefusal::Invalid(VelocityError::NotFinite {
+                        v: twist.v,
+                        omega: twist.omega,
+                    }));
+                }
+                velocity.engage();
+                velocity.command(twist).map_err(CommandRefusal::Invalid)
+            }
+            _ => Err(CommandRefusal::RegulationLaw),
+        }
+    }
+
+    /// The velocity reference generator of a tracking law.
+    pub fn velocity_reference(&self) -> Option<&VelocityReference> {
+        match &self.law {
+            Law::Tracking { velocity, .. } => Some(velocity),
+            _ => None,
+        }
+    }
+
+    /// The reference a tracking law follows at `t`: the velocity reference's current sample
+    /// when velocity control is engaged and started (`t` is then not consulted: it is stepped
+    /// by period), else the constant-twist reference at `t`.
+    pub fn tracking_reference_at(&self, t: f64) -> Option<ReferenceState> {
+        match &self.law {
+            Law::Tracking {
+                reference,
+                velocity,
+                ..
+            } => Some(if velocity.is_engaged() && velocity.is_started() {
+                velocity.state()
+            } else {
+                reference.at(t)
+            }),
+            _ => None,
         }
     }
 

@@ -17,6 +17,8 @@
 //! * [`goals`] — scripted goals of a regulation run, switched by plant time.
 //! * [`shaper`] — speeds reached within limits on acceleration and jerk, exactly.
 //! * [`stop`] — the plant's controlled stop: along the shaper to rest, then held there.
+//! * [`velocity`] — the reference generator of velocity commands: shaped twists integrated into
+//!   the reference unicycle the tracking laws follow.
 //! * [`controller`] — one [`Controller`] that runs any law with the sampled-data order of
 //!   operations; [`scenario`] builds one from a configuration; [`sim`] runs it offline.
 //!
@@ -48,6 +50,8 @@
 //!     goals: Vec::new(), // [[goals]]: regulation only
 //!     goal_tolerance: None,
 //!     motion: None, // [motion]: the shaper's limits derived from [limits] and [robot]
+//!     commands: Vec::new(), // [[commands]]: velocity commands instead of the [reference]
+//!     cmd_timeout_ms: None,
 //! };
 //! let setup = scenario.build().expect("a valid scenario");
 //! let summary = sim::run(&setup, |_row| {});
@@ -69,6 +73,7 @@ pub mod shaper;
 pub mod sim;
 pub mod stop;
 pub mod tracking;
+pub mod velocity;
 
 pub use controller::{Controller, Estimates, Measurement, Mode, StepOutput};
 pub use plant::{PlantInput, PlantModel, PlantState, RobotParams, Unicycle};

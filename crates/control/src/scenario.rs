@@ -4,7 +4,8 @@
 //! initial estimates, the initial state, the gains and the limits (keys follow SPEC symbols in
 //! snake_case), and optionally bounds on the estimates and their projection (`[adaptation]`,
 //! SPEC §7.3), the measurement noise of the simulated robot (`[noise]`, §7.4) and the goals of a
-//! regulation run (`[[goals]]`, §7.5). [`Scenario::build`] checks every value against its allowed range and returns a
+//! regulation run (`[[goals]]`, §7.5) or the velocity commands of a tracking run (`[[commands]]`,
+//! §11). [`Scenario::build`] checks every value against its allowed range and returns a
 //! [`Setup`]: a ready [`Controller`], the plant to drive, and the warnings a user should read
 //! (for example a ρ0 that cannot guarantee the velocity limits). Parsing files lives elsewhere;
 //! this module does no I/O.
@@ -22,6 +23,7 @@ use crate::plant::{PlantInput, PlantModel, PlantState, RobotParams, WheelFrictio
 use crate::projection::{Parameter, ParameterBound, Projection, DEFAULT_BOUNDARY_LAYER};
 use crate::shaper::{AxisLimits, MotionLimits};
 use crate::tracking::{d_max_rule, Reference, Tracker, TrackingGains, TrackingVariant};
+use crate::velocity::{CommandSchedule, ScriptedCommand, Twist, VelocityReference};
 use core::f64::consts::PI;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -416,6 +418,26 @@ pub struct Scenario {
     /// The `[motion]` table: the shaper's limits (controlled stops, velocity commands).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub motion: Option<MotionSection>,
+    /// `[[commands]]`: the velocity commands a tracking run receives, by plant time (SPEC §11).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub commands: Vec<CommandSection>,
+    /// How long a velocity command stays in force, ms (default [`DEFAULT_CMD_TIMEOUT_MS`]; 0:
+    /// until the next one). Tracking laws only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cmd_timeout_ms: Option<f64>,
+}
+
+/// The default command timeout, ms (diff_drive_controller's).
+pub const DEFAULT_CMD_TIMEOUT_MS: f64 = 500.0;
+
+/// One of `[[commands]]`: from plant time `t` on (until the next, or the timeout), the twist
+/// (v, ω), in the scenario's units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandSection {
+    pub t: f64,
+    pub v: f64,
+    pub omega: f64,
 }
 
 /// `[adaptation]`: physical bounds `[lo, hi]` on the estimates, in the scenario's units, and
@@ -638,6 +660,10 @@ pub struct Setup {
     pub goal_tolerance: Option<f64>,
     /// `[motion]` as validated, its defaults filled in: what every controlled stop follows.
     pub motion: MotionLimits,
+    /// `[[commands]]`: the velocity commands by plant time (empty: none scripted).
+    pub commands: CommandSchedule,
+    /// `cmd_timeout_ms` as validated, in seconds (0: no timeout).
+    pub cmd_timeout_s: f64,
     /// The true robot's wheel friction (`[robot]`; zero unless configured).
     pub friction: WheelFriction,
 }
@@ -1043,6 +1069,85 @@ impl Scenario {
             .transpose()?;
         Ok((goals, tolerance))
     }
+
+    /// Validates `cmd_timeout_ms` (seconds out) and `[[commands]]` against the law and the
+    /// shaper's speed limits.
+    fn command_schedule(
+        &self,
+        law: LawKind,
+        motion: &MotionLimits,
+        warnings: &mut Vec<String>,
+    ) -> Result<(Vec<ScriptedCommand>, f64), ScenarioError> {
+        if law != LawKind::Tracking {
+            let key = if !self.commands.is_empty() {
+                Some("commands")
+            } else if self.cmd_timeout_ms.is_some() {
+                Some("cmd_timeout_ms")
+            } else {
+                None
+            };
+            if let Some(key) = key {
+                return Err(err(
+                    key,
+                    format!(
+                        "law `{}` regulates to a goal pose: velocity commands drive the reference of \
+                         law `tracking` (a regulation run takes [[goals]])",
+                        law.as_str()
+                    ),
+                ));
+            }
+        }
+        let max_ms = crate::velocity::MAX_CMD_TIMEOUT_S * 1e3;
+        let timeout_ms = in_range(
+            self.cmd_timeout_ms.unwrap_or(DEFAULT_CMD_TIMEOUT_MS),
+            "cmd_timeout_ms",
+            0.0,
+            max_ms,
+        )
+        .map_err(|e| err(&e.key, format!("{} (0 disables the timeout)", e.problem)))?;
+        let mut commands = Vec::with_capacity(self.commands.len());
+        let mut previous: Option<f64> = None;
+        for (i, c) in self.commands.iter().enumerate() {
+            let key = |k: &str| format!("commands[{i}].{k}");
+            let t = non_negative(c.t, &key("t"))?;
+            if let Some(p) = previous.filter(|&p| t <= p) {
+                return Err(err(
+                    &key("t"),
+                    format!(
+                        "must come after commands[{}].t = {p}: commands are listed in time order, got {t}",
+                        i - 1
+                    ),
+                ));
+            }
+            previous = Some(t);
+            let v = within(
+                finite(c.v, &key("v"))?,
+                &key("v"),
+                motion.linear.speed,
+                "motion.v_max, the shaper's speed limit",
+            )?;
+            let omega = within(
+                finite(c.omega, &key("omega"))?,
+                &key("omega"),
+                motion.angular.speed,
+                "motion.omega_max, the shaper's yaw-rate limit",
+            )?;
+            commands.push(ScriptedCommand {
+                t,
+                twist: Twist { v, omega },
+            });
+        }
+        let late = commands.iter().filter(|c| c.t >= self.duration_s).count();
+        if late > 0 {
+            warnings.push(format!(
+                "commands: {late} of the {} [[commands]] come at or after the run's end \
+                 (duration_s = {}) and are never received",
+                commands.len(),
+                self.duration_s
+            ));
+        }
+        Ok((commands, timeout_ms * 1e-3))
+    }
 }
 
 impl Setup {
@@ -1206,6 +1311,13 @@ impl Scenario {
         let g = &self.gains;
         let i = &self.initial;
         let mut warnings = Vec::new();
+        let model_of_law = if law == LawKind::Kinematic {
+            PlantModel::Kinematic
+        } else {
+            PlantModel::Dynamic
+        };
+        let motion = self.motion_limits(model_of_law, &robot, &limits, &bounds)?;
+        let (commands, cmd_timeout_s) = self.command_schedule(law, &motion, &mut warnings)?;
         let (mut controller, plant_model, initial_state) = match law {
             LawKind::Kinematic | LawKind::Dynamic | LawKind::DynamicActuator => {
                 let rho = non_negative(require(i.rho, "initial.rho", law)?, "initial.rho")?;
@@ -1369,40 +1481,56 @@ impl Scenario {
                         ));
                     }
                 }
-                let rs = self.reference.ok_or_else(|| {
-                    err(
-                        "reference",
-                        "missing: law `tracking` requires a [reference] table",
-                    )
-                })?;
                 let (pmax, smax, wmax) =
                     (bounds.position_max, bounds.speed_max, bounds.yaw_rate_max);
-                let reference = Reference {
-                    x0: within(
-                        finite(rs.x, "reference.x")?,
-                        "reference.x",
-                        pmax,
-                        where_from,
-                    )?,
-                    y0: within(
-                        finite(rs.y, "reference.y")?,
-                        "reference.y",
-                        pmax,
-                        where_from,
-                    )?,
-                    theta0: finite(rs.theta, "reference.theta")?,
-                    v: within(
-                        finite(rs.v, "reference.v")?,
-                        "reference.v",
-                        smax,
-                        where_from,
-                    )?,
-                    omega: within(
-                        finite(rs.omega, "reference.omega")?,
-                        "reference.omega",
-                        wmax,
-                        where_from,
-                    )?,
+                let reference = match (self.reference, self.commands.is_empty()) {
+                    (Some(rs), true) => Reference {
+                        x0: within(
+                            finite(rs.x, "reference.x")?,
+                            "reference.x",
+                            pmax,
+                            where_from,
+                        )?,
+                        y0: within(
+                            finite(rs.y, "reference.y")?,
+                            "reference.y",
+                            pmax,
+                            where_from,
+                        )?,
+                        theta0: finite(rs.theta, "reference.theta")?,
+                        v: within(
+                            finite(rs.v, "reference.v")?,
+                            "reference.v",
+                            smax,
+                            where_from,
+                        )?,
+                        omega: within(
+                            finite(rs.omega, "reference.omega")?,
+                            "reference.omega",
+                            wmax,
+                            where_from,
+                        )?,
+                    },
+                    (None, true) => return Err(err(
+                        "reference",
+                        "missing: law `tracking` requires a [reference] table (a constant twist \
+                             from a start pose) or [[commands]] (velocity commands)",
+                    )),
+                    (Some(_), false) => return Err(err(
+                        "reference",
+                        "a run with [[commands]] tracks the reference of its velocity commands, \
+                             started from the initial pose: remove the [reference] table",
+                    )),
+                    // Velocity commands: the constant-twist reference is the start pose at rest
+                    // (what the law would hold if velocity control were left). The initial
+                    // pose is checked against the workspace below.
+                    (None, false) => Reference {
+                        x0: x,
+                        y0: y,
+                        theta0: theta,
+                        v: 0.0,
+                        omega: 0.0,
+                    },
                 };
                 let p = |v: Option<f64>, key: &str| -> Result<f64, ScenarioError> {
                     positive(require(v, key, law)?, key)
@@ -1441,8 +1569,22 @@ impl Scenario {
                     TrackingVariant::Switching
                 };
                 let tracker = Tracker::new(gains, variant, mass, inertia);
+                let mut velocity = VelocityReference::new(motion, 1.0 / rate_hz, cmd_timeout_s)
+                    .map_err(|e| err("cmd_timeout_ms", e.to_string()))?;
+                if !commands.is_empty() {
+                    // Scripted commands: velocity control from the first sample on.
+                    velocity.engage();
+                }
                 (
-                    Controller::new(Law::Tracking { tracker, reference }, 0.0, 0.0),
+                    Controller::new(
+                        Law::Tracking {
+                            tracker,
+                            reference,
+                            velocity,
+                        },
+                        0.0,
+                        0.0,
+                    ),
                     PlantModel::Dynamic,
                     PlantState {
                         x,
@@ -1497,7 +1639,6 @@ impl Scenario {
                 "limits: torque limits have no effect on a kinematic (wheel-speed) law".into(),
             );
         }
-        let motion = self.motion_limits(plant_model, &robot, &limits, &bounds)?;
         let friction = self.friction(plant_model, &mut warnings)?;
         Ok(Setup {
             name: self.scenario.clone(),
@@ -1521,6 +1662,8 @@ impl Scenario {
             goals: GoalSchedule::new(goals, 1.0 / rate_hz),
             goal_tolerance,
             motion,
+            commands: CommandSchedule::new(commands, 1.0 / rate_hz),
+            cmd_timeout_s,
             friction,
         })
     }

@@ -10,7 +10,10 @@
 //! With `[noise]` the controller measures the state through [`MeasurementNoise`] (the plant
 //! daemon's simulator measures the same way), while the rows, the final pose and the goals are
 //! judged on the true state. With `[[goals]]` the goal in force changes by plant time
-//! ([`GoalSchedule`]) exactly as it does in the real-time control cycle.
+//! ([`GoalSchedule`]) exactly as it does in the real-time control cycle. With `[[commands]]` the
+//! velocity commands are received by plant time ([`CommandSchedule`]), each at its sample before
+//! the law's step, and the tracking law follows the reference they generate (SPEC §11), advanced
+//! once per period inside [`Controller::step`](crate::Controller::step).
 
 use crate::angles::{wrap, Pose};
 use crate::controller::{Estimates, Measurement, StepOutput};
@@ -21,6 +24,7 @@ use crate::plant::{PlantInput, PlantState};
 use crate::projection::OnBounds;
 use crate::scenario::{EstimateKey, Setup};
 use crate::tracking::{Switch, TrackingMode};
+use crate::velocity::CommandSchedule;
 
 /// One control period as recorded.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -219,6 +223,7 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     let scripted = !schedule.is_empty();
     let mut goal = ORIGIN;
     let mut goals = Vec::new();
+    let mut commands: CommandSchedule = setup.commands.clone();
     if scripted {
         goals.push(GoalOutcome::new(0.0, ORIGIN));
     }
@@ -264,6 +269,10 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
                 theta: m.theta,
             });
         }
+        if let Some(twist) = commands.due(t) {
+            // Validated against the law and the limits when the scenario was built.
+            let _ = controller.command_velocity(twist);
+        }
         let step = controller.step(&m);
         let (applied, saturated) = setup.limits.enforce(step.input);
         if let Some(sw) = step.switch {
@@ -301,12 +310,9 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
     }
     let final_time = steps as f64 * dt;
     let fs = plant.state();
-    let final_error = match &controller.law() {
-        crate::controller::Law::Tracking { reference, .. } => {
-            let r = reference.at(final_time);
-            (r.x - fs.x).hypot(r.y - fs.y)
-        }
-        _ if scripted => (fs.x - goal.x).hypot(fs.y - goal.y),
+    let final_error = match controller.tracking_reference_at(final_time) {
+        Some(r) => (r.x - fs.x).hypot(r.y - fs.y),
+        None if scripted => (fs.x - goal.x).hypot(fs.y - goal.y),
         _ => fs.x.hypot(fs.y),
     };
     if let Some(g) = goals.last_mut() {

@@ -1,6 +1,7 @@
 //! Every law's `step` (the projected update of `[adaptation]` included), the limit enforcement,
 //! the plant period (with or without a loop delay), the measurement noise and the goal schedule
-//! allocate nothing: they run inside the real-time cycle. A counting global allocator proves it.
+//! allocate nothing: they run inside the real-time cycle, and so do velocity commands and the
+//! reference generator they drive. A counting global allocator proves it.
 
 mod common;
 
@@ -160,5 +161,49 @@ fn projected_steps_noisy_measurements_and_goal_switches_allocate_nothing() {
         if !setup.goals.is_empty() {
             assert!(switched >= 10, "{}: {switched} goal switches", setup.name);
         }
+    }
+}
+
+/// Velocity commands received by plant time and the reference they generate, stepped by the
+/// tracking laws, in the order of `sim::run`: nothing allocates, the command timeout included.
+#[test]
+fn velocity_commands_and_their_reference_allocate_nothing() {
+    for variant in [Variant::Switching, Variant::Backstepping] {
+        let setup = scenario("tracking-velocity-commands.toml", Some(variant))
+            .build()
+            .unwrap();
+        let mut controller = setup.controller.clone();
+        let mut plant = Unicycle::new(setup.robot, setup.plant_model, setup.initial_state);
+        let mut commands = setup.commands.clone();
+        let dt = setup.period();
+        let mut received = 0;
+        let allocations = count_allocations(|| {
+            for k in 0..setup.steps {
+                let t = k as f64 * dt;
+                if let Some(twist) = commands.due(t) {
+                    controller.command_velocity(twist).unwrap();
+                    received += 1;
+                }
+                let s = plant.state();
+                let m = Measurement {
+                    t,
+                    x: s.x,
+                    y: s.y,
+                    theta: s.theta,
+                    v: s.v,
+                    omega: s.omega,
+                };
+                let (input, _) = setup.limits.enforce(controller.step(&m).input);
+                plant.advance(&input, dt).unwrap();
+            }
+        });
+        assert_eq!(allocations, 0, "{variant:?}");
+        assert_eq!(received, setup.commands.commands().len());
+        let g = controller.velocity_reference().unwrap();
+        assert_eq!(
+            g.timeouts(),
+            1,
+            "the last command timed out inside the counted loop"
+        );
     }
 }

@@ -2236,6 +2236,8 @@ mod tests {
             goals: Vec::new(),
             goal_tolerance: None,
             motion: None,
+            commands: Vec::new(),
+            cmd_timeout_ms: None,
         }
         .build()
         .unwrap()
