@@ -1114,3 +1114,93 @@ fn the_stop_settings_default_to_holding_and_bad_values_name_their_key_and_range(
     let e = rtdrive_config::load_service(Some(&path), &["stop.brake=true"]).unwrap_err();
     assert!(e.to_string().contains("brake"), "{e}");
 }
+
+#[test]
+fn velocity_commands_are_in_time_order_within_the_motion_limits_and_for_tracking_only() {
+    let loaded = load(config_dir().join("tracking-velocity-commands.toml")).unwrap();
+    let commands = loaded.setup.commands.commands();
+    assert_eq!(commands.len(), 8);
+    assert_eq!(
+        (commands[0].t, commands[0].twist.v, commands[0].twist.omega),
+        (0.0, 0.3, 0.2)
+    );
+    assert_eq!(loaded.setup.cmd_timeout_s, 1.0);
+    let commands = "[[commands]]\nt = 0.5\nv = 0.3\nomega = 0.2\n\n\
+                    [[commands]]\nt = 1.0\nv = 2.5\nomega = 0.0\n\n[limits]";
+    // The demo's [reference] and [[commands]] both: which one to track is not guessed.
+    let path = demo_with(
+        "reference-and-commands.toml",
+        "[limits]",
+        &commands.replacen("v = 2.5", "v = 0.1", 1),
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "reference",
+        "a run with [[commands]] tracks the reference of its velocity commands",
+    );
+    let no_reference = DEMO_SCENARIO
+        .replacen("[reference]", "[unused]", 1)
+        .replacen("[limits]", commands, 1);
+    let strip = |text: &str| -> String {
+        // Drop the [unused] table (the demo's reference) and its five keys.
+        let mut out = Vec::new();
+        let mut skip = 0;
+        for line in text.lines() {
+            if line.starts_with("[unused]") {
+                skip = 6;
+            }
+            if skip > 0 {
+                skip -= 1;
+                continue;
+            }
+            out.push(line);
+        }
+        out.join("\n")
+    };
+    let text = strip(&no_reference);
+    let path = write_temp("command-beyond-limit.toml", &text);
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "commands[1].v",
+        "must be in [-2, 2] (motion.v_max, the shaper's speed limit), got 2.5",
+    );
+    let path = write_temp(
+        "commands-out-of-order.toml",
+        &text.replacen("t = 1.0\nv = 2.5", "t = 0.25\nv = 0.1", 1),
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "commands[1].t",
+        "must come after commands[0].t = 0.5: commands are listed in time order, got 0.25",
+    );
+    let good = text.replacen("v = 2.5", "v = 0.1", 1);
+    let path = write_temp(
+        "bad-timeout.toml",
+        &good.replacen("duration_s = 25", "duration_s = 25\ncmd_timeout_ms = -1", 1),
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "cmd_timeout_ms",
+        "must be in [0, 3600000], got -1 (0 disables the timeout)",
+    );
+    let path = write_temp("commands.toml", &good);
+    let loaded = load(&path).unwrap();
+    assert_eq!(loaded.setup.commands.commands().len(), 2);
+    assert_eq!(loaded.setup.cmd_timeout_s, 0.5, "the default, 500 ms");
+    // A regulation law refuses velocity commands, naming the key.
+    let path = long_run_with(
+        "regulation-commands.toml",
+        "[[goals]]",
+        "[[commands]]\nt = 0.0\nv = 0.1\nomega = 0.0\n\n[[goals]]",
+    );
+    assert_key_error(
+        load(&path).unwrap_err(),
+        &path,
+        "commands",
+        "regulates to a goal pose: velocity commands drive the reference of law `tracking`",
+    );
+}
