@@ -1182,7 +1182,9 @@ fn sigterm_sigint_and_sighup_stop_each_daemon_with_exit_0_a_complete_report_and_
         (libc::SIGHUP, "SIGHUP"),
     ];
     let (mut exits, mut reports, mut leaving, mut held_zero, mut plant_ends) = (0, 0, 0, 0, 0);
+    let setup = rtdrive_config::load(&cfg).unwrap().setup;
     let mut zero_periods = Vec::new();
+    let mut stop_distances = Vec::new();
     let mut unaccounted = Vec::new();
     for (sig, name) in signals {
         // The controller signalled.
@@ -1225,20 +1227,30 @@ fn sigterm_sigint_and_sighup_stop_each_daemon_with_exit_0_a_complete_report_and_
                 .is_some_and(|c| c.flags & WheelTorqueCommand::LEAVING != 0),
             "{name}: the recording's last command is the LEAVING one"
         );
-        // From the LEAVING command on, the plant's input is zero: after the last fresh period
-        // the plant may hold that command for a period or two the controller missed just
-        // before it left (fewer than the watchdog's periods), then zero to the end — never a
-        // non-zero input once it was zero.
+        // From the LEAVING command on, the plant stops the robot under control (its own
+        // stop, not the controller's zero): the stop begins within two periods of the last
+        // fresh command, and the robot comes to rest within the `[motion]` bound before the
+        // plant lets go.
         let ticks = plant_ticks(&pair.recording("plant"));
         let last_fresh = ticks.iter().rposition(|t| t.fresh).unwrap();
         let after = &ticks[last_fresh + 1..];
-        let is_zero = |t: &&PlantTick| t.u0 == 0.0 && t.u1 == 0.0;
-        let held = after.iter().take_while(|t| !is_zero(t)).count();
+        let stop = &plant["stop"];
+        let began = stop["began_tick"].as_u64().unwrap_or(u64::MAX);
+        let v0 = stop["v0"].as_f64().unwrap_or(f64::NAN);
+        let bound = 1.1 * (setup.motion.linear.stop_distance(v0) + 2.0 * v0.abs() / setup.rate_hz);
+        let travelled = stop["travelled_m"].as_f64().unwrap_or(f64::INFINITY);
         assert!(
-            held < 3 && after[held..].iter().all(|t| is_zero(&t)) && held < after.len(),
-            "{name}: the plant held a non-zero input after LEAVING ({held} periods held, {} after)",
-            after.len()
+            stop["cause"] == "controller_left"
+                && began <= ticks[last_fresh].tick + 2
+                && stop["at_rest"] == true
+                && travelled <= bound,
+            "{name}: the plant's stop after LEAVING: {stop} (last fresh command at tick {}, \
+             bound {bound} m)",
+            ticks[last_fresh].tick
         );
+        stop_distances.push(format!(
+            "{v0:.2} m/s -> {travelled:.3} m (bound {bound:.3})"
+        ));
         zero_periods.push(after.len());
         exits += 2;
         reports += 1;
@@ -1294,8 +1306,9 @@ fn sigterm_sigint_and_sighup_stop_each_daemon_with_exit_0_a_complete_report_and_
     }
     summary!(
         "signals SIGTERM/SIGINT/SIGHUP x controller, plant: exit 0 {exits}/12 daemons, reports complete \
-         with ended_by signal {reports}/6, controller's last command LEAVING zero {leaving}/3, plant held \
-         zero after it {held_zero}/3 (for {zero_periods:?} periods until stopped), signalled plant ended \
+         with ended_by signal {reports}/6, controller's last command LEAVING zero {leaving}/3, plant's \
+         controlled stop at once and at rest within its bound {held_zero}/3 ({stop_distances:?}; \
+         {zero_periods:?} periods until stopped), signalled plant ended \
          with a final state that left the controller waiting {plant_ends}/3, plant's received commands \
          all counted {}/6",
         6 - unaccounted.len()

@@ -120,6 +120,12 @@ fn lockstep_runs_of_every_paper_scenario_equal_the_offline_simulator() {
             "tracking-bounded-torque.toml",
             vec!["duration_s=2".into(), "variant=backstepping".into()],
         ),
+        // Not a paper scenario: scripted velocity commands (SPEC §11), received by the control
+        // cycle at the same samples as by the offline simulator, through the timeout at 6.6 s.
+        (
+            "tracking-velocity-commands.toml",
+            vec!["duration_s=8".into()],
+        ),
     ];
     for (file, overrides) in cases {
         let what = format!("{file} {overrides:?}");

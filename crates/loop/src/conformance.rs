@@ -426,8 +426,8 @@ pub fn wheel_angles_follow_wheel_speeds<B: PlantBackend>(
             prev = s;
             continue;
         }
-        for w in 0..2 {
-            integral[w] += 0.5 * (prev.wheel_speeds[w] + s.wheel_speeds[w]) * spec.period.s;
+        for (w, sum) in integral.iter_mut().enumerate() {
+            *sum += 0.5 * (prev.wheel_speeds[w] + s.wheel_speeds[w]) * spec.period.s;
         }
         prev = s;
     }

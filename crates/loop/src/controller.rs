@@ -28,6 +28,7 @@ use rtdrive_control::goals::GoalSchedule;
 use rtdrive_control::scenario::{TorqueLimits, Workspace, DEFAULT_WORKSPACE};
 use rtdrive_control::sim::Row;
 use rtdrive_control::tracking::Reference;
+use rtdrive_control::velocity::CommandSchedule;
 use rtdrive_control::{Controller, Measurement, PlantInput, PlantState};
 use rtdrive_ipc::{
     CommandKind, ControlMode, FaultCause, OperatingState, Setpoint, SetpointKind, StateReason,
@@ -505,6 +506,9 @@ pub struct ControlCycle {
     goal: Pose,
     /// The scenario's `[[goals]]`, consulted by plant time as `rtdrive sim` does.
     goals: GoalSchedule,
+    /// The scenario's `[[commands]]` (velocity commands, SPEC §11), received by plant time as
+    /// `rtdrive sim` receives them.
+    commands: CommandSchedule,
     /// Plant time at which the current tracking reference started.
     reference_t0: f64,
     /// The plant incarnation the samples come from (`None` before the first).
@@ -570,6 +574,7 @@ impl ControlCycle {
         );
         cycle.workspace = setup.workspace;
         cycle.goals = setup.goals.clone();
+        cycle.commands = setup.commands.clone();
         // A simulator with `[noise]` publishes its first state as measured.
         cycle.initial = setup.first_sample();
         cycle
@@ -608,6 +613,7 @@ impl ControlCycle {
                 theta: 0.0,
             },
             goals: GoalSchedule::default(),
+            commands: CommandSchedule::default(),
             reference_t0: 0.0,
             last_seq: None,
             last_t_pub_ns: 0,
@@ -1202,6 +1208,10 @@ impl ControlCycle {
                 y: m.y,
                 theta: m.theta,
             });
+        }
+        if let Some(twist) = self.commands.due(s.sim_time_s) {
+            // Validated against the law and the limits when the scenario was built.
+            let _ = self.controller.command_velocity(twist);
         }
         let step = self.controller.step(&m);
         let (applied, saturated) = self.limits.enforce(step.input);
