@@ -772,6 +772,11 @@ impl DynamixelBackend {
             self.law.operating_mode() as u32
         };
         for s in 0..2 {
+            if errors[s] & status_error::ALERT != 0 {
+                // A hardware error switched the servo off itself: the period's reading of the
+                // Hardware Error Status names it (servo_hardware_error), not a changed table.
+                continue;
+            }
             let v = data[s][0] as u32;
             if f == table::BUS_WATCHDOG && v == table::WATCHDOG_TRIPPED as u32 {
                 return Err(BackendError::Fault {
