@@ -19,7 +19,7 @@
 mod common;
 
 use common::{
-    config, daemons, instance, ipc, ipc_args, json_file, poll, prefix, root_path, signal,
+    config, daemons, instance, ipc, ipc_args, json_file, operator, poll, prefix, root_path, signal,
     spawn_daemon, spawn_daemon_logged, temp_dir, wait_exit, wait_status, Spawned,
 };
 use rtdrive_control::PlantInput;
@@ -819,23 +819,6 @@ fn recorded_commands(p: &Path, n: usize) -> Vec<CommandSent> {
         (c.len() >= n).then_some(c)
     })
     .unwrap_or_else(|| panic!("fewer than {n} commands in {} after 20 s", p.display()))
-}
-
-/// `rtdrive ARGS --instance INST` on the test's iceoryx2 setup, to its end; panics unless it
-/// succeeds.
-fn operator(args: &[&str], inst: &str) -> String {
-    let sets = ipc_args();
-    let mut a = args.to_vec();
-    a.extend(["--instance", inst]);
-    let out = common::rtdrive(&common::with_ipc(&a, &sets));
-    assert!(
-        out.status.success(),
-        "rtdrive {}: {}\n{}",
-        args.join(" "),
-        common::stdout(&out),
-        common::stderr(&out)
-    );
-    common::stdout(&out)
 }
 
 /// `rtdrive goal`, then `rtdrive stop --hold`, then the controller killed by SIGKILL (what a

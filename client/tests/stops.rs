@@ -5,28 +5,12 @@
 mod common;
 
 use common::{
-    config, daemons, ipc_args, json_file, signal, spawn_daemon, temp_dir, wait_exit, wait_status,
+    config, daemons, json_file, operator, signal, spawn_daemon, temp_dir, wait_exit, wait_status,
     Spawned,
 };
 use rtdrive_record::{read_file, Record, StateReceived, Topic};
 use std::path::Path;
 use std::time::Duration;
-
-/// `rtdrive ARGS --instance INST` on the test's iceoryx2 setup; panics unless it succeeds.
-fn operator(args: &[&str], inst: &str) -> String {
-    let sets = ipc_args();
-    let mut a = args.to_vec();
-    a.extend(["--instance", inst]);
-    let out = common::rtdrive(&common::with_ipc(&a, &sets));
-    assert!(
-        out.status.success(),
-        "rtdrive {}: {}\n{}",
-        args.join(" "),
-        common::stdout(&out),
-        common::stderr(&out)
-    );
-    common::stdout(&out)
-}
 
 fn spawn(name: &str, cfg: &Path, inst: &str, dir: &Path, role: &str) -> Spawned {
     let out = dir.join(role);

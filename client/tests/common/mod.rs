@@ -284,3 +284,20 @@ pub fn with_ipc<'a>(args: &[&'a str], ipc: &'a [String]) -> Vec<&'a str> {
     v.extend(ipc.iter().map(String::as_str));
     v
 }
+
+/// `rtdrive ARGS --instance INST` on the test's iceoryx2 setup, to its end; panics unless it
+/// succeeds. Its standard output.
+pub fn operator(args: &[&str], inst: &str) -> String {
+    let sets = ipc_args();
+    let mut a = args.to_vec();
+    a.extend(["--instance", inst]);
+    let out = rtdrive(&with_ipc(&a, &sets));
+    assert!(
+        out.status.success(),
+        "rtdrive {}: {}\n{}",
+        args.join(" "),
+        stdout(&out),
+        stderr(&out)
+    );
+    stdout(&out)
+}

@@ -23,7 +23,7 @@ use std::sync::Arc;
 
 use rtdrive_control::PlantInput;
 use rtdrive_ipc::{ControlMode, WheelTorqueCommand};
-use rtdrive_rt::{Handoff, Release};
+use rtdrive_rt::{Consumer, CycleRecord, Handoff, Release};
 
 use super::{fail, Failure};
 use crate::backend::PlantBackend;
@@ -149,21 +149,7 @@ pub fn run_stop_path<B: PlantBackend>(
         StopPath::EndOfRun => spec.push_periods,
         _ => spec.push_periods + max_periods + hold_periods + 10,
     };
-    let (records, _records) = Handoff::new(1024)
-        .map_err(|e| fail(C, format!("ring: {e}")))?
-        .split();
-    let (events, mut events_rx) = Handoff::new(4096)
-        .map_err(|e| fail(C, format!("ring: {e}")))?
-        .split();
-    let mut core = PlantCore::new(
-        cfg,
-        backend,
-        records,
-        events,
-        Arc::new(SharedStatus::default()),
-    );
-    core.start()
-        .map_err(|e| fail(C, format!("start failed: {e}")))?;
+    let (mut core, mut events_rx, _records) = started_core(C, cfg, backend, 4096)?;
     let g = core.backend().info().geometry;
     let mut now_ns = 1_000_000_000u64;
     let mut seq = 0u64;
@@ -397,21 +383,7 @@ pub fn run_zero_torque<B: PlantBackend>(
     let mut cfg = spec.core;
     let dt = cfg.period.s;
     cfg.steps = u64::MAX / 2;
-    let (records, _records) = Handoff::new(1024)
-        .map_err(|e| fail(C, format!("ring: {e}")))?
-        .split();
-    let (events, _events) = Handoff::new(64)
-        .map_err(|e| fail(C, format!("ring: {e}")))?
-        .split();
-    let mut core = PlantCore::new(
-        cfg,
-        backend,
-        records,
-        events,
-        Arc::new(SharedStatus::default()),
-    );
-    core.start()
-        .map_err(|e| fail(C, format!("start failed: {e}")))?;
+    let (mut core, _events, _records) = started_core(C, cfg, backend, 64)?;
     let g = core.backend().info().geometry;
     let mut now_ns = 1_000_000_000u64;
     let mut start = None;
@@ -450,4 +422,31 @@ pub fn run_zero_torque<B: PlantBackend>(
     let start = start.ok_or_else(|| fail(C, "no trigger"))?;
     let end = motion_of(&core.current_sample(), &g);
     Ok((end.s - start.s, end.v.abs()))
+}
+
+/// A started plant core over `backend`, with an event ring of `event_capacity` and the
+/// consumers of its rings (kept alive by the caller for the run).
+#[allow(clippy::type_complexity)]
+fn started_core<B: PlantBackend>(
+    check: &'static str,
+    cfg: CoreConfig,
+    backend: B,
+    event_capacity: usize,
+) -> Result<(PlantCore<B>, Consumer<PlantEvent>, Consumer<CycleRecord>), Failure> {
+    let (records, records_rx) = Handoff::new(1024)
+        .map_err(|e| fail(check, format!("ring: {e}")))?
+        .split();
+    let (events, events_rx) = Handoff::new(event_capacity)
+        .map_err(|e| fail(check, format!("ring: {e}")))?
+        .split();
+    let mut core = PlantCore::new(
+        cfg,
+        backend,
+        records,
+        events,
+        Arc::new(SharedStatus::default()),
+    );
+    core.start()
+        .map_err(|e| fail(check, format!("start failed: {e}")))?;
+    Ok((core, events_rx, records_rx))
 }
