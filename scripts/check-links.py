@@ -21,6 +21,11 @@ What it checks, in every Markdown file of the repository (tracked, or new and no
   relative to the repository root (or to the file that names it). Words with a placeholder
   (`<instance>`, `*`, `…`, `$VAR`) are not paths and are skipped.
 
+"Exists" means exists *in the repository* (tracked, or new and not ignored), not merely on this
+disk: a file left in a working tree by a local run would otherwise pass here and be dead in a
+clean clone. A path the repository ignores (`.gitignore`) is where a tool writes its output
+(`out/`, `fuzz/corpus/`), so naming it is not a dead reference.
+
 Exit codes: 0 every link and reference resolves; 1 at least one is dead, each printed as
 `FILE:LINE: dead link TARGET (why)` (or `dead file reference`); 2 usage error.
 """
@@ -143,6 +148,49 @@ def markdown_files(root: Path) -> list[Path]:
         return found
 
 
+class RepositoryFiles:
+    """The files and directories of the repository as a clean clone has them (plus new files
+    not yet committed), and its ignore rules. Without git, whatever is on disk."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.files: set[str] | None = None
+        self.directories: set[str] = set()
+        try:
+            listed = subprocess.run(
+                ["git", "-C", str(root), "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+                check=True,
+                capture_output=True,
+            ).stdout.decode()
+        except (OSError, subprocess.CalledProcessError):
+            return
+        self.files = {n for n in listed.split("\0") if n and (root / n).exists()}
+        for name in self.files:
+            parts = name.split("/")[:-1]
+            for depth in range(1, len(parts) + 1):
+                self.directories.add("/".join(parts[:depth]))
+
+    def exists(self, path: Path) -> bool:
+        relative = os.path.relpath(os.path.normpath(path), self.root)
+        if self.files is None or relative.startswith(".."):
+            return path.exists()
+        relative = relative.replace(os.sep, "/")
+        return relative == "." or relative in self.files or relative in self.directories
+
+    def ignored(self, path: Path) -> bool:
+        """Whether git ignores the path: an output location, not part of the repository."""
+        if self.files is None:
+            return False
+        relative = os.path.relpath(os.path.normpath(path), self.root)
+        if relative.startswith(".."):
+            return False
+        result = subprocess.run(
+            ["git", "-C", str(self.root), "check-ignore", "-q", "--no-index", "--", relative],
+            capture_output=True,
+        )
+        return result.returncode == 0
+
+
 def top_level_directories(root: Path) -> set[str]:
     """The repository's top-level directories: those of its tracked files (so that a local
     `target/` or output directory is not taken for part of the repository), else those on disk."""
@@ -165,6 +213,7 @@ class Checker:
         self.dead: list[str] = []
         self.links = 0
         self.references = 0
+        self.repository = RepositoryFiles(self.root)
         top_dirs = sorted(top_level_directories(self.root), key=len, reverse=True)
         dirs = "|".join(re.escape(d) for d in top_dirs)
         self.file_reference = re.compile(r"(?<![\w./\-$~@])((?:" + dirs + r")/" + PATH_WORD + ")")
@@ -192,8 +241,9 @@ class Checker:
             destination = self.root / path_part.lstrip("/")
         else:
             destination = doc.path.parent / path_part
-        if not destination.exists():
-            self.report(doc, line, target, f"no such file: {os.path.relpath(destination, self.root)}")
+        if not self.repository.exists(destination):
+            why = "no such file" if not destination.exists() else "not in the repository, only on this disk"
+            self.report(doc, line, target, f"{why}: {os.path.relpath(destination, self.root)}")
             return
         if anchor and destination.is_file() and destination.suffix == ".md":
             if unquote(anchor).lower() not in self.document(destination).anchors():
@@ -205,7 +255,12 @@ class Checker:
             return
         for path in expand_braces(word):
             self.references += 1
-            if not ((self.root / path).exists() or (doc.path.parent / path).exists()):
+            candidates = (self.root / path, doc.path.parent / path)
+            if any(self.repository.exists(c) or self.repository.ignored(c) for c in candidates):
+                continue
+            if any(c.exists() for c in candidates):
+                self.report(doc, line, path, "not in the repository, only on this disk", "file reference")
+            else:
                 self.report(doc, line, path, "no such file or directory in the repository", "file reference")
 
     def check(self, path: Path) -> None:
