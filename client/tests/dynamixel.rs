@@ -155,7 +155,7 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
     });
     let service = config("robot-dynamixel.toml");
     let s0 = setup.initial_state;
-    let sets = [
+    let mut sets = vec![
         root,
         format!("ipc.prefix={prefix}"),
         format!("plant.dynamixel.port=\"{}\"", emu.path()),
@@ -168,6 +168,10 @@ fn run_on_emulator(spec: EmulatorRun<'_>) -> Outcome {
         "plant.dynamixel.reply_timeout_us=20000".into(),
         "plant.dynamixel.max_missed_periods=200".into(),
     ];
+    if spec.pose_feed {
+        // The emulator's feed is the one pose source (its node's name).
+        sets.push("plant.dynamixel.pose_source=\"rtdrive-dxl-emu\"".into());
+    }
     let mut args: Vec<String> = vec![
         "run".into(),
         cfg.display().to_string(),
@@ -396,11 +400,12 @@ fn run_with_the_dynamixel_backend_drives_the_emulator_and_leaves_the_robot_at_re
 }
 
 #[test]
-fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_1_mbps_at_500_hz_matches_the_simulator() {
+fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_2_mbps_at_500_hz_matches_the_simulator() {
     let _one = daemons();
-    // At 1 kHz one period's 92 bytes need 1.84 Mbps (a slower bus is refused at start): 1 Mbps
+    // The busiest period's 126 bytes (the table check included) need 2.52 Mbps at 1 kHz and
+    // 1.26 Mbps at 500 Hz (a slower bus is refused at start): 2 Mbps, the next standard baud,
     // runs the same scenario at 500 Hz. Each run is its own attempt on a disturbed host.
-    for (baud, rate) in [(4_000_000u32, 1000), (4_500_000, 1000), (1_000_000, 500)] {
+    for (baud, rate) in [(4_000_000u32, 1000), (4_500_000, 1000), (2_000_000, 500)] {
         let name = format!("track{baud}");
         retry_if_disturbed(&name, || {
             let sets = [format!("rate_hz={rate}")];

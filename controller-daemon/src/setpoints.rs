@@ -112,8 +112,10 @@ pub fn spawn(
                 }
                 if let Some(rx) = &mut rx {
                     for _ in 0..DRAIN_LIMIT {
-                        match rx.try_receive_from() {
-                            Ok(Some((sp, from))) => feed.offer(sp, from.0, monotonic_now_ns()),
+                        match rx.try_receive_with_origin() {
+                            Ok(Some((sp, from))) => {
+                                feed.offer(sp, from.publisher, monotonic_now_ns())
+                            }
                             Ok(None) => break,
                             Err(_) => break,
                         }

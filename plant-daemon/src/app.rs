@@ -129,6 +129,7 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
                 &probe,
                 move |_node, _ipc| Ok(SimulatorBackend::from_setup(&setup)),
                 None,
+                None,
             )
         }
         BackendKind::Dynamixel => {
@@ -137,17 +138,56 @@ pub fn run(args: &DaemonArgs) -> anyhow::Result<Exit> {
             dxl.resume = odometry.as_ref().and_then(|o| o.saved());
             let anchor_out = odometry.as_ref().map(|o| o.cell());
             let probe = DynamixelBackend::new(dxl.clone(), law);
-            let make = move |node: &IpcNode, ipc: &IpcConfig| {
+            // The port, before anything else is started: another plant's (or an exclusive
+            // opener's) is refused here with whom it belongs to, having changed nothing on it.
+            // A port that cannot be opened otherwise (an unplugged adapter) is the bridge's
+            // start to find: a lost bus, latched.
+            let port = match rtdrive_dynamixel::serial::SerialPort::open(&dxl.port, dxl.baud) {
+                Ok(p) => {
+                    log(format_args!(
+                        "serial port {}: opened for this plant alone (flock, TIOCEXCL)",
+                        dxl.port
+                    ));
+                    Some(p)
+                }
+                Err(e @ rtdrive_dynamixel::serial::OpenError::Busy { .. }) => {
+                    return Err(anyhow::anyhow!("plant.dynamixel.port: {e}"));
+                }
+                Err(e) => {
+                    log(format_args!("error: plant.dynamixel.port: {e}"));
+                    None
+                }
+            };
+            // The external pose, received off the loop thread (one source, a bounded rate).
+            let pose = match pose_input {
+                true => Some(crate::bridge::pose_input(&cfg, &dxl)?),
+                false => None,
+            };
+            let pose_ends = pose
+                .as_ref()
+                .map(|p| (Arc::clone(&p.cell), Arc::clone(&p.counters)));
+            let pose_counters = pose.as_ref().map(|p| Arc::clone(&p.counters));
+            let make = move |_node: &IpcNode, _ipc: &IpcConfig| {
                 let mut b = DynamixelBackend::new(dxl, law);
-                if pose_input {
-                    b.set_pose_input(crate::bridge::pose_subscriber(node, ipc)?);
+                if let Some(port) = port {
+                    b.set_port(port);
+                }
+                if let Some((cell, counters)) = pose_ends {
+                    b.set_pose_input(cell, counters);
                 }
                 if let Some(cell) = anchor_out {
                     b.set_anchor_output(cell);
                 }
                 Ok(b)
             };
-            run_with(args, &cfg, &probe, make, odometry)
+            let exit = run_with(args, &cfg, &probe, make, odometry, pose_counters);
+            if let Some(p) = pose {
+                log(format_args!(
+                    "pose: {}",
+                    crate::bridge::pose_counts_line(&p.stop())
+                ));
+            }
+            exit
         }
     }
 }
@@ -163,6 +203,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     probe: &P,
     make: impl MakeBackend<B> + 'static,
     mut odometry: Option<crate::bridge::OdometryFile>,
+    pose: Option<Arc<rtdrive_dynamixel::pose::PoseCounters>>,
 ) -> anyhow::Result<Exit> {
     let setup = &cfg.scenario.setup;
     let service = &cfg.service;
@@ -277,6 +318,9 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
     let shared = Arc::new(SharedStatus::default());
     let mut monitor = Monitor::new(rec_rx, ev_rx, Arc::clone(&shared), realtime, info.simulated)?;
     monitor.set_runtime_dir(runtime);
+    if let Some(p) = pose {
+        monitor.set_pose_counters(p);
+    }
     monitor.set_identity(
         cfg.scenario.digest(),
         (1e9 / cfg.scenario.setup.rate_hz).round() as u64,
@@ -582,6 +626,7 @@ fn write_report(
         recording: monitor.recording_report(),
         stop: outcome.stop,
         settled: outcome.settled_state,
+        pose: monitor.pose_counts(),
     };
     match report::write_outputs(dir, &report, monitor) {
         Ok(files) => {

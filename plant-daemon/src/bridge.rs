@@ -11,11 +11,10 @@ use rtdrive_config::service::{DynamixelMode, DynamixelSettings};
 use rtdrive_config::ConfigError;
 use rtdrive_dynamixel::{DynamixelConfig, Law};
 use rtdrive_edge::args::DaemonConfig;
-use rtdrive_ipc::{IpcConfig, IpcNode, PoseSubscriber, Subscriber};
 
-use crate::app::StartError;
 use crate::monitor::log;
 use rtdrive_dynamixel::odometry::{AnchorCell, OdometryAnchor};
+use rtdrive_dynamixel::pose::{PoseCounts, PoseInput, ReceiverConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -90,7 +89,8 @@ const BUS_BUDGET: f64 = 0.5;
 /// Refuses a baud rate too slow for one transaction per period at `rate_hz`: such a bus would
 /// overrun every period (the loop skipping ticks), which no later setting recovers.
 fn check_bus_budget(c: &DynamixelConfig, law: Law, rate_hz: f64) -> Result<(), ConfigError> {
-    let bytes = c.period_bytes(law);
+    // The busiest period: its transaction, the command's goal write and a check of the tables.
+    let bytes = c.period_bytes(law) + rtdrive_dynamixel::DynamixelBackend::check_bytes(c);
     let busy_s = rtdrive_dynamixel::serial::wire_time_ns(bytes, c.baud) as f64 * 1e-9;
     let period_s = 1.0 / rate_hz;
     if busy_s <= BUS_BUDGET * period_s {
@@ -150,6 +150,15 @@ fn convert(
     c.zero_return_delay = d.zero_return_delay;
     c.start_pose = d.start_pose;
     c.pose_max_age_ms = d.pose_max_age_ms;
+    c.pose_source = d.pose_source.clone();
+    c.pose_max_rate_hz = d.pose_max_rate_hz;
+    c.pose_future_ms = d.pose_future_ms;
+    c.pose_max_jump_m = d.pose_max_jump_m;
+    c.pose_max_jump_rad = d.pose_max_jump_rad;
+    c.pose_relocalize_fixes = d.pose_relocalize_fixes;
+    // A fix beyond the robot's workspace is refused (a hardware run has one: the scenario's
+    // `[workspace]` is required there).
+    c.workspace_position_max = cfg.scenario.setup.workspace.map(|w| w.position_max);
     c.resume_max_travel_m =
         Some(
             d.resume_travel_for_radius(r)
@@ -162,10 +171,63 @@ fn convert(
     Ok((c, law, d.pose_max_age_ms > 0.0))
 }
 
-/// The bridge's subscriber of `rtdrive/<instance>/pose` (newest sample only; the history slot
-/// gives a start pose published before the plant started).
-pub fn pose_subscriber(node: &IpcNode, ipc: &IpcConfig) -> Result<PoseSubscriber, StartError> {
-    Ok(Subscriber::builder(node, ipc).history(true).create()?)
+/// The bridge's external pose input: `rtdrive/<instance>/pose` received on a thread of its own
+/// (`rtdrive_dynamixel::pose`: the one source `pose_source`, at most `pose_max_rate_hz`, the
+/// rest counted and logged once a second), its first wake-up done (a pose published before the
+/// plant started is there for the bridge's start).
+pub fn pose_input(cfg: &DaemonConfig, d: &DynamixelConfig) -> anyhow::Result<PoseInput> {
+    let ipc = &cfg.service.ipc;
+    let node = match ipc.instance_name() {
+        Ok(i) => rtdrive_ipc::node_name(rtdrive_ipc::Role::Plant, &i),
+        Err(_) => "rtdrive-plant".into(),
+    };
+    if d.pose_source.is_empty() {
+        log(format_args!(
+            "pose: no plant.dynamixel.pose_source: no localiser's pose is taken, only the \
+             operator's (`rtdrive reset --pose`); every other publisher's is counted and dropped"
+        ));
+    } else {
+        log(format_args!(
+            "pose: taken from the node `{}` only, at most {} Hz; future > {} ms, jumps > {} m / {} \
+             rad refused ({} agreeing fixes re-localise), |x|, |y| <= {} m",
+            d.pose_source,
+            d.pose_max_rate_hz,
+            d.pose_future_ms,
+            d.pose_max_jump_m,
+            d.pose_max_jump_rad,
+            d.pose_relocalize_fixes,
+            d.pose_limits().position_max
+        ));
+    }
+    let rc = ReceiverConfig {
+        source: d.pose_source.clone(),
+        max_rate_hz: d.pose_max_rate_hz,
+    };
+    PoseInput::spawn(ipc, &node, rc, |line| log(format_args!("{line}")))
+        .map_err(|e| anyhow::anyhow!("cannot start the pose input: {e}"))
+}
+
+/// The pose counts in one line (the plant's log at its end).
+pub fn pose_counts_line(c: &PoseCounts) -> String {
+    format!(
+        "{} samples received ({} more overwritten unread), {} handed to the bridge, {} superseded \
+         (above pose_max_rate_hz), {} foreign, {} not valid; the bridge took {} ({} the \
+         operator's, {} re-localisations) and refused {} in the future, {} outside the \
+         workspace, {} jumps, {} stale",
+        c.received,
+        c.overwritten,
+        c.handed,
+        c.superseded,
+        c.foreign,
+        c.not_valid,
+        c.accepted,
+        c.operator,
+        c.relocalizations,
+        c.future,
+        c.outside,
+        c.jumps,
+        c.stale
+    )
 }
 
 /// How often the saved odometry is brought up to date while the bridge runs.
@@ -352,16 +414,25 @@ mod tests {
     #[test]
     fn a_baud_too_slow_for_one_transaction_per_period_is_refused_naming_the_minimum() {
         let mut c = DynamixelConfig::new("/dev/null", 0.033, 0.287);
-        // Current mode, Fast Sync Read: 2 × 20 + 16 + 36 bytes, 920 µs at 1 Mbps.
+        // Current mode, Fast Sync Read: 2 × 20 + 16 + 36 bytes, and a check of the tables
+        // (16 + 18 bytes) in the busiest period: 1260 µs at 1 Mbps.
         assert_eq!(c.period_bytes(Law::Torque), 92);
+        assert_eq!(rtdrive_dynamixel::DynamixelBackend::check_bytes(&c), 34);
         c.baud = 1_000_000;
         let err = check_bus_budget(&c, Law::Torque, 1000.0)
             .unwrap_err()
             .to_string();
         assert!(err.contains("plant.dynamixel.baud"), "{err}");
-        assert!(err.contains("920 µs of the 1000 µs period"), "{err}");
-        assert!(err.contains("use at least 1840000 baud"), "{err}");
-        // The same bus at 500 Hz, and 4 Mbps at 1 kHz, fit.
+        assert!(err.contains("126 bytes per period"), "{err}");
+        assert!(err.contains("1260 µs of the 1000 µs period"), "{err}");
+        assert!(err.contains("use at least 2520000 baud"), "{err}");
+        // At 500 Hz 1 Mbps is refused too (1260 µs of 2000 µs); 2 Mbps at 500 Hz and 4 Mbps
+        // at 1 kHz fit.
+        let err = check_bus_budget(&c, Law::Torque, 500.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("use at least 1260000 baud"), "{err}");
+        c.baud = 2_000_000;
         check_bus_budget(&c, Law::Torque, 500.0).unwrap();
         c.baud = 4_000_000;
         check_bus_budget(&c, Law::Torque, 1000.0).unwrap();

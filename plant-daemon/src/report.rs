@@ -207,6 +207,10 @@ pub struct PlantReport<'a> {
     /// the run's last published state, before it): where it stood when torque went off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub settled: Option<FinalState>,
+    /// A bridge's external pose: what came, what was dropped or refused and why
+    /// (`rtdrive_dynamixel::pose`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pose: Option<rtdrive_dynamixel::pose::PoseCounts>,
 }
 
 use rtdrive_edge::files::write_bytes_atomically as write_atomic;

@@ -11,9 +11,10 @@
 //!   (set 0 when allowed) and the Baud Rate register, read the limits, arm the Bus Watchdog, zero
 //!   the goals, Torque Enable = 1 last, then the first reading. What it found and changed is in
 //!   [`DynamixelBackend::start_report`].
-//! * **Every period** ([`advance`](crate::plant_api::backend::PlantBackend::advance)): exactly one
-//!   bus transaction, a Sync Write of both goals followed by one Sync Read (or Fast Sync Read) of
-//!   Present Current, Velocity and Position of both servos (10 bytes each). A missing or corrupt
+//! * **Every period** ([`advance`](crate::plant_api::backend::PlantBackend::advance)): one bus
+//!   transaction, a Sync Write of both goals followed by one Sync Read (or Fast Sync Read) of
+//!   Present Current, Velocity and Position of both servos (10 bytes each); every
+//!   [`CHECK_EVERY_PERIODS`]th period a one-byte check of the tables besides (below). A missing or corrupt
 //!   reply costs at most `reply_timeout_us` and leaves the period's sample invalid; nothing is
 //!   replayed or made up. `max_missed_periods` misses in a row are a lost bus.
 //! * **Odometry** from Present Position (32-bit wrap handled) and Present Velocity with the
@@ -28,6 +29,22 @@
 //!   ([`PlantBackend::fault`]). Only [`PlantBackend::enable`], an operator's reset, clears them:
 //!   a Reboot of a servo with a hardware error, the configuration again, the odometry re-anchored
 //!   on the rebooted positions, then Torque Enable.
+//! * **Tables changed behind the bridge.** The port is the bridge's alone ([`crate::serial`]:
+//!   `flock`, `TIOCEXCL`), but root, or a process that opened the tty before, can still write to
+//!   the servos. So while torque is on, every [`CHECK_EVERY_PERIODS`]th period the bridge reads
+//!   one register of both servos, in turn Torque Enable, Bus Watchdog, Torque Enable, Operating
+//!   Mode, and compares it with what it set: torque switched off, a disarmed or changed Bus
+//!   Watchdog, another mode (a reboot or a factory reset of a servo shows as all three) fail the
+//!   run with [`FaultCause::ServoTableChanged`] (a tripped watchdog with
+//!   [`FaultCause::BusWatchdogTripped`]), the path every other fault takes: latched, torque off
+//!   on both servos until an operator's reset configures them again. The check is a transaction
+//!   of its own (a second read before the first's reply would collide on the half-duplex bus),
+//!   made right after a command's goal write, when the period's reading is out and the bus idle
+//!   until the next tick, so that no state and no goal waits for it; when no command comes, at
+//!   the latest [`CHECK_EVERY_PERIODS`] periods later after the period's reading. Torque switched
+//!   off is seen within `4 × CHECK_EVERY_PERIODS` periods (`2 ×` while commands come every
+//!   period), every checked register within twice that. Its bus time is in
+//!   [`BusStats::checks`] and the fields after it.
 //! * **A power cycle** since the saved odometry shows in the Bus Watchdog register (RAM, 0 after
 //!   power-up; the bridge arms it and never clears it at its end): the resume is refused and the
 //!   pose is unknown until one is given ([`crate::odometry`]).
@@ -53,7 +70,8 @@ use crate::plant_api::backend::{
     input_kind_name, BackendError, BackendInfo, CommandTiming, Geometry, InputKinds, Period,
     PlantBackend, Sample, StartContext, Validity,
 };
-use rtdrive_ipc::{FaultCause, PoseSample, PoseSubscriber};
+use crate::pose::{PoseCell, PoseCounters, PoseGate, PoseLimits, Verdict};
+use rtdrive_ipc::FaultCause;
 use std::sync::Arc;
 
 use crate::odometry::{self, AnchorCell, OdometryAnchor, Resumed};
@@ -109,6 +127,21 @@ fn d_missed() -> u32 {
 }
 fn d_pose_age() -> f64 {
     50.0
+}
+fn d_pose_future() -> f64 {
+    2.0
+}
+fn d_pose_jump_m() -> f64 {
+    0.25
+}
+fn d_pose_jump_rad() -> f64 {
+    0.5
+}
+fn d_pose_fixes() -> u32 {
+    5
+}
+fn d_pose_rate() -> f64 {
+    400.0
 }
 /// The `[plant.dynamixel]` service table.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -174,6 +207,31 @@ pub struct DynamixelConfig {
     /// An external pose older than this is not used (odometry is), ms; 0: never used.
     #[serde(default = "d_pose_age")]
     pub pose_max_age_ms: f64,
+    /// The iceoryx2 node name of the one pose source ([`crate::pose`]); empty: none (the
+    /// operator's `rtdrive reset --pose` only).
+    #[serde(default)]
+    pub pose_source: String,
+    /// At most this many fixes a second are taken from the source (newest wins), Hz.
+    #[serde(default = "d_pose_rate")]
+    pub pose_max_rate_hz: f64,
+    /// A fix stamped further than this in the future is refused, ms.
+    #[serde(default = "d_pose_future")]
+    pub pose_future_ms: f64,
+    /// A fix further than this from the odometry's pose is refused (until agreeing fixes
+    /// re-localise), m.
+    #[serde(default = "d_pose_jump_m")]
+    pub pose_max_jump_m: f64,
+    /// Likewise for the heading, rad.
+    #[serde(default = "d_pose_jump_rad")]
+    pub pose_max_jump_rad: f64,
+    /// Refused jumps in a row that agree with each other before the newest is taken as a
+    /// re-localisation.
+    #[serde(default = "d_pose_fixes")]
+    pub pose_relocalize_fixes: u32,
+    /// The workspace's bound on |x| and |y| (`[workspace] position_max`), m; `None`: the
+    /// default workspace's.
+    #[serde(skip)]
+    pub workspace_position_max: Option<f64>,
     /// The saved odometry of a previous run of the bridge: the start continues from it instead
     /// of `start_pose` ([`crate::odometry`]).
     #[serde(skip)]
@@ -250,8 +308,29 @@ impl DynamixelConfig {
             zero_return_delay: true,
             max_missed_periods: d_missed(),
             pose_max_age_ms: d_pose_age(),
+            pose_source: String::new(),
+            pose_max_rate_hz: d_pose_rate(),
+            pose_future_ms: d_pose_future(),
+            pose_max_jump_m: d_pose_jump_m(),
+            pose_max_jump_rad: d_pose_jump_rad(),
+            pose_relocalize_fixes: d_pose_fixes(),
+            workspace_position_max: None,
             resume: None,
             resume_max_travel_m: None,
+        }
+    }
+
+    /// The bridge's bounds on an external fix ([`crate::pose::PoseGate`]).
+    pub fn pose_limits(&self) -> PoseLimits {
+        PoseLimits {
+            max_age_ns: (self.pose_max_age_ms * 1e6) as u64,
+            future_ns: (self.pose_future_ms * 1e6) as u64,
+            max_jump_m: self.pose_max_jump_m,
+            max_jump_rad: self.pose_max_jump_rad,
+            relocalize_fixes: self.pose_relocalize_fixes,
+            position_max: self
+                .workspace_position_max
+                .unwrap_or(rtdrive_control::scenario::DEFAULT_WORKSPACE.position_max),
         }
     }
 
@@ -316,6 +395,106 @@ pub struct BusStats {
     pub max_round_trip_ns: u64,
     /// Sum of round trips, ns (mean = sum / (transactions − missed)).
     pub sum_round_trip_ns: u64,
+    /// Checks of the servos' tables made (see the module docs, "Tables changed behind the
+    /// bridge"): one transaction each, beside the periods'.
+    pub checks: u64,
+    /// Of those, without a complete reply (asked again at the next check).
+    pub checks_missed: u64,
+    /// Sum of the answered checks' round trips (request written → reply read), ns.
+    pub check_sum_round_trip_ns: u64,
+    /// Largest check round trip, ns.
+    pub check_max_round_trip_ns: u64,
+}
+
+/// Every how many periods the bridge checks one register of its servos' tables (module docs,
+/// "Tables changed behind the bridge").
+pub const CHECK_EVERY_PERIODS: u64 = 4;
+
+/// The registers checked, in turn: Torque Enable every other check.
+const CHECKED: [Field; 4] = [
+    table::TORQUE_ENABLE,
+    table::BUS_WATCHDOG,
+    table::TORQUE_ENABLE,
+    table::OPERATING_MODE,
+];
+
+/// `BackendError::Fault::axis` of a check that found a register changed, by checked register
+/// and servo.
+fn changed_axis(f: Field, side: usize) -> &'static str {
+    const TORQUE: [&str; 2] = [
+        "right wheel: torque switched off behind the bridge",
+        "left wheel: torque switched off behind the bridge",
+    ];
+    const WATCHDOG: [&str; 2] = [
+        "right wheel: bus watchdog changed behind the bridge",
+        "left wheel: bus watchdog changed behind the bridge",
+    ];
+    const MODE: [&str; 2] = [
+        "right wheel: operating mode changed behind the bridge",
+        "left wheel: operating mode changed behind the bridge",
+    ];
+    let names = if f == table::TORQUE_ENABLE {
+        TORQUE
+    } else if f == table::BUS_WATCHDOG {
+        WATCHDOG
+    } else {
+        MODE
+    };
+    names[side.min(1)]
+}
+
+/// Reads the status(es) answering a (Fast) Sync Read of `len` bytes of both servos `ids` from
+/// `port` until both came or `deadline` passed; each servo's data into `data[s][..len]`, its
+/// error byte into `errors[s]`. Returns which servos answered.
+#[allow(clippy::too_many_arguments)]
+fn read_sync_reply(
+    port: &SerialPort,
+    dec: &mut Decoder,
+    rx: &mut [u8],
+    ids: &[u8; 2],
+    fast: bool,
+    len: usize,
+    deadline: u64,
+    data: &mut [[u8; 10]; 2],
+    errors: &mut [u8; 2],
+) -> Result<[bool; 2], crate::serial::IoError> {
+    let mut got = [false; 2];
+    'read: while !(got[0] && got[1]) {
+        let k = port.read_until(rx, deadline)?;
+        if k == 0 {
+            break;
+        }
+        for i in 0..k {
+            if let Some(Ok(())) = dec.push(rx[i]) {
+                let p = dec.packet();
+                if p.instruction != inst::STATUS {
+                    continue;
+                }
+                if fast {
+                    let mut blocks: [Option<FastBlock<'_>>; 2] = [None; 2];
+                    if protocol::fast_sync_blocks(&p, len, &mut blocks).is_ok() {
+                        for b in blocks.iter().flatten() {
+                            if let Some(s) = ids.iter().position(|&id| id == b.id) {
+                                data[s][..len].copy_from_slice(b.data);
+                                errors[s] = b.error;
+                                got[s] = true;
+                            }
+                        }
+                    }
+                } else if let Some(s) = ids.iter().position(|&id| id == p.id) {
+                    if p.data().len() == len {
+                        data[s][..len].copy_from_slice(p.data());
+                        errors[s] = p.error().unwrap_or(0);
+                        got[s] = true;
+                    }
+                }
+                if got[0] && got[1] {
+                    break 'read;
+                }
+            }
+        }
+    }
+    Ok(got)
 }
 
 const SIDES: [&str; 2] = ["right wheel", "left wheel"];
@@ -406,12 +585,20 @@ pub struct DynamixelBackend {
     consecutive_missed: u32,
     stats: BusStats,
     report: StartReport,
-    /// `rtdrive/<instance>/pose`, when attached ([`DynamixelBackend::set_pose_input`]).
-    pose_in: Option<PoseSubscriber>,
-    /// Newest external pose received.
-    external: Option<PoseSample>,
-    /// `(seq, t_measured_ns)` of the fix the pose was last reset to.
-    external_applied: Option<(u64, u64)>,
+    /// The fixes of `rtdrive/<instance>/pose` and the counts, when attached
+    /// ([`DynamixelBackend::set_pose_input`]).
+    pose_in: Option<(Arc<PoseCell>, Arc<PoseCounters>)>,
+    /// The judge of every new fix.
+    gate: PoseGate,
+    /// The cell's generation last judged.
+    fix_generation: u64,
+    /// `t_measured_ns` of the fix the pose last grew from.
+    applied_fix_ns: Option<u64>,
+    /// The pose is a measured one (a fix was taken, or the saved odometry resumed): a fix far
+    /// from it is a jump.
+    pose_known: bool,
+    /// The start pose is set: fixes may be judged.
+    fuse_ready: bool,
     /// This period's pose is anchored on a fresh external fix.
     pose_external: bool,
     /// Where each period's odometry anchor goes ([`DynamixelBackend::set_anchor_output`]).
@@ -425,6 +612,12 @@ pub struct DynamixelBackend {
     start_fault: Option<FaultCause>,
     /// Torque is on.
     enabled: bool,
+    /// The Bus Watchdog value the bridge armed (0: off).
+    watchdog_units: u32,
+    /// Periods since the last check of the servos' tables.
+    periods_since_check: u64,
+    /// How many checks were answered: the index of the next register in [`CHECKED`].
+    checks_answered: u64,
 }
 
 impl std::fmt::Debug for DynamixelBackend {
@@ -440,6 +633,7 @@ impl std::fmt::Debug for DynamixelBackend {
 impl DynamixelBackend {
     /// A bridge for `law` (see [`Law::of_model`]). Nothing is opened until `start`.
     pub fn new(cfg: DynamixelConfig, law: Law) -> Self {
+        let limits = cfg.pose_limits();
         DynamixelBackend {
             units: cfg.units(),
             ids: [cfg.right_id, cfg.left_id],
@@ -477,15 +671,129 @@ impl DynamixelBackend {
             stats: BusStats::default(),
             report: StartReport::default(),
             pose_in: None,
-            external: None,
-            external_applied: None,
+            gate: PoseGate::new(limits),
+            fix_generation: 0,
+            applied_fix_ns: None,
+            pose_known: false,
+            fuse_ready: false,
             pose_external: false,
             anchor_out: None,
             armed_since_power_up: [false; 2],
             pose_unknown: false,
             start_fault: None,
             enabled: false,
+            watchdog_units: 0,
+            periods_since_check: 0,
+            checks_answered: 0,
         }
+    }
+
+    /// Gives the bridge its port, opened already ([`SerialPort::open`]: exclusive): `start`
+    /// uses it instead of opening `port` itself. A daemon opens it before its real-time setup,
+    /// so that a port held by another plant is refused with [`crate::serial::OpenError`]'s
+    /// whole message, before anything else is started.
+    pub fn set_port(&mut self, port: SerialPort) {
+        self.port = Some(port);
+    }
+
+    /// Ends the bridge as a killed process would (tests of a restart): its port closed, and
+    /// nothing more sent — the goals stay in force until the servos' Bus Watchdog stops them.
+    pub fn abandon(mut self) {
+        drop(self.port.take());
+        std::mem::forget(self);
+    }
+
+    /// Bytes on the bus of one check of the servos' tables (a one-byte read of both, with its
+    /// reply).
+    pub fn check_bytes(cfg: &DynamixelConfig) -> usize {
+        let mut buf = [0u8; 64];
+        let ids = [cfg.right_id, cfg.left_id];
+        let f = table::TORQUE_ENABLE;
+        if cfg.fast_sync_read {
+            protocol::fast_sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + protocol::fast_sync_status(&mut buf, &[(ids[0], 0, &[0]), (ids[1], 0, &[0])])
+                    .unwrap_or(0)
+        } else {
+            protocol::sync_read(&mut buf, f.addr, f.len, &ids).unwrap_or(0)
+                + 2 * protocol::status(&mut buf, ids[0], 0, &[0]).unwrap_or(0)
+        }
+    }
+
+    /// Reads the next register of [`CHECKED`] of both servos and compares it with what the
+    /// bridge set (module docs, "Tables changed behind the bridge"). A check without a whole
+    /// reply is counted and asked again next time; a lost bus is the periods' to find.
+    fn check_tables(&mut self) -> Result<(), BackendError> {
+        self.periods_since_check = 0;
+        let f = CHECKED[(self.checks_answered % CHECKED.len() as u64) as usize];
+        let io = BackendError::Communication { device: "bus" };
+        let n = if self.cfg.fast_sync_read {
+            protocol::fast_sync_read(&mut self.tx, f.addr, f.len, &self.ids)
+        } else {
+            protocol::sync_read(&mut self.tx, f.addr, f.len, &self.ids)
+        }
+        .map_err(|_| io)?;
+        let timeout = self.timeout_ns();
+        let Some(port) = self.port.as_ref() else {
+            return Err(BackendError::NotStarted);
+        };
+        port.discard_input();
+        self.dec.reset();
+        let t_send = monotonic_ns();
+        port.write_all(&self.tx[..n], t_send + timeout)
+            .map_err(|_| io)?;
+        let mut data = [[0u8; 10]; 2];
+        let mut errors = [0u8; 2];
+        let got = read_sync_reply(
+            port,
+            &mut self.dec,
+            &mut self.rx,
+            &self.ids,
+            self.cfg.fast_sync_read,
+            f.len as usize,
+            t_send + timeout,
+            &mut data,
+            &mut errors,
+        )
+        .map_err(|_| io)?;
+        self.stats.checks += 1;
+        if !(got[0] && got[1]) {
+            self.stats.checks_missed += 1;
+            return Ok(());
+        }
+        let rt = monotonic_ns() - t_send;
+        self.stats.check_sum_round_trip_ns += rt;
+        self.stats.check_max_round_trip_ns = self.stats.check_max_round_trip_ns.max(rt);
+        self.checks_answered += 1;
+        let want = if f == table::TORQUE_ENABLE {
+            1
+        } else if f == table::BUS_WATCHDOG {
+            self.watchdog_units
+        } else {
+            self.law.operating_mode() as u32
+        };
+        for s in 0..2 {
+            if errors[s] & status_error::ALERT != 0 {
+                // A hardware error switched the servo off itself: the period's reading of the
+                // Hardware Error Status names it (servo_hardware_error), not a changed table.
+                continue;
+            }
+            let v = data[s][0] as u32;
+            if f == table::BUS_WATCHDOG && v == table::WATCHDOG_TRIPPED as u32 {
+                return Err(BackendError::Fault {
+                    axis: WATCHDOG_AXIS[s],
+                    code: v,
+                    cause: FaultCause::BusWatchdogTripped,
+                });
+            }
+            if v != want {
+                return Err(BackendError::Fault {
+                    axis: changed_axis(f, s),
+                    code: v,
+                    cause: FaultCause::ServoTableChanged,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Publishes the odometry anchor (pose and Present Positions) into `cell` every period, and
@@ -533,12 +841,12 @@ impl DynamixelBackend {
         }
     }
 
-    /// Attaches the external pose input (`rtdrive/<instance>/pose`). Create the subscriber on
-    /// the thread that runs the bridge (iceoryx2 ports are not `Send`). While its newest valid
-    /// pose is at most `pose_max_age_ms` old the bridge reports it as the pose (flag
-    /// `POSE_EXTERNAL`) and dead-reckons on from it; otherwise odometry alone.
-    pub fn set_pose_input(&mut self, sub: PoseSubscriber) {
-        self.pose_in = Some(sub);
+    /// Attaches the external pose input: the fixes a [`crate::pose::PoseReceiver`] hands on
+    /// (in the daemon, on a thread of its own: [`crate::pose::PoseInput`]) and the counts both
+    /// keep. While the last fix taken is at most `pose_max_age_ms` old the bridge reports it as
+    /// the pose (flag `POSE_EXTERNAL`) and dead-reckons on from it; otherwise odometry alone.
+    pub fn set_pose_input(&mut self, cell: Arc<PoseCell>, counters: Arc<PoseCounters>) {
+        self.pose_in = Some((cell, counters));
     }
 
     /// Whether the newest sample's pose is the external one.
@@ -546,31 +854,72 @@ impl DynamixelBackend {
         self.pose_external
     }
 
-    /// Takes the newest external pose; a new fix that is fresh at `now` becomes the pose, and
-    /// odometry carries the pose on from it until the next fix. The pose counts as external while
-    /// the fix it grew from is fresh (a pose feed slower than the loop, 200 Hz against 1 kHz, must
-    /// not hold the pose still between its fixes).
+    /// Judges the newest fix once ([`PoseGate`]); one taken becomes the pose, and odometry
+    /// carries the pose on from it until the next. The pose counts as external while the fix it
+    /// grew from is fresh (a pose feed slower than the loop, 200 Hz against 1 kHz, must not hold
+    /// the pose still between its fixes).
     fn fuse_external(&mut self, now: u64) {
         self.pose_external = false;
-        let Some(sub) = self.pose_in.as_mut() else {
+        if !self.fuse_ready {
+            return;
+        }
+        let Some((cell, counters)) = self.pose_in.as_ref() else {
             return;
         };
-        if let Ok(Some(p)) = sub.take_latest() {
-            if p.is_usable() {
-                self.external = Some(p);
-            }
-        }
-        let max_age = (self.cfg.pose_max_age_ms * 1e6) as u64;
-        if let Some(p) = self.external {
-            let fresh = max_age > 0 && now.saturating_sub(p.t_measured_ns) <= max_age;
-            let id = Some((p.seq, p.t_measured_ns));
-            if fresh && self.external_applied != id {
-                self.pose = [p.x, p.y, p.theta];
-                self.external_applied = id;
+        let (fix, counters) = (cell.read(), Arc::clone(counters));
+        if let Some(fix) = fix.filter(|f| f.generation != self.fix_generation) {
+            self.fix_generation = fix.generation;
+            let known = self.pose_known && !self.pose_unknown;
+            let bump = |a: &std::sync::atomic::AtomicU64| {
+                a.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            };
+            let taken = match self.gate.judge(&fix, now, &self.pose, known) {
+                Verdict::Accepted(p) => Some(p),
+                Verdict::Operator(p) => {
+                    bump(&counters.operator);
+                    Some(p)
+                }
+                Verdict::Relocalized(p) => {
+                    let moved = (p[0] - self.pose[0]).hypot(p[1] - self.pose[1]);
+                    for (cell, v) in counters
+                        .last_relocalization
+                        .iter()
+                        .zip([p[0], p[1], p[2], moved])
+                    {
+                        cell.store(v.to_bits(), std::sync::atomic::Ordering::Release);
+                    }
+                    bump(&counters.relocalizations);
+                    Some(p)
+                }
+                Verdict::Outside => {
+                    bump(&counters.outside);
+                    None
+                }
+                Verdict::Future => {
+                    bump(&counters.future);
+                    None
+                }
+                Verdict::Stale => {
+                    bump(&counters.stale);
+                    None
+                }
+                Verdict::Jump => {
+                    bump(&counters.jumps);
+                    None
+                }
+            };
+            if let Some(p) = taken {
+                bump(&counters.accepted);
+                self.pose = p;
+                self.applied_fix_ns = Some(fix.pose.t_measured_ns);
+                self.pose_known = true;
                 // A fix is the pose a refused resume lacked.
                 self.pose_unknown = false;
             }
-            self.pose_external = fresh && self.external_applied == id;
+        }
+        let max_age = self.gate.limits().max_age_ns;
+        if let Some(t) = self.applied_fix_ns {
+            self.pose_external = max_age > 0 && now.saturating_sub(t) <= max_age;
         }
     }
 
@@ -788,44 +1137,20 @@ impl DynamixelBackend {
         let deadline = t_send + self.timeout_ns();
         let io = BackendError::Communication { device: "bus" };
         port.write_all(&self.tx[..n], deadline).map_err(|_| io)?;
-        let mut got = [false; 2];
         let mut data = [[0u8; 10]; 2];
         let mut errors = [0u8; 2];
-        'read: while !(got[0] && got[1]) {
-            let k = port.read_until(&mut self.rx, deadline).map_err(|_| io)?;
-            if k == 0 {
-                break;
-            }
-            for i in 0..k {
-                if let Some(Ok(())) = self.dec.push(self.rx[i]) {
-                    let p = self.dec.packet();
-                    if p.instruction != inst::STATUS {
-                        continue;
-                    }
-                    if self.cfg.fast_sync_read {
-                        let mut blocks: [Option<FastBlock<'_>>; 2] = [None; 2];
-                        if protocol::fast_sync_blocks(&p, f.len as usize, &mut blocks).is_ok() {
-                            for b in blocks.iter().flatten() {
-                                if let Some(s) = self.ids.iter().position(|&id| id == b.id) {
-                                    data[s].copy_from_slice(b.data);
-                                    errors[s] = b.error;
-                                    got[s] = true;
-                                }
-                            }
-                        }
-                    } else if let Some(s) = self.ids.iter().position(|&id| id == p.id) {
-                        if p.data().len() == f.len as usize {
-                            data[s].copy_from_slice(p.data());
-                            errors[s] = p.error().unwrap_or(0);
-                            got[s] = true;
-                        }
-                    }
-                    if got[0] && got[1] {
-                        break 'read;
-                    }
-                }
-            }
-        }
+        let got = read_sync_reply(
+            port,
+            &mut self.dec,
+            &mut self.rx,
+            &self.ids,
+            self.cfg.fast_sync_read,
+            f.len as usize,
+            deadline,
+            &mut data,
+            &mut errors,
+        )
+        .map_err(|_| io)?;
         let now = monotonic_ns();
         self.stats.transactions += 1;
         if !(got[0] && got[1]) {
@@ -967,9 +1292,11 @@ impl DynamixelBackend {
         self.velocity_limit[s] = self.read_reg(s, table::VELOCITY_LIMIT)?;
         // 0 clears a tripped watchdog; then arm it.
         self.write_reg(s, table::BUS_WATCHDOG, 0)?;
+        self.watchdog_units = 0;
         if self.cfg.bus_watchdog_ms > 0 {
             let units = (self.cfg.bus_watchdog_ms / table::WATCHDOG_UNIT_MS).clamp(1, 127);
             self.write_reg(s, table::BUS_WATCHDOG, units)?;
+            self.watchdog_units = units;
         }
         Ok(())
     }
@@ -1095,14 +1422,19 @@ impl PlantBackend for DynamixelBackend {
         if let Some(w) = latency_timer_warning(&self.cfg.port) {
             self.report.notes.push(w);
         }
-        let port = SerialPort::open(&self.cfg.port, self.cfg.baud).map_err(|_| {
-            BackendError::Communication {
-                device: "serial port",
-            }
-        })?;
-        self.port = Some(port);
+        if self.port.is_none() {
+            let port = SerialPort::open(&self.cfg.port, self.cfg.baud).map_err(|_| {
+                BackendError::Communication {
+                    device: "serial port",
+                }
+            })?;
+            self.port = Some(port);
+        }
+        self.periods_since_check = 0;
+        self.checks_answered = 0;
         self.start_fault = None;
         self.pose_unknown = false;
+        self.fuse_ready = false;
         self.bring_up(ctx.torque_off)?;
         self.realtime = ctx.realtime;
         self.period_ns = ctx.period.ns;
@@ -1125,8 +1457,10 @@ impl PlantBackend for DynamixelBackend {
             self.report.notes.push(format!("odometry: {resumed}"));
         }
         self.pose_unknown = resumed.refused();
-        self.external = None;
-        self.external_applied = None;
+        self.pose_known = matches!(resumed, Resumed::Resumed { .. });
+        self.fix_generation = 0;
+        self.applied_fix_ns = None;
+        self.fuse_ready = true;
         self.fuse_external(monotonic_ns());
         if let Some(cell) = &self.anchor_out {
             cell.set_resumed(resumed);
@@ -1155,12 +1489,23 @@ impl PlantBackend for DynamixelBackend {
         self.goal_steps = self.goal_steps_of(input);
         self.round_goals();
         self.rounded_since_cycle = true;
-        self.send_goals()
+        self.send_goals()?;
+        // The goal is out and the period's reading too: the bus is idle until the next tick.
+        if self.enabled && self.periods_since_check >= CHECK_EVERY_PERIODS {
+            self.check_tables()?;
+        }
+        Ok(())
     }
 
     fn advance(&mut self, period: Period) -> Result<(), BackendError> {
         self.count_period(period)?;
-        self.cycle()
+        self.cycle()?;
+        self.periods_since_check += 1;
+        // No command came to make the check after: make it here, after the reading.
+        if self.enabled && self.periods_since_check >= 2 * CHECK_EVERY_PERIODS {
+            self.check_tables()?;
+        }
+        Ok(())
     }
 
     /// A period of a stall: counted, not measured. One bus transaction per skipped period

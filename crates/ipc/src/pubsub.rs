@@ -359,6 +359,17 @@ pub struct SubscriberStats {
     pub restarts: u64,
 }
 
+/// Where a received sample came from: the iceoryx2 node and publisher port that sent it (their
+/// system-wide unique ids, as in the sample's header; a publisher that ends and another that
+/// starts differ). A node's name is found with [`crate::discovery::alive_node_names`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Origin {
+    /// The sending node's `UniqueNodeId`.
+    pub node: u128,
+    /// The sending publisher's `UniquePublisherId`.
+    pub publisher: u128,
+}
+
 /// Zero-copy subscriber of `T` on its service of the configured instance.
 ///
 /// Not `Send`: use it on the thread that created it.
@@ -415,10 +426,11 @@ impl<T: Payload> Subscriber<T> {
         Ok(value)
     }
 
-    /// Like [`try_receive`](Self::try_receive), with the publisher port the sample came from
-    /// (iceoryx2's unique publisher id, from the sample's header: a publisher cannot choose it
-    /// the way it chooses its payload's fields).
-    pub fn try_receive_from(&mut self) -> Result<Option<(T, PublisherKey)>, ReceiveError> {
+    /// Like [`try_receive`](Self::try_receive), with the sample's [`Origin`]: the node and
+    /// publisher port that sent it, from the sample's header (a publisher cannot choose them
+    /// the way it chooses its payload's fields). On a service several publishers send on, each
+    /// publisher's samples queue apart, so one that floods overwrites only its own.
+    pub fn try_receive_with_origin(&mut self) -> Result<Option<(T, Origin)>, ReceiveError> {
         let value = self.receive_one()?;
         if value.is_some() {
             self.stats.received += 1;
@@ -473,7 +485,8 @@ impl<T: Payload> Subscriber<T> {
         })
     }
 
-    fn receive_one(&mut self) -> Result<Option<(T, PublisherKey)>, ReceiveError> {
+    fn receive_one(&mut self) -> Result<Option<(T, Origin)>, ReceiveError> {
+        use iceoryx2::service::header::payload_header::PayloadHeader;
         let sample = self.port.receive().map_err(|source| ReceiveError {
             service: self.service,
             source,
@@ -482,7 +495,11 @@ impl<T: Payload> Subscriber<T> {
             return Ok(None);
         };
         let value = *sample.payload();
-        let from = PublisherKey(sample.header().publisher_id().value());
+        let header = sample.header();
+        let from = Origin {
+            node: header.node_id().value(),
+            publisher: header.publisher_id().value(),
+        };
         drop(sample);
         let seq = value.seq();
         if let Some(prev) = self.last_seq {
@@ -498,8 +515,3 @@ impl<T: Payload> Subscriber<T> {
     }
 }
 
-/// Which publisher port a sample came from ([`Subscriber::try_receive_from`]): iceoryx2's
-/// system-wide unique publisher id. A publisher that ends and another that starts get
-/// different keys.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct PublisherKey(pub u128);

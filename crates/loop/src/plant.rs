@@ -2336,6 +2336,8 @@ mod tests {
             goals: Vec::new(),
             goal_tolerance: None,
             motion: None,
+            commands: Vec::new(),
+            cmd_timeout_ms: None,
         }
         .build()
         .unwrap()
