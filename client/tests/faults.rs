@@ -993,6 +993,126 @@ fn a_foreign_command_publisher_after_a_controller_crash_gets_nothing_applied_and
     assert!(max_speed < 2.0, "the robot sped up to {max_speed} m/s");
 }
 
+/// Two foreign publishers flood the setpoint service with goals, each as fast as a 1 ms burst
+/// of 10 allows (~10 kHz), for 3 s of a 1 kHz run; the operator's `stop --hold` and `resume`
+/// are sent in the middle of it. The controller's setpoint thread takes each publisher's
+/// targets at most at `controller.setpoint_rate_hz` (100 Hz), counts the rest superseded, logs
+/// the flood once a second, and the operator's commands go through: the status says
+/// `stopping`, then `active`. The plant gets a command every period.
+#[test]
+fn a_setpoint_flood_is_taken_at_the_configured_rate_logged_once_a_second_and_the_operator_still_stops_and_resumes(
+) {
+    let _one = daemons();
+    let dir = temp_dir("setpoint-flood");
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &REALTIME, &dir);
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &REALTIME, &dir);
+    let mut watch = Watch::new(&inst);
+    watch.wait_plant("the plant under control", |p| p.commands > SETTLE_PERIODS);
+    operator(&["resume"], &inst);
+    wait_status(&inst, "active", |s| s["operating_state"] == "active");
+
+    const PUBLISHERS: usize = 2;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flooders: Vec<_> = (0..PUBLISHERS)
+        .map(|i| {
+            let (ipc, stop) = (watch.ipc.clone(), Arc::clone(&stop));
+            std::thread::spawn(move || {
+                let node =
+                    open_node(&ipc, &format!("rtdrive-bench-{}-flood{i}", ipc.instance)).unwrap();
+                let p = rtdrive_ipc::SetpointPublisher::create(&node, &ipc).unwrap();
+                let (start, mut sent) = (Instant::now(), 0u64);
+                while !stop.load(Ordering::Relaxed) {
+                    for _ in 0..10 {
+                        sent += 1;
+                        let mut sp = rtdrive_ipc::Setpoint::new(rtdrive_ipc::SetpointKind::Goal);
+                        sp.seq = sent;
+                        if p.publish(&sp).is_err() {
+                            sent -= 1;
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                (sent, start.elapsed())
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(1000));
+    operator(&["stop", "--hold"], &inst);
+    // The controlled stop of a moving robot takes its time: stopping is the stop taken.
+    let held = wait_status(&inst, "stopping during the flood", |s| {
+        s["operating_state"] == "stopping" || s["operating_state"] == "held"
+    });
+    operator(&["resume"], &inst);
+    let resumed = wait_status(&inst, "active during the flood", |s| {
+        s["operating_state"] == "active"
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    stop.store(true, Ordering::Relaxed);
+    let flooded: Vec<(u64, Duration)> = flooders.into_iter().map(|t| t.join().unwrap()).collect();
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&controller.0, libc::SIGTERM);
+    let log_path = dir.join("rtdrive-controller.log");
+    assert_exit_0(&mut controller.0, "the controller", &log_path);
+    signal(&plant.0, libc::SIGTERM);
+    assert_exit_0(&mut plant.0, "the plant", &dir.join("rtdrive-plant.log"));
+
+    let report = json_file(&dir.join("controller.json"));
+    let t = &report["setpoint_thread"];
+    let feed = &t["feed"];
+    let n = |v: &Value, k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k}: {t}"));
+    let sent: u64 = flooded.iter().map(|f| f.0).sum();
+    let longest = flooded.iter().map(|f| f.1).max().unwrap();
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    let flood_lines = log.matches("warning: setpoint flood").count();
+    let rate_hz = 100.0;
+    // Each publisher's targets at most once per 1/rate, over the flood and the run before it
+    // (the operator's commands are not targets).
+    let bound = PUBLISHERS as f64 * (longest.as_secs_f64() * rate_hz + 2.0);
+    let p = &json_file(&dir.join("plant.json"))["counters"];
+    summary!(
+        "setpoint flood: {sent} goals from {PUBLISHERS} publishers in {:.2} s ({:.0}/s each), {} \
+         received, {} taken (bound {bound:.0}), {} superseded, {} operator commands ({} dropped), \
+         {} flood seconds, {flood_lines} log lines; stopping at plant tick {}, active again at {}",
+        longest.as_secs_f64(),
+        sent as f64 / PUBLISHERS as f64 / longest.as_secs_f64(),
+        n(feed, "received"),
+        n(feed, "targets_taken"),
+        n(feed, "targets_superseded"),
+        n(feed, "operator_commands"),
+        n(feed, "operator_dropped"),
+        n(t, "flood_seconds"),
+        held["plant"]["ticks"],
+        resumed["plant"]["ticks"]
+    );
+    assert!(
+        sent as f64 > PUBLISHERS as f64 * 2000.0 * longest.as_secs_f64(),
+        "the flood was a flood: {sent} in {longest:?}"
+    );
+    assert!(n(feed, "targets_taken") as f64 <= bound, "{t}");
+    assert!(n(feed, "targets_superseded") * 2 > sent, "{t}");
+    assert!(
+        n(feed, "operator_commands") >= 3,
+        "resume, stop, resume: {t}"
+    );
+    assert_eq!(n(feed, "operator_dropped"), 0, "{t}");
+    let seconds = longest.as_secs_f64();
+    assert!(
+        n(t, "flood_seconds") as f64 >= seconds - 1.5
+            && n(t, "flood_seconds") as f64 <= seconds + 1.5,
+        "a flood counted once a second over {seconds:.1} s: {t}"
+    );
+    assert_eq!(
+        flood_lines as u64,
+        n(t, "flood_seconds") * PUBLISHERS as u64,
+        "one log line per flooding publisher and second:\n{log}"
+    );
+    assert_plant_invariants(p);
+    assert_eq!(p["invalid_commands"], 0, "{p}");
+}
+
 // ---------------------------------------------------------------------------------------------
 // 2b. A hold, and restarts nobody asked for.
 

@@ -11,9 +11,9 @@
 mod common;
 
 use common::{
-    bin_dir, config, daemons, instance, ipc, ipc_args, poll, rtdrive, run_lockstep, signal,
-    spawn_daemon, spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit, wait_status,
-    with_ipc,
+    bin_dir, config, daemons, instance, ipc, ipc_args, operator, poll, rtdrive, run_lockstep,
+    signal, spawn_daemon, spawn_rtdrive, status_json, stderr, stdout, temp_dir, wait_exit,
+    wait_status, with_ipc,
 };
 use rtdrive_ipc::{node_name, open_node, CommandSubscriber, Role, WheelTorqueCommand};
 use serde_json::Value;
@@ -1209,8 +1209,11 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
     let trips_before = trips("the plant's status");
     let ipc = ipc(&inst);
     let (mut publishers, mut subscribers) = (0, 0);
+    let mut rounds = Vec::new();
     for round in 0..FOREIGN_ROUNDS {
+        let begun = rtdrive_rt::monotonic_now_ns();
         let (p, s) = foreign_round(&ipc, round);
+        rounds.push((begun, rtdrive_rt::monotonic_now_ns()));
         publishers += p;
         subscribers += s;
         std::thread::sleep(Duration::from_millis(20));
@@ -1219,10 +1222,51 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
     let ctl_calls = watched_calls(&ctl_file).unwrap().unwrap();
     let plant_calls = watched_calls(&plant_file).unwrap().unwrap();
     let trips_after = trips("the plant's status after the foreign clients");
+    // A call's name and the file it names, without its time.
+    fn summarise(calls: &[String]) -> std::collections::BTreeMap<String, usize> {
+        let mut n = std::collections::BTreeMap::new();
+        for c in calls {
+            let key: Vec<&str> = c.split(' ').filter(|w| !w.starts_with('@')).collect();
+            *n.entry(key.join(" ")).or_default() += 1;
+        }
+        n
+    }
+    // Each call with when it came: in which foreign round (or after which), ms into it.
+    let placed = |calls: &[String]| -> Vec<String> {
+        calls
+            .iter()
+            .map(|c| {
+                let at = c
+                    .rsplit_once(" @")
+                    .and_then(|(_, t)| t.parse::<u64>().ok())
+                    .unwrap_or(0);
+                let i = rounds.partition_point(|r| r.0 <= at);
+                let place = match i.checked_sub(1).map(|k| (k, rounds[k])) {
+                    None => "before the rounds".to_string(),
+                    Some((k, (b, e))) if at <= e => {
+                        format!("in round {k}, {:.1} ms in", (at - b) as f64 / 1e6)
+                    }
+                    Some((k, (_, e))) => {
+                        format!("{:.1} ms after round {k}", (at - e) as f64 / 1e6)
+                    }
+                };
+                format!("{} ({place})", c.split(" @").next().unwrap_or(c))
+            })
+            .collect()
+    };
 
     // The positive control: a new controller, a new pair; the plant's thread joins it.
     signal(&controller.0, libc::SIGTERM);
-    assert!(wait_exit(&mut controller.0).success());
+    let ended = wait_exit(&mut controller.0);
+    assert!(
+        ended.success(),
+        "the watched controller: {ended:?}, calls {:#?}",
+        placed(&ctl_calls)
+    );
+    // What the plant's thread did as the old pair's ports went (not the control: that is the
+    // new pair's).
+    std::thread::sleep(Duration::from_millis(300));
+    let before_new = watched_calls(&plant_file).unwrap().unwrap().len();
     let mut controller = spawn_daemon(
         "rtdrive-controller",
         &cfg,
@@ -1230,22 +1274,24 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
         &["--set", "duration_s=600", "--clock", "realtime"],
         &dir,
     );
+    let new_pid = controller.0.id();
+    // The plant's thread opens the new pair's connections: the watch sees those openat calls.
     let joined = poll(Duration::from_millis(20), || {
         let calls = watched_calls(&plant_file)?.ok()?;
-        (calls.len() > plant_calls.len() + 5).then_some(calls)
+        calls[before_new..]
+            .iter()
+            .any(|c| c.starts_with("257 openat") && c.contains(".connection"))
+            .then_some(calls)
+    });
+    // Signalled once it runs its loop (its status published), not while it starts.
+    wait_status(&inst, "the new controller", |s| {
+        s["controller"]["pid"].as_u64() == Some(u64::from(new_pid))
     });
     signal(&controller.0, libc::SIGTERM);
     assert!(wait_exit(&mut controller.0).success());
     signal(&plant.0, libc::SIGTERM);
     assert!(wait_exit(&mut plant.0).success());
 
-    fn summarise(calls: &[String]) -> std::collections::BTreeMap<&str, usize> {
-        let mut n = std::collections::BTreeMap::new();
-        for c in calls {
-            *n.entry(c.as_str()).or_default() += 1;
-        }
-        n
-    }
     println!(
         "{publishers} foreign publishers, {subscribers} foreign subscribers in {FOREIGN_ROUNDS} \
          nodes: controller RT thread {:?} ({} before), plant RT thread {:?} ({} before); plant \
@@ -1254,12 +1300,14 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
         ctl_before,
         summarise(&plant_calls[plant_before..]),
         plant_before,
-        joined.as_ref().map(|c| summarise(&c[plant_calls.len()..]))
+        joined.as_ref().map(|c| summarise(&c[before_new..]))
     );
     assert_eq!((publishers, subscribers), (100, 100));
     assert!(
         ctl_calls.is_empty() && plant_calls.is_empty(),
-        "system calls beyond the cycle's: controller {ctl_calls:?}, plant {plant_calls:?}"
+        "system calls beyond the cycle's: controller {:#?}, plant {:#?}",
+        placed(&ctl_calls),
+        placed(&plant_calls)
     );
     let _ = (ctl_before, plant_before);
     assert_eq!(trips_after, trips_before, "the plant's watchdog tripped");
@@ -1270,9 +1318,10 @@ fn foreign_clients_joining_and_leaving_cost_the_real_time_threads_no_system_call
 }
 
 /// A Python iceoryx2 client (PyPI `iceoryx2` 0.10.0, its own ctypes layouts) reads the
-/// documented telemetry services of a running pair: states in order, of one incarnation, and
-/// the controller's commands stamped with its pairing. Skips with a message when python3 or the
-/// package is missing.
+/// documented telemetry services of a running pair — states in order, of one incarnation, and
+/// the controller's commands stamped with its pairing — and then stops the active robot with a
+/// Stop setpoint of its own: the controller goes `held`. Skips with a message when python3 or
+/// the package is missing.
 #[test]
 fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
     let _one = daemons();
@@ -1286,12 +1335,19 @@ fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
     wait_status(&inst, "the plant to run", |s| {
         s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
     });
+    operator(&["resume"], &inst);
+    wait_status(&inst, "active", |s| s["operating_state"] == "active");
     let script = rtdrive_testkit::repo_path("client/tests/python/telemetry_client.py");
     let ipc = ipc(&inst);
     let out = Command::new("python3")
         .arg(&script)
-        .args([&ipc.root_path, &ipc.prefix, &inst, "2"])
+        .args([&ipc.root_path, &ipc.prefix, &inst, "2", "stop"])
         .output();
+    let stopped = out.as_ref().is_ok_and(|o| o.status.success()).then(|| {
+        wait_status(&inst, "held after the Python client's stop", |s| {
+            s["operating_state"] == "held"
+        })
+    });
     signal(&controller.0, libc::SIGTERM);
     let _ = wait_exit(&mut controller.0);
     signal(&plant.0, libc::SIGTERM);
@@ -1320,4 +1376,6 @@ fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
     assert_eq!(got["incarnations"].as_array().unwrap().len(), 1, "{got}");
     assert!(got["commands"].as_u64().unwrap() > 500, "{got}");
     assert_eq!(got["origins"], serde_json::json!([pairing.0]), "{got}");
+    assert_eq!(got["stop_sent"], true, "{got}");
+    assert!(stopped.is_some(), "held after the Python client's stop");
 }

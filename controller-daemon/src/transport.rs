@@ -78,10 +78,12 @@ impl ControllerTransport for IpcControllerTransport {
         if let Some(hook) = &self.stall {
             hook.check();
         }
-        if let Some(watch) = &mut self.syscalls {
+        let value = self.state_rx.take_latest()?;
+        // The watch counts cycles with a state from the peer: a plant that comes up late
+        // connects before the watch starts.
+        if let (Some(watch), Some(_)) = (&mut self.syscalls, &value) {
             watch.check();
         }
-        let value = self.state_rx.take_latest()?;
         Ok(value.map(|value| Newest {
             value,
             skipped: self.state_rx.last_drain().discarded,

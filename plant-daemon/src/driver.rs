@@ -162,7 +162,8 @@ impl PlantTransport for LoopPorts {
         if let Some(hook) = &self.stall {
             hook.check();
         }
-        if let Some(watch) = &mut self.syscalls {
+        // The watch counts cycles with a controller paired: its ports connect before it starts.
+        if let (Some(watch), Some(_)) = (&mut self.syscalls, &self.pair) {
             watch.check();
         }
         // Telemetry is best effort: a full ring drops this state for the readers, counted.

@@ -2,11 +2,14 @@
 
 It reads what docs/runtime.md ("Services") names for gateways: the states and the commands on
 `rtdrive/<instance>/telemetry/state` and `.../telemetry/command`, with the payloads' own type
-names and layouts written out here independently of the Rust definitions. It prints one JSON
-line: what it received. Exit 0, or 3 when the iceoryx2 package is missing (the caller skips).
+names and layouts written out here independently of the Rust definitions. With `stop` it then
+sends what `rtdrive stop` sends, a Stop setpoint on `rtdrive/<instance>/setpoint`. It prints one
+JSON line: what it received and sent. Exit 0, or 3 when the iceoryx2 package is missing (the
+caller skips).
 
-usage: telemetry_client.py ROOT_PATH PREFIX INSTANCE SECONDS
+usage: telemetry_client.py ROOT_PATH PREFIX INSTANCE SECONDS [stop]
 """
+import os
 import ctypes
 import json
 import sys
@@ -44,9 +47,27 @@ class WheelTorqueCommand(ctypes.Structure):
         return "rtdrive.WheelTorqueCommand.v2"
 
 
+class Setpoint(ctypes.Structure):
+    _fields_ = [("seq", ctypes.c_uint64), ("t_sent_ns", ctypes.c_uint64),
+                ("goal", ctypes.c_double * 3), ("reference", ctypes.c_double * 5),
+                ("velocity", ctypes.c_double * 2), ("pose", ctypes.c_double * 3),
+                ("kind", ctypes.c_uint32), ("flags", ctypes.c_uint32),
+                ("sender_pid", ctypes.c_uint32), ("law", ctypes.c_uint32),
+                ("variant", ctypes.c_uint32), ("reserved", ctypes.c_uint32)]
+
+    @staticmethod
+    def type_name() -> str:
+        return "rtdrive.Setpoint.v2"
+
+
+SETPOINT_STOP = 3
+
+
 def main() -> None:
     root, prefix, instance, seconds = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+    send_stop = sys.argv[5:] == ["stop"]
     assert ctypes.sizeof(StateSample) == 88 and ctypes.sizeof(WheelTorqueCommand) == 72
+    assert ctypes.sizeof(Setpoint) == 144
     config = iox.config.default()
     config.global_cfg.root_path = iox.Path.new(root)
     config.global_cfg.prefix = iox.FileName.new(prefix)
@@ -90,6 +111,18 @@ def main() -> None:
             sample.delete()
         time.sleep(0.002)
     got["last_state_seq"] = last
+    got["stop_sent"] = False
+    if send_stop:
+        name = iox.ServiceName.new(f"rtdrive/{instance}/setpoint")
+        publisher = node.service_builder(name).publish_subscribe(Setpoint).open().publisher_builder().create()
+        stop = Setpoint(seq=1, t_sent_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC),
+                        kind=SETPOINT_STOP, sender_pid=os.getpid())
+        sample = publisher.loan_uninit()
+        sample = sample.write_payload(stop)
+        sample.send()
+        got["stop_sent"] = True
+        # The controller's setpoint thread takes it within a millisecond; stay that long.
+        time.sleep(0.1)
     print(json.dumps(got))
 
 

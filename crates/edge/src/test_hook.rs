@@ -46,15 +46,16 @@ impl StallHook {
 
 /// The environment variable that arms the [`SyscallWatch`]: the file it writes.
 pub const SYSCALLS_ENV: &str = "RTDRIVE_TEST_SYSCALLS";
-/// After how many cycles of the real-time thread the watch starts (default 2000): the pair's
-/// own connections are made by then.
+/// After how many cycles of the real-time thread with its peer (a state received, a controller
+/// paired) the watch starts (default 2000): the pair's own connections are made by then.
 pub const SYSCALLS_AFTER_ENV: &str = "RTDRIVE_TEST_SYSCALLS_AFTER";
 
 /// A test hook: every system call of a real-time thread beyond those its cycle needs, seen by
 /// the kernel and written down.
 ///
 /// With [`SYSCALLS_ENV`]`=<file>` in the environment, the real-time thread calls
-/// [`SyscallWatch::check`] once per cycle; after [`SYSCALLS_AFTER_ENV`] cycles it installs on
+/// [`SyscallWatch::check`] once per cycle with its peer; after [`SYSCALLS_AFTER_ENV`] of them
+/// it installs on
 /// itself (and on no other thread) a seccomp filter that lets the cycle's own calls through —
 /// the clock and timer sleeps, `ppoll`/`poll` (the waits), the socket calls of iceoryx2's
 /// events (`sendto`/`recvfrom`/`sendmsg`/`recvmsg`, the notify and the drain of a wake-up) —
@@ -64,7 +65,8 @@ pub const SYSCALLS_AFTER_ENV: &str = "RTDRIVE_TEST_SYSCALLS_AFTER";
 /// the thread one round trip to the supervisor (at most its 1 ms poll for the very first one).
 ///
 /// The file holds `armed <tid>` once the filter is on (or `unsupported <why>` when the kernel
-/// refuses it), then one line `<nr> <name>` per call seen. Without the variable nothing is
+/// refuses it), then one line `<nr> <name> <path> @<CLOCK_MONOTONIC ns>` per call seen (the
+/// path a call names, `-` for none) and `end @<ns>` at the loop's end. Without the variable nothing is
 /// installed and `check` is never called.
 #[derive(Debug)]
 pub struct SyscallWatch {
@@ -294,6 +296,10 @@ fn supervise(
             // The watched thread has ended (the filter has no task left).
             return;
         }
+        let nr = libc::c_long::from(notif.data.nr);
+        // The path a call names, read while the thread still waits in it (the same process:
+        // its memory is ours, read with process_vm_readv so that a bad pointer is an error).
+        let named = path_argument(nr, &notif.data.args);
         let mut resp = SeccompNotifResp {
             id: notif.id,
             flags: USER_NOTIF_FLAG_CONTINUE,
@@ -301,13 +307,62 @@ fn supervise(
         };
         // SAFETY: a valid `struct seccomp_notif_resp` for the notification just received.
         unsafe { libc::ioctl(fd, NOTIF_SEND, &mut resp as *mut SeccompNotifResp) };
-        let nr = libc::c_long::from(notif.data.nr);
+        let at = monotonic_ns();
         if nr == libc::SYS_getppid {
-            append(path, "end\n");
+            append(path, &format!("end @{at}\n"));
         } else {
-            append(path, &format!("{nr} {}\n", syscall_name(nr)));
+            append(
+                path,
+                &format!(
+                    "{nr} {} {} @{at}\n",
+                    syscall_name(nr),
+                    named.as_deref().unwrap_or("-")
+                ),
+            );
         }
     }
+}
+
+/// `CLOCK_MONOTONIC` in ns (the daemons' and the tests' clock).
+fn monotonic_ns() -> u64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid timespec for the call to fill.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+}
+
+/// The file a call of the watched thread names (`openat`, `newfstatat`, `unlink`, `unlinkat`,
+/// `connect`'s Unix socket path), if it is one of those.
+fn path_argument(nr: libc::c_long, args: &[u64; 6]) -> Option<String> {
+    let (pointer, skip) = match nr {
+        #[cfg(target_arch = "x86_64")]
+        libc::SYS_unlink => (args[0], 0),
+        libc::SYS_openat | libc::SYS_newfstatat | libc::SYS_unlinkat => (args[1], 0),
+        // `struct sockaddr_un`: sun_family (2 bytes), then the path.
+        libc::SYS_connect => (args[1], 2),
+        _ => return None,
+    };
+    let mut buffer = [0u8; 256];
+    let local = libc::iovec {
+        iov_base: buffer.as_mut_ptr().cast(),
+        iov_len: buffer.len(),
+    };
+    let remote = libc::iovec {
+        iov_base: (pointer as usize + skip) as *mut libc::c_void,
+        iov_len: buffer.len(),
+    };
+    // SAFETY: reads into `buffer`, which outlives the call; a remote range that is not mapped
+    // is an error of the call, not a fault of this thread.
+    let read = unsafe { libc::process_vm_readv(libc::getpid(), &local, 1, &remote, 1, 0) };
+    if read <= 0 {
+        return None;
+    }
+    let bytes = &buffer[..read as usize];
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+    Some(String::from_utf8_lossy(&bytes[..end]).replace(' ', "_"))
 }
 
 /// The name of a few calls a test may meet (the number otherwise).

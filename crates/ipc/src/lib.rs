@@ -114,9 +114,8 @@ pub use payload::{
 pub use pubsub::{
     CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, Origin,
     PlantStatusPublisher, PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher,
-    PublisherBuilder, SetpointPublisher, SetpointSubscriber, StatePublisher,
-    StateSubscriber, StatusPublisher, StatusSubscriber, Subscriber, SubscriberBuilder,
-    SubscriberStats,
+    PublisherBuilder, SetpointPublisher, SetpointSubscriber, StatePublisher, StateSubscriber,
+    StatusPublisher, StatusSubscriber, Subscriber, SubscriberBuilder, SubscriberStats,
 };
 
 /// The iceoryx2 crate this crate is built on, for callers that need its types

@@ -514,4 +514,3 @@ impl<T: Payload> Subscriber<T> {
         Ok(Some((value, from)))
     }
 }
-
