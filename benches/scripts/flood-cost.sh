@@ -85,7 +85,8 @@ row = {
     "flood_setpoints_hz": fl.get("setpoint_rate_hz", 0), "flood_poses_hz": fl.get("pose_rate_hz", 0),
     "setpoints_received": feed.get("received", 0), "targets_taken": feed.get("targets_taken", 0),
     "flood_seconds": st.get("flood_seconds", 0),
-    "poses_foreign": pose.get("foreign", 0), "poses_accepted": pose.get("accepted", 0),
+    "poses_foreign": pose.get("foreign", 0), "poses_overwritten": pose.get("overwritten", 0),
+    "poses_accepted": pose.get("accepted", 0),
     "watchdog_trips": p["counters"].get("watchdog_trips", 0),
 }
 print(json.dumps(row))
