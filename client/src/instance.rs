@@ -116,6 +116,37 @@ pub struct StopArgs {
     pub hold: bool,
 }
 
+/// Drive a running instance by velocity commands: the twist (V, OMEGA), sent as a navigation
+/// stack or a joystick would, `--rate` times a second.
+///
+/// The controller's tracking law follows a reference integrated from the commands, shaped
+/// within the scenario's `[motion]` limits (SPEC §11); each command holds for the scenario's
+/// `cmd_timeout_ms` after its receipt. With `--for S` the command is sent for S seconds, else
+/// until Ctrl-C; then a zero twist, and the robot decelerates to rest along the shaper and stays
+/// `active`. A held instance takes the commands but does not move until `rtdrive resume`. An
+/// instance running a regulation law refuses velocity commands (exit 2).
+#[derive(Debug, Args)]
+#[command(after_long_help = crate::EXIT_CODES_HELP)]
+pub struct DriveArgs {
+    #[command(flatten)]
+    pub attach: Attach,
+    /// Forward speed V (the scenario's length unit per second) and yaw rate OMEGA (rad/s).
+    #[arg(
+        num_args = 2,
+        value_names = ["V", "OMEGA"],
+        allow_negative_numbers = true,
+        required = true
+    )]
+    pub twist: Vec<f64>,
+    /// Send for this long, s (0 < S <= 86400); default until Ctrl-C.
+    #[arg(long = "for", value_name = "S")]
+    pub for_s: Option<f64>,
+    /// Commands a second, 1..=100 (the controller takes at most `controller.setpoint_rate_hz`,
+    /// 100 by default, from one sender).
+    #[arg(long, value_name = "HZ", default_value_t = 20.0)]
+    pub rate: f64,
+}
+
 /// Let a held instance move again: `held` (or `stopping`) → `active`.
 ///
 /// The operator's go: the law runs again toward the current goal or reference, from where the
@@ -353,6 +384,9 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
     let c = m.controller.as_ref().map(|c| {
         serde_json::json!({
             "pid": c.pid, "seq": c.seq, "cycles": c.cycles, "misses": c.misses, "stale": c.stale,
+            // `law` 4: the tracking law, the one that takes velocity commands.
+            "velocity_commands": if c.law == 4 { "accepted" } else { "refused: a regulation law" },
+            "velocity_applied": c.velocity_commands, "velocity_timeouts": c.velocity_timeouts,
             "invalid": c.invalid, "skipped": c.skipped, "saturated": c.saturated,
             "sim_time_s": c.sim_time_s,
             "error_norm": if c.error_norm.is_finite() { Some(c.error_norm) } else { None },
@@ -658,6 +692,159 @@ pub fn goal(a: &GoalArgs) -> Result<crate::Outcome> {
         }
     }
     Ok(crate::Outcome::Success)
+}
+
+/// Refuses a twist or a duration no instance takes before any instance is looked for (exit 2).
+fn check_drive_args(a: &DriveArgs) -> Result<(f64, f64)> {
+    let [v, omega] = a.twist[..] else {
+        return Err(BadConfig("drive: give V OMEGA".into()).into());
+    };
+    let w = rtdrive_control::scenario::DEFAULT_WORKSPACE;
+    if !(v.is_finite() && omega.is_finite())
+        || v.abs() > w.speed_max
+        || omega.abs() > w.yaw_rate_max
+    {
+        return Err(BadConfig(format!(
+            "drive: V and OMEGA must be finite with |V| <= {} and |OMEGA| <= {} (the scenario's \
+             [motion] limits shape them further)",
+            w.speed_max, w.yaw_rate_max
+        ))
+        .into());
+    }
+    if let Some(t) = a.for_s {
+        if !(t.is_finite() && t > 0.0 && t <= 86_400.0) {
+            return Err(BadConfig(format!("drive: --for {t}: allowed 0 < S <= 86400")).into());
+        }
+    }
+    if !(a.rate.is_finite() && (1.0..=100.0).contains(&a.rate)) {
+        return Err(BadConfig(format!("drive: --rate {}: allowed 1..=100", a.rate)).into());
+    }
+    Ok((v, omega))
+}
+
+/// A velocity setpoint of (v, omega), stamped now.
+fn velocity_setpoint(v: f64, omega: f64) -> Setpoint {
+    Setpoint {
+        velocity: [v, omega],
+        ..Setpoint::new(SetpointKind::Velocity)
+    }
+}
+
+pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
+    let (v, omega) = check_drive_args(a)?;
+    let found = find_controller(&a.attach)?;
+    let mut m = gather(&found)?;
+    let Some(c) = m.controller else {
+        bail!("no controller status from instance {}", found.ipc.instance);
+    };
+    // `ControllerStatus::law` 4: the tracking law; every other law regulates to a goal.
+    if c.law != 4 {
+        return Err(BadConfig(format!(
+            "drive: instance {} runs a regulation law: it refuses velocity commands (they need \
+             a tracking law); give it a goal with `rtdrive goal X Y THETA`",
+            found.ipc.instance
+        ))
+        .into());
+    }
+    if let Err(e) = m.watch_states() {
+        eprintln!("warning: no measured speeds to show ({e})");
+    }
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for s in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(s, Arc::clone(&interrupted))?;
+    }
+    if c.operating() != Ok(OperatingState::Active) {
+        println!(
+            "instance {} is {}; the commands are taken meanwhile",
+            found.ipc.instance,
+            next_step(&c)
+        );
+    }
+    let (applied_before, rejected_before) = (c.velocity_commands, c.setpoints_rejected);
+    let every = Duration::from_secs_f64(1.0 / a.rate);
+    let start = Instant::now();
+    let until = a.for_s.map(|t| start + Duration::from_secs_f64(t));
+    let mut next = start;
+    let mut next_line = start;
+    let mut sent = 0u64;
+    println!(
+        "driving instance {} at v = {}, omega = {} ({} commands a second{})",
+        found.ipc.instance,
+        num(v),
+        num(omega),
+        num(a.rate),
+        match a.for_s {
+            Some(t) => format!(" for {} s", num(t)),
+            None => ", until Ctrl-C".into(),
+        }
+    );
+    while !interrupted.load(Ordering::Relaxed) && until.is_none_or(|u| Instant::now() < u) {
+        m.publish_setpoint(&velocity_setpoint(v, omega))
+            .map_err(|e| anyhow!("cannot send the velocity command: {e}"))?;
+        sent += 1;
+        m.poll();
+        if Instant::now() >= next_line {
+            next_line += Duration::from_secs(1);
+            println!("{}", drive_line(&m, v, omega));
+            if let Some(c) = m.controller {
+                if c.velocity_commands == applied_before
+                    && c.setpoints_rejected > rejected_before
+                    && start.elapsed() > Duration::from_millis(500)
+                {
+                    eprintln!(
+                        "error: instance {} rejects the velocity commands (see its log)",
+                        found.ipc.instance
+                    );
+                    return Ok(crate::Outcome::Failed);
+                }
+            }
+        }
+        next += every;
+        if let Some(wait) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+    }
+    // The end: a zero twist (a few, in case one is superseded), so the robot decelerates at
+    // once rather than at the command's timeout.
+    for _ in 0..3 {
+        m.publish_setpoint(&velocity_setpoint(0.0, 0.0))
+            .map_err(|e| anyhow!("cannot send the zero command: {e}"))?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // A status made after the zero twist had time to arrive.
+    let zero_sent_ns = rtdrive_rt::monotonic_now_ns() + 50_000_000;
+    let c = wait_status(&mut m, STATUS_TIMEOUT, |c| c.t_ns > zero_sent_ns);
+    println!("{}", drive_line(&m, 0.0, 0.0));
+    let applied = c.map_or(0, |c| c.velocity_commands.saturating_sub(applied_before));
+    println!(
+        "sent {} velocity commands and a zero twist; the controller applied {applied} (it takes \
+         at most its setpoint rate from one sender, the newest first)",
+        sent
+    );
+    if applied == 0 {
+        eprintln!(
+            "error: instance {} applied none of the velocity commands (see its log)",
+            found.ipc.instance
+        );
+        return Ok(crate::Outcome::Failed);
+    }
+    Ok(crate::Outcome::Success)
+}
+
+/// One line of `rtdrive drive`: the commanded and the measured twist, the operating state.
+fn drive_line(m: &Monitor, v: f64, omega: f64) -> String {
+    let measured = m.state.map_or("measured: none yet".to_string(), |s| {
+        format!("measured v = {:.4}, omega = {:.4}", s.v, s.omega)
+    });
+    let state = m.controller.map_or("no status".to_string(), |c| {
+        format!(
+            "{} ({} velocity commands applied, {} timed out)",
+            c.operating().map_or("unknown", OperatingState::as_str),
+            c.velocity_commands,
+            c.velocity_timeouts
+        )
+    });
+    format!("commanded v = {v}, omega = {omega}; {measured}; {state}")
 }
 
 /// Waits up to `timeout` for a controller status that `done` accepts; the last one seen.

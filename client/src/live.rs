@@ -11,7 +11,8 @@ use crate::report::num;
 use rtdrive_control::scenario::EstimateKey;
 use rtdrive_ipc::{
     node_name, open_node, ControllerStatus, FaultCause, IpcConfig, IpcNode, OperatingState,
-    PlantStatus, PosePublisher, PoseSample, Role, Setpoint, SetpointPublisher, StatusSubscriber,
+    PlantStatus, PosePublisher, PoseSample, Role, Setpoint, SetpointPublisher, StateSample,
+    StateSubscriber, StatusSubscriber,
 };
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -28,6 +29,10 @@ pub struct Monitor {
     setpoint_seq: u64,
     pose_tx: Option<PosePublisher>,
     pose_seq: u64,
+    /// The telemetry states, once [`watch_states`](Self::watch_states) asked for them.
+    states_rx: Option<StateSubscriber>,
+    /// The newest state seen.
+    pub state: Option<StateSample>,
     ipc: IpcConfig,
     // Declared last: ports drop before their node.
     _node: IpcNode,
@@ -53,6 +58,8 @@ impl Monitor {
             setpoint_seq: 0,
             pose_tx: None,
             pose_seq: 0,
+            states_rx: None,
+            state: None,
             ipc: ipc.clone(),
             _node: node,
         })
@@ -69,7 +76,20 @@ impl Monitor {
             self.previous_plant = self.plant.replace(s);
             new = true;
         }
+        if let Some(Ok(Some(s))) = self.states_rx.as_mut().map(|rx| rx.take_latest()) {
+            self.state = Some(s);
+        }
         new
+    }
+
+    /// From now on [`poll`](Self::poll) takes the newest state too (`telemetry/state`), into
+    /// [`state`](Self::state).
+    pub fn watch_states(&mut self) -> Result<(), String> {
+        if self.states_rx.is_none() {
+            let rx = StateSubscriber::create(&self._node, &self.ipc).map_err(|e| e.to_string())?;
+            self.states_rx = Some(rx);
+        }
+        Ok(())
     }
 
     /// Publishes a setpoint to the instance's controller (which polls for it every cycle). The

@@ -562,8 +562,9 @@ fn two_starts_in_one_second_into_one_recording_directory_leave_a_file_each() {
     }
 }
 
-/// A test publisher stands in for the plant: fresh states, NaN and out-of-range ones, a gap
-/// that makes the controller go stale, then END_OF_RUN. The replay takes the same decisions.
+/// A test publisher stands in for the plant, paired with the controller as a plant is: fresh
+/// states, NaN and out-of-range ones, a gap that makes the controller go stale, then
+/// END_OF_RUN. The replay takes the same decisions.
 #[test]
 fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     let _one = daemons();
@@ -582,7 +583,14 @@ fn replay_of_injected_stale_and_invalid_states_is_bit_exact() {
     ipc.root_path = root_path();
     ipc.prefix = prefix();
     let node = open_node(&ipc, "rtdrive-test-publisher").unwrap();
-    let tx = StatePublisher::create(&node, &ipc).unwrap();
+    // It pairs with the controller as a plant does, from `pairing.json`: the controller's loop
+    // reads the pair's state service only.
+    let runtime = rtdrive_edge::runtime::InstanceDir::of(&ipc);
+    let pairing = poll(Duration::from_millis(5), || {
+        runtime.pairing().ok().flatten().and_then(|r| r.pairing())
+    })
+    .expect("the controller wrote its pairing");
+    let tx = StatePublisher::create(&node, &ipc.rt(pairing)).unwrap();
     let scenario = rtdrive_config::load_with_overrides(&cfg, &[] as &[&str]).unwrap();
     let init = scenario.setup.initial_state;
     // The controller's loop runs (its state subscriber exists) once its status counts cycles.

@@ -1379,3 +1379,137 @@ fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
     assert_eq!(got["stop_sent"], true, "{got}");
     assert!(stopped.is_some(), "held after the Python client's stop");
 }
+
+/// `rtdrive drive 0.3 0.2 --for 6` against a pair on `config/velocity-drive.toml` (the
+/// 6.4 law; `[motion]`: 0.5 m/s², 2.5 m/s³, 1 rad/s², 5 rad/s³): the limits allow the step
+/// in 0.8 s (v: 0.3/0.5 + 0.5/2.5) and 0.4 s (ω); over the drive's last second the measured
+/// speeds lie within 2 % of the command. After the drive's zero twist the robot comes to rest
+/// within the shaper's stopping time (0.8 s) plus a second of the law's settling, and stays
+/// `active`. The same command to a pair running a regulation law is refused, exit 2.
+#[test]
+fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_at_the_end() {
+    let _one = daemons();
+    let dir = temp_dir("drive");
+    let inst = instance();
+    let cfg = config("velocity-drive.toml");
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the controller", |_| true);
+    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
+    wait_status(&inst, "the plant to run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
+    });
+    operator(&["resume"], &inst);
+    wait_status(&inst, "active", |s| s["operating_state"] == "active");
+
+    // Every telemetry state with the time it was taken, until told to stop.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let states = {
+        let (ipc, stop) = (ipc(&inst), std::sync::Arc::clone(&stop));
+        std::thread::spawn(move || {
+            let node = open_node(&ipc, &format!("rtdrive-bench-{}-states", ipc.instance)).unwrap();
+            let mut rx = rtdrive_ipc::StateSubscriber::builder(&node, &ipc)
+                .buffer_size(rtdrive_ipc::qos::TELEMETRY_STATE.subscriber_max_buffer_size)
+                .create()
+                .unwrap();
+            let mut got = Vec::new();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                while let Ok(Some(s)) = rx.try_receive() {
+                    got.push((rtdrive_rt::monotonic_now_ns(), s.v, s.omega));
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            got
+        })
+    };
+    let sets = ipc_args();
+    let started = rtdrive_rt::monotonic_now_ns();
+    let out = rtdrive(&with_ipc(
+        &["drive", "0.3", "0.2", "--for", "6", "--instance", &inst],
+        &sets,
+    ));
+    let ended = rtdrive_rt::monotonic_now_ns();
+    std::thread::sleep(Duration::from_millis(2500));
+    let after = status_json(&inst).expect("a status after the drive");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let got = states.join().unwrap();
+    signal(&controller.0, libc::SIGTERM);
+    let _ = wait_exit(&mut controller.0);
+    signal(&plant.0, libc::SIGTERM);
+    let _ = wait_exit(&mut plant.0);
+    assert!(out.status.success(), "{}\n{}", stdout(&out), stderr(&out));
+
+    let window = |from: u64, to: u64| -> Vec<(f64, f64)> {
+        got.iter()
+            .filter(|(t, ..)| (from..to).contains(t))
+            .map(|&(_, v, w)| (v, w))
+            .collect()
+    };
+    // The drive's last second, before its zero twist (sent as it ends).
+    let steady = window(ended - 1_300_000_000, ended - 300_000_000);
+    assert!(
+        steady.len() > 500,
+        "{} states in the last second",
+        steady.len()
+    );
+    let mean = |f: fn(&(f64, f64)) -> f64| steady.iter().map(f).sum::<f64>() / steady.len() as f64;
+    let (v, w) = (mean(|s| s.0), mean(|s| s.1));
+    let worst_v = steady.iter().map(|s| (s.0 - 0.3).abs()).fold(0.0, f64::max);
+    let worst_w = steady.iter().map(|s| (s.1 - 0.2).abs()).fold(0.0, f64::max);
+    // The first state at rest after the end: |v| < 5 mm/s, |ω| < 0.01 rad/s.
+    let rest = got
+        .iter()
+        .find(|(t, v, w)| *t > ended && v.abs() < 5e-3 && w.abs() < 1e-2)
+        .map(|(t, ..)| (t - ended) as f64 / 1e9);
+    println!(
+        "drive 0.3 0.2 for 6 s ({:.2} s with the command's start-up): over its last second v = \
+         {v:.4} (worst {worst_v:.4} off), omega = {w:.4} (worst {worst_w:.4} off); at rest {rest:?} s \
+         after it ended; then {} ({} velocity commands applied, {} timed out)",
+        (ended - started) as f64 / 1e9,
+        after["operating_state"],
+        after["controller"]["velocity_applied"],
+        after["controller"]["velocity_timeouts"]
+    );
+    assert!(
+        worst_v <= 0.02 * 0.3,
+        "v off by {worst_v} in the last second"
+    );
+    assert!(
+        worst_w <= 0.02 * 0.2,
+        "omega off by {worst_w} in the last second"
+    );
+    let rest = rest.expect("the robot came to rest after the drive");
+    assert!(rest <= 0.8 + 1.0, "at rest {rest} s after the end");
+    assert_eq!(after["operating_state"], "active", "{after}");
+    assert!(
+        after["controller"]["velocity_applied"].as_u64().unwrap() >= 100,
+        "{after}"
+    );
+    assert!(
+        stdout(&out).contains("commanded v = 0.3"),
+        "{}",
+        stdout(&out)
+    );
+
+    // A regulation law refuses it, before sending anything.
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let reg = dir.join("regulation");
+    std::fs::create_dir_all(&reg).unwrap();
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &reg);
+    let status = wait_status(&inst, "the regulating controller", |s| {
+        s["controller"]["pid"].is_u64()
+    });
+    let out = rtdrive(&with_ipc(
+        &["drive", "0.1", "0", "--for", "1", "--instance", &inst],
+        &sets,
+    ));
+    signal(&controller.0, libc::SIGTERM);
+    let _ = wait_exit(&mut controller.0);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("regulation law"), "{}", stderr(&out));
+    assert_eq!(
+        status["controller"]["velocity_commands"], "refused: a regulation law",
+        "{status}"
+    );
+}

@@ -79,6 +79,69 @@ pub struct Recorder {
     alarm: OutputAlarm,
     /// The run's operating states: start, transitions, end.
     operating: OperatingReport,
+    /// Velocity commands since the last line about them (they come at 10–50 Hz).
+    velocity_log: VelocityLog,
+}
+
+/// The log of velocity setpoints: the first of a stream and each refusal reason's first said
+/// at once, the rest summed up in one line a second.
+#[derive(Debug, Default)]
+struct VelocityLog {
+    /// When the last line was written (0: none yet, or the stream paused for a second).
+    last_line_ns: u64,
+    applied: u64,
+    rejected: u64,
+    last: Option<(f64, f64)>,
+    last_refusal: Option<rtdrive_loop::controller::SetpointRefusal>,
+}
+
+impl VelocityLog {
+    /// Whether `e` is a velocity setpoint, taken into the summary (and logged when it is
+    /// the first of a stream or a new refusal).
+    fn take(&mut self, e: &Event, now_ns: u64) -> bool {
+        let (applied, setpoint, refusal) = match *e {
+            Event::Setpoint { setpoint, .. } => (true, setpoint, None),
+            Event::SetpointRejected {
+                setpoint, reason, ..
+            } => (false, setpoint, Some(reason)),
+            _ => return false,
+        };
+        if setpoint.setpoint_kind() != Ok(SetpointKind::Velocity) {
+            return false;
+        }
+        let paused = now_ns.saturating_sub(self.last_line_ns) >= 2_000_000_000;
+        let new_refusal = refusal.is_some() && refusal != self.last_refusal;
+        self.last_refusal = refusal;
+        if paused || new_refusal {
+            log_event(e);
+            self.last_line_ns = now_ns;
+            (self.applied, self.rejected) = (0, 0);
+            return true;
+        }
+        if applied {
+            self.applied += 1;
+        } else {
+            self.rejected += 1;
+        }
+        self.last = Some((setpoint.velocity[0], setpoint.velocity[1]));
+        self.flush(now_ns, false);
+        true
+    }
+
+    /// The summary line, once a second while commands come (`force`: now, if any).
+    fn flush(&mut self, now_ns: u64, force: bool) {
+        let due = now_ns.saturating_sub(self.last_line_ns) >= 1_000_000_000;
+        if (due || force) && self.applied + self.rejected > 0 {
+            let (v, omega) = self.last.unwrap_or((0.0, 0.0));
+            crate::log!(
+                "velocity commands: {} applied, {} rejected since the last line; the last (v, omega) = ({v}, {omega})",
+                self.applied,
+                self.rejected
+            );
+            (self.applied, self.rejected) = (0, 0);
+            self.last_line_ns = now_ns;
+        }
+    }
 }
 
 /// At most this many transitions are kept in the report (the log has them all).
@@ -161,6 +224,7 @@ impl Recorder {
             word_error: false,
             alarm: OutputAlarm::default(),
             operating: OperatingReport::default(),
+            velocity_log: VelocityLog::default(),
         })
     }
 
@@ -312,7 +376,9 @@ impl Recorder {
         }
         let now = monotonic_now_ns();
         while let Some(e) = self.events.pop() {
-            log_event(&e);
+            if !self.velocity_log.take(&e, now) {
+                log_event(&e);
+            }
             self.follow_word(&e);
             self.note_transition(&e);
             if let Some(rec) = &self.mcap {
@@ -396,6 +462,8 @@ impl Recorder {
             last_setpoint_seq: c.last_setpoint_seq,
             setpoints_applied: c.setpoints - c.setpoints_rejected,
             setpoints_rejected: c.setpoints_rejected,
+            velocity_commands: c.velocity_commands,
+            velocity_timeouts: c.velocity_timeouts,
             pid: std::process::id(),
             flags,
             law: self.identity.law,
@@ -431,6 +499,7 @@ impl Recorder {
         scenario: &LoadedScenario,
     ) -> anyhow::Result<()> {
         self.drain();
+        self.velocity_log.flush(monotonic_now_ns(), true);
         if let Some(csv) = self.csv.take() {
             report.csv_rows_over_cap = csv.rows_over_cap();
             if let Err(e) = csv.finish() {

@@ -75,6 +75,6 @@ pub mod stop;
 pub mod tracking;
 pub mod velocity;
 
-pub use controller::{Controller, Estimates, Measurement, Mode, StepOutput};
+pub use controller::{CommandRefusal, Controller, Estimates, Measurement, Mode, StepOutput};
 pub use plant::{PlantInput, PlantModel, PlantState, RobotParams, Unicycle};
 pub use scenario::{Scenario, ScenarioError, Setup};

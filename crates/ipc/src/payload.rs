@@ -509,7 +509,7 @@ impl Payload for Setpoint {
 /// Periodic health and performance report of the controller (service `status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rtdrive.ControllerStatus.v3")]
+#[type_name("rtdrive.ControllerStatus.v4")]
 pub struct ControllerStatus {
     /// Sequence number of this report.
     pub seq: u64,
@@ -555,6 +555,11 @@ pub struct ControllerStatus {
     pub setpoints_applied: u64,
     /// Setpoints rejected (not finite, unknown kind, or not for this law).
     pub setpoints_rejected: u64,
+    /// Velocity setpoints applied (v4).
+    pub velocity_commands: u64,
+    /// Velocity commands that timed out: `cmd_timeout_ms` after their receipt with no newer
+    /// one, the target became zero (v4).
+    pub velocity_timeouts: u64,
     /// A [`ControlMode`] as `u32`.
     pub mode: u32,
     /// Process id of the controller.
@@ -638,6 +643,8 @@ impl Default for ControllerStatus {
             last_setpoint_seq: 0,
             setpoints_applied: 0,
             setpoints_rejected: 0,
+            velocity_commands: 0,
+            velocity_timeouts: 0,
             mode: ControlMode::Regulate as u32,
             pid: 0,
             flags: 0,
@@ -822,7 +829,7 @@ impl Payload for PoseSample {
 const _: () = assert!(core::mem::size_of::<StateSample>() == 88);
 const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 72);
 const _: () = assert!(core::mem::size_of::<Setpoint>() == 144);
-const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 232);
+const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 248);
 const _: () = assert!(core::mem::size_of::<PlantStatus>() == 120);
 const _: () = assert!(core::mem::size_of::<PoseSample>() == 120);
 

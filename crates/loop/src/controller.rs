@@ -28,8 +28,8 @@ use rtdrive_control::goals::GoalSchedule;
 use rtdrive_control::scenario::{TorqueLimits, Workspace, DEFAULT_WORKSPACE};
 use rtdrive_control::sim::Row;
 use rtdrive_control::tracking::Reference;
-use rtdrive_control::velocity::CommandSchedule;
-use rtdrive_control::{Controller, Measurement, PlantInput, PlantState};
+use rtdrive_control::velocity::{CommandSchedule, Twist};
+use rtdrive_control::{CommandRefusal, Controller, Measurement, PlantInput, PlantState};
 use rtdrive_ipc::{
     CommandKind, ControlMode, FaultCause, OperatingState, Setpoint, SetpointKind, StateReason,
     StateSample, WheelTorqueCommand,
@@ -77,6 +77,11 @@ pub struct LoopCounters {
     pub state_poll_ns: AtomicU64,
     /// Resets that found the fault's cause still present when their window closed.
     pub resets_failed: AtomicU64,
+    /// Velocity setpoints applied (SPEC §11), scripted `[[commands]]` not counted.
+    pub velocity_commands: AtomicU64,
+    /// Velocity commands that timed out (`cmd_timeout_ms` after their receipt, no newer one):
+    /// the target became zero (a live value of the generator, stored every law step).
+    pub velocity_timeouts: AtomicU64,
     /// The operating state now ([`OperatingState`] as `u32`; a live value, not a count).
     pub operating_state: AtomicU32,
     /// The latched fault now ([`FaultCause`] as `u32`).
@@ -123,6 +128,8 @@ impl LoopCounters {
             state_poll_hits: g(&self.state_poll_hits),
             state_poll_ns: g(&self.state_poll_ns),
             resets_failed: g(&self.resets_failed),
+            velocity_commands: g(&self.velocity_commands),
+            velocity_timeouts: g(&self.velocity_timeouts),
             operating_state: self.operating_state.load(Ordering::Relaxed),
             fault_cause: self.fault_cause.load(Ordering::Relaxed),
             state_reason: self.state_reason.load(Ordering::Relaxed),
@@ -169,6 +176,12 @@ pub struct CounterSnapshot {
     pub state_poll_ns: u64,
     #[serde(default)]
     pub resets_failed: u64,
+    /// [`LoopCounters::velocity_commands`].
+    #[serde(default)]
+    pub velocity_commands: u64,
+    /// [`LoopCounters::velocity_timeouts`].
+    #[serde(default)]
+    pub velocity_timeouts: u64,
     /// [`OperatingState`] code at the snapshot.
     #[serde(default)]
     pub operating_state: u32,
@@ -272,7 +285,7 @@ pub enum SetpointRefusal {
     NotFinite,
     /// The kind is not one of [`SetpointKind`].
     UnknownKind,
-    /// A goal for a tracking law, or a reference for a regulation law.
+    /// A goal for a tracking law; a reference or a velocity command for a regulation law.
     NotForThisLaw,
     /// A goal or reference outside the workspace.
     OutsideWorkspace,
@@ -281,7 +294,7 @@ pub enum SetpointRefusal {
     SentBeforeStart,
     /// `resume` while a fault is latched: reset it first.
     Faulted(FaultCause),
-    /// A kind this build does not implement (law switch, velocity).
+    /// A kind this build does not implement (a law switch).
     NotImplemented,
 }
 
@@ -1224,6 +1237,11 @@ impl ControlCycle {
             let _ = self.controller.command_velocity(twist);
         }
         let step = self.controller.step(&m);
+        if let Some(v) = self.controller.velocity_reference() {
+            self.counters
+                .velocity_timeouts
+                .store(v.timeouts(), Ordering::Relaxed);
+        }
         let (applied, saturated) = self.limits.enforce(step.input);
         rec.set_compute(start, monotonic_now_ns());
         LoopCounters::bump(&self.counters.steps);
@@ -1478,7 +1496,23 @@ impl ControlCycle {
                 self.operating.reset();
                 Ok(())
             }
-            SetpointKind::Law | SetpointKind::Velocity => Err(SetpointRefusal::NotImplemented),
+            SetpointKind::Velocity => {
+                let twist = Twist {
+                    v: sp.velocity[0],
+                    omega: sp.velocity[1],
+                };
+                // In force from this cycle on for `cmd_timeout_ms`, counted in periods: the
+                // timeout runs from the receipt on this host, whatever the sender's clock says.
+                match self.controller.command_velocity(twist) {
+                    Ok(()) => {
+                        LoopCounters::bump(&self.counters.velocity_commands);
+                        Ok(())
+                    }
+                    Err(CommandRefusal::RegulationLaw) => Err(SetpointRefusal::NotForThisLaw),
+                    Err(CommandRefusal::Invalid(_)) => Err(SetpointRefusal::NotFinite),
+                }
+            }
+            SetpointKind::Law => Err(SetpointRefusal::NotImplemented),
         }
     }
 }

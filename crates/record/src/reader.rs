@@ -241,6 +241,9 @@ fn scan<R: std::io::Read + std::io::Seek, E>(
 }
 
 /// What [`stream_file`] hands out, in file order.
+// Each item lives on the stack for one call of the reader's callback; boxing the message (the
+// large variant, most items) would cost an allocation per message for nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Streamed {
     /// A message of a known topic.

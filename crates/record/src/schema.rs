@@ -261,6 +261,10 @@ proto_messages! {
         32 state_reason: u32 [uint32];
         /// The operating state's name (`held`, `active`, `stopping`, `fault`).
         33 operating_state_name: String [string];
+        /// Velocity setpoints applied.
+        34 velocity_commands: u64 [uint64];
+        /// Velocity commands that timed out.
+        35 velocity_timeouts: u64 [uint64];
     }
 
     /// [`PlantStatus`], field for field. Topic `/rtdrive/plant/status`.
@@ -778,6 +782,8 @@ impl From<&ControllerStatus> for ControllerStatusRecord {
             last_setpoint_seq: s.last_setpoint_seq,
             setpoints_applied: s.setpoints_applied,
             setpoints_rejected: s.setpoints_rejected,
+            velocity_commands: s.velocity_commands,
+            velocity_timeouts: s.velocity_timeouts,
             mode: s.mode,
             pid: s.pid,
             flags: s.flags,
@@ -823,6 +829,8 @@ impl From<&ControllerStatusRecord> for ControllerStatus {
             last_setpoint_seq: r.last_setpoint_seq,
             setpoints_applied: r.setpoints_applied,
             setpoints_rejected: r.setpoints_rejected,
+            velocity_commands: r.velocity_commands,
+            velocity_timeouts: r.velocity_timeouts,
             mode: r.mode,
             pid: r.pid,
             flags: r.flags,
