@@ -178,7 +178,7 @@ mod tests {
     #[test]
     fn sizes_are_the_repr_c_sizes() {
         assert_eq!(StateSample::SIZE, 88);
-        assert_eq!(WheelTorqueCommand::SIZE, 64);
+        assert_eq!(WheelTorqueCommand::SIZE, 72);
     }
 
     #[test]

@@ -522,21 +522,39 @@ fn demo_runs_the_built_in_scenario() {
     );
 }
 
+/// The realtime pair of `cfg` for `inst`, as a service manager starts it (controller first),
+/// once the plant has run `ticks` periods; `active` too when `resume` (the operator's go).
+fn start_pair(
+    cfg: &Path,
+    inst: &str,
+    dir: &Path,
+    ticks: u64,
+    resume: bool,
+) -> (common::Spawned, common::Spawned) {
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let controller = spawn_daemon("rtdrive-controller", cfg, inst, &long, dir);
+    // The client finds daemons it did not start by their instance name.
+    wait_status(inst, "the controller", |_| true);
+    let plant = spawn_daemon("rtdrive-plant", cfg, inst, &long, dir);
+    wait_status(inst, "the plant to run", |s| {
+        s["plant"]["ticks"].as_u64().unwrap_or(0) > ticks
+            && s["controller"]["cycles"].as_u64().unwrap_or(0) > ticks
+    });
+    if resume {
+        operator(&["resume"], inst);
+        wait_status(inst, "active", |s| s["operating_state"] == "active");
+    }
+    (controller, plant)
+}
+
 #[test]
 fn killing_the_plant_makes_the_controller_command_zero_on_stale_state() {
     let _one = daemons();
     let dir = temp_dir("kill-plant");
     let inst = instance();
     let cfg = config("parking-velocity-limits.toml");
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
-    // The client finds daemons it did not start by their instance name.
-    wait_status(&inst, "the controller", |_| true);
-    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
-    let s = wait_status(&inst, "the plant to run", |s| {
-        s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
-            && s["controller"]["cycles"].as_u64().unwrap() > 300
-    });
+    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 300, false);
+    let s = status_json(&inst).expect("a status");
     assert_eq!(s["controller"]["mode"], "regulate");
     assert_eq!(s["plant_pids"][0], plant.0.id());
     assert_eq!(s["controller_pids"][0], controller.0.id());
@@ -623,13 +641,7 @@ fn killing_the_controller_makes_the_plant_watchdog_zero_the_input() {
     let dir = temp_dir("kill-controller");
     let inst = instance();
     let cfg = config("dynamic-adaptive.toml");
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the controller", |_| true);
-    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the plant to run", |s| {
-        s["plant"]["ticks"].as_u64().unwrap_or(0) > 300
-    });
+    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 300, false);
     signal(&controller.0, libc::SIGKILL);
     let _ = wait_exit(&mut controller.0);
     std::thread::sleep(Duration::from_millis(300));
@@ -1328,15 +1340,7 @@ fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
     let dir = temp_dir("python-telemetry");
     let inst = instance();
     let cfg = config("dynamic-adaptive.toml");
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the controller", |_| true);
-    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the plant to run", |s| {
-        s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
-    });
-    operator(&["resume"], &inst);
-    wait_status(&inst, "active", |s| s["operating_state"] == "active");
+    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 200, true);
     let script = rtdrive_testkit::repo_path("client/tests/python/telemetry_client.py");
     let ipc = ipc(&inst);
     let out = Command::new("python3")
@@ -1392,15 +1396,7 @@ fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_a
     let dir = temp_dir("drive");
     let inst = instance();
     let cfg = config("velocity-drive.toml");
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the controller", |_| true);
-    let mut plant = spawn_daemon("rtdrive-plant", &cfg, &inst, &long, &dir);
-    wait_status(&inst, "the plant to run", |s| {
-        s["plant"]["ticks"].as_u64().unwrap_or(0) > 200
-    });
-    operator(&["resume"], &inst);
-    wait_status(&inst, "active", |s| s["operating_state"] == "active");
+    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 200, true);
 
     // Every telemetry state with the time it was taken, until told to stop.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -1496,6 +1492,7 @@ fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_a
     let cfg = config("dynamic-adaptive.toml");
     let reg = dir.join("regulation");
     std::fs::create_dir_all(&reg).unwrap();
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
     let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &reg);
     let status = wait_status(&inst, "the regulating controller", |s| {
         s["controller"]["pid"].is_u64()
