@@ -124,6 +124,10 @@ pub struct OutcomeJson {
     pub switches: Vec<(f64, String)>,
     pub saturated_steps: u64,
     pub last_sim_time_s: Option<f64>,
+    /// The reference (x_r, y_r, θ_r) of the tracking law's last step.
+    pub last_reference: Option<[f64; 3]>,
+    /// Whether velocity commands drove that reference.
+    pub last_reference_from_commands: bool,
 }
 
 /// `controller.json`.
@@ -291,6 +295,11 @@ pub fn run_summary(
         ),
     };
     let final_error = match setup.controller.law() {
+        // Velocity commands' reference exists only in the controller: its last step's.
+        Law::Tracking { .. } if o.last_reference_from_commands && o.last_reference.is_some() => {
+            let r = o.last_reference.unwrap_or_default();
+            (r[0] - final_state.x).hypot(r[1] - final_state.y)
+        }
         Law::Tracking { reference, .. } => {
             let r = reference.at(final_time);
             (r.x - final_state.x).hypot(r.y - final_state.y)

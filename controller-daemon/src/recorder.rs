@@ -519,6 +519,11 @@ impl Recorder {
             switches: self.switches.clone(),
             saturated_steps: report.counters.saturated,
             last_sim_time_s: self.last_row.map(|r| r.t),
+            last_reference: self
+                .last_row
+                .and_then(|r| r.step.reference)
+                .map(|r| [r.x, r.y, r.theta]),
+            last_reference_from_commands: self.last_row.is_some_and(|r| r.reference_from_commands),
         };
         report.csv_error = self.csv_error.clone();
         let (state, cause, reason) = self.counters.operating();

@@ -24,6 +24,14 @@ pub struct Outcome {
     pub switches: Vec<(f64, String)>,
     pub saturated_steps: u64,
     pub last_sim_time_s: Option<f64>,
+    /// The reference (x_r, y_r, θ_r) the tracking law followed at its last step: the final
+    /// error of a run driven by velocity commands is measured against it (their reference
+    /// exists only in the controller), as `rtdrive sim` does.
+    #[serde(default)]
+    pub last_reference: Option<[f64; 3]>,
+    /// Whether velocity commands drove the reference at the last step.
+    #[serde(default)]
+    pub last_reference_from_commands: bool,
 }
 
 /// The whole report.

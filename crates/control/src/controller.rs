@@ -354,6 +354,13 @@ impl Controller {
         }
     }
 
+    /// Whether the tracking law follows the reference of velocity commands (engaged and
+    /// started from a measured pose), not the scenario's or a setpoint's arc.
+    pub fn reference_from_commands(&self) -> bool {
+        self.velocity_reference()
+            .is_some_and(|v| v.is_engaged() && v.is_started())
+    }
+
     /// The velocity reference generator of a tracking law.
     pub fn velocity_reference(&self) -> Option<&VelocityReference> {
         match &self.law {

@@ -47,6 +47,8 @@ pub struct Row {
     pub saturated: bool,
     /// Estimates after the step's update.
     pub estimates: Estimates,
+    /// The step's reference came from velocity commands (SPEC §11), not the scenario's.
+    pub reference_from_commands: bool,
 }
 
 /// Largest absolute values over a run (NaN-free: 0 where the quantity does not apply).
@@ -289,6 +291,7 @@ pub fn run(setup: &Setup, mut on_row: impl FnMut(&Row)) -> RunSummary {
             applied,
             saturated,
             estimates: controller.estimates(),
+            reference_from_commands: controller.reference_from_commands(),
         };
         peaks.update(&row);
         estimate_range.update(&row.estimates);

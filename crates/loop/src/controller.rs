@@ -1274,6 +1274,7 @@ impl ControlCycle {
             applied,
             saturated,
             estimates: self.controller.estimates(),
+            reference_from_commands: self.controller.reference_from_commands(),
         });
     }
 
