@@ -25,8 +25,8 @@ use crate::BadConfig;
 use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use rtdrive_ipc::{
-    ControlMode, ControllerStatus, FaultCause, IpcConfig, Liveness, OperatingState, PlantStatus,
-    Role, Setpoint, SetpointKind,
+    ControlMode, ControllerStatus, FaultCause, IpcConfig, Liveness, Odometry, OperatingState,
+    PlantStatus, Role, Setpoint, SetpointKind, StateSample,
 };
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -280,7 +280,7 @@ fn mode_name(m: u32) -> &'static str {
 }
 
 /// The operating state's name of a status (`held`, `active`, `stopping`, `fault`).
-fn state_name(c: &ControllerStatus) -> &'static str {
+pub(crate) fn state_name(c: &ControllerStatus) -> &'static str {
     c.operating().map_or("unknown", OperatingState::as_str)
 }
 
@@ -294,7 +294,7 @@ fn fault_name(c: &ControllerStatus) -> Option<&'static str> {
 }
 
 /// What to do next from a status's operating state, for the operator.
-fn next_step(c: &ControllerStatus) -> String {
+pub(crate) fn next_step(c: &ControllerStatus) -> String {
     match c.operating() {
         Ok(OperatingState::Held) => "held: no motion until `rtdrive resume`".into(),
         Ok(OperatingState::Stopping) => {
@@ -414,9 +414,20 @@ fn status_json(found: &Found, m: &Monitor) -> serde_json::Value {
             "output_failed": p.flags & PlantStatus::OUTPUT_FAILED != 0,
         })
     });
+    let o = m.odometry.as_ref().map(|o| {
+        serde_json::json!({
+            "stamp_ns": o.t_state_ns, "sim_time_s": o.sim_time_s,
+            "pose": [o.x, o.y, o.theta], "twist": [o.v, o.omega],
+            "wheel_speeds": [o.wheel_speed_r, o.wheel_speed_l],
+            "wheel_positions": [o.wheel_position_r, o.wheel_position_l],
+            "pose_source": if o.flags & StateSample::POSE_EXTERNAL != 0 { "external" } else { "odometry" },
+            "states": o.states, "states_lost": o.states_lost, "seq": o.seq,
+        })
+    });
     serde_json::json!({
         "instance": found.ipc.instance,
         "operating_state": m.controller.as_ref().map(state_name),
+        "odometry": o,
         "controller_pids": found.controller,
         "plant_pids": found.plant,
         "controller": c,
@@ -505,7 +516,33 @@ fn status_text(
         }
         None => s += "plant: no status (not running?)\n",
     }
+    if let Some(o) = &m.odometry {
+        s += &odometry_text(o);
+    }
     s
+}
+
+/// The odometry block of `rtdrive status`.
+fn odometry_text(o: &Odometry) -> String {
+    format!(
+        "odometry at t = {} s ({}): x = {:.4}, y = {:.4}, theta = {:.4}; v = {:.4}, omega = {:.4}\n  \
+         wheels (right, left): speed {:.4}, {:.4} rad/s; position {:.4}, {:.4} rad\n",
+        num(o.sim_time_s),
+        if o.flags & StateSample::POSE_EXTERNAL != 0 {
+            "external pose"
+        } else {
+            "dead-reckoned"
+        },
+        o.x,
+        o.y,
+        o.theta,
+        o.v,
+        o.omega,
+        o.wheel_speed_r,
+        o.wheel_speed_l,
+        o.wheel_position_r,
+        o.wheel_position_l
+    )
 }
 
 /// Gathers the statuses: the controller's, and two of the plant's for its tick rate.
@@ -534,6 +571,18 @@ fn gather(found: &Found) -> Result<Monitor> {
 pub fn status(a: &StatusArgs) -> Result<crate::Outcome> {
     let found = find_controller(&a.attach)?;
     let mut m = gather(&found)?;
+    if !found.plant.is_empty() {
+        match m.watch_odometry() {
+            Ok(()) => {
+                let until = Instant::now() + Duration::from_millis(300);
+                while m.odometry.is_none() && Instant::now() < until {
+                    m.poll();
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            Err(e) => eprintln!("warning: no odometry ({e})"),
+        }
+    }
     if a.watch {
         return watch(&found, &mut m);
     }
@@ -723,16 +772,21 @@ fn check_drive_args(a: &DriveArgs) -> Result<(f64, f64)> {
 }
 
 /// A velocity setpoint of (v, omega), stamped now.
-fn velocity_setpoint(v: f64, omega: f64) -> Setpoint {
+pub(crate) fn velocity_setpoint(v: f64, omega: f64) -> Setpoint {
     Setpoint {
         velocity: [v, omega],
         ..Setpoint::new(SetpointKind::Velocity)
     }
 }
 
-pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
-    let (v, omega) = check_drive_args(a)?;
-    let found = find_controller(&a.attach)?;
+/// An instance that takes velocity commands, found and attached to: its name, the monitor
+/// (watching the telemetry states too) and its controller's status. A regulation law refuses
+/// velocity commands: a usage error (exit 2) before anything is sent.
+pub(crate) fn attach_for_velocity(
+    attach: &Attach,
+    what: &str,
+) -> Result<(String, Monitor, ControllerStatus)> {
+    let found = find_controller(attach)?;
     let mut m = gather(&found)?;
     let Some(c) = m.controller else {
         bail!("no controller status from instance {}", found.ipc.instance);
@@ -740,7 +794,7 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
     // `ControllerStatus::law` 4: the tracking law; every other law regulates to a goal.
     if c.law != 4 {
         return Err(BadConfig(format!(
-            "drive: instance {} runs a regulation law: it refuses velocity commands (they need \
+            "{what}: instance {} runs a regulation law: it refuses velocity commands (they need \
              a tracking law); give it a goal with `rtdrive goal X Y THETA`",
             found.ipc.instance
         ))
@@ -749,6 +803,12 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
     if let Err(e) = m.watch_states() {
         eprintln!("warning: no measured speeds to show ({e})");
     }
+    Ok((found.ipc.instance.clone(), m, c))
+}
+
+pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
+    let (v, omega) = check_drive_args(a)?;
+    let (instance, mut m, c) = attach_for_velocity(&a.attach, "drive")?;
     let interrupted = Arc::new(AtomicBool::new(false));
     for s in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(s, Arc::clone(&interrupted))?;
@@ -756,7 +816,7 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
     if c.operating() != Ok(OperatingState::Active) {
         println!(
             "instance {} is {}; the commands are taken meanwhile",
-            found.ipc.instance,
+            instance,
             next_step(&c)
         );
     }
@@ -769,7 +829,7 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
     let mut sent = 0u64;
     println!(
         "driving instance {} at v = {}, omega = {} ({} commands a second{})",
-        found.ipc.instance,
+        instance,
         num(v),
         num(omega),
         num(a.rate),
@@ -793,7 +853,7 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
                 {
                     eprintln!(
                         "error: instance {} rejects the velocity commands (see its log)",
-                        found.ipc.instance
+                        instance
                     );
                     return Ok(crate::Outcome::Failed);
                 }
@@ -824,7 +884,7 @@ pub fn drive(a: &DriveArgs) -> Result<crate::Outcome> {
     if applied == 0 {
         eprintln!(
             "error: instance {} applied none of the velocity commands (see its log)",
-            found.ipc.instance
+            instance
         );
         return Ok(crate::Outcome::Failed);
     }

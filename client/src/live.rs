@@ -10,9 +10,9 @@
 use crate::report::num;
 use rtdrive_control::scenario::EstimateKey;
 use rtdrive_ipc::{
-    node_name, open_node, ControllerStatus, FaultCause, IpcConfig, IpcNode, OperatingState,
-    PlantStatus, PosePublisher, PoseSample, Role, Setpoint, SetpointPublisher, StateSample,
-    StateSubscriber, StatusSubscriber,
+    node_name, open_node, ControllerStatus, FaultCause, IpcConfig, IpcNode, Odometry,
+    OdometrySubscriber, OperatingState, PlantStatus, PosePublisher, PoseSample, Role, Setpoint,
+    SetpointPublisher, StateSample, StateSubscriber, StatusSubscriber,
 };
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -33,6 +33,10 @@ pub struct Monitor {
     states_rx: Option<StateSubscriber>,
     /// The newest state seen.
     pub state: Option<StateSample>,
+    /// The odometry, once [`watch_odometry`](Self::watch_odometry) asked for it.
+    odometry_rx: Option<OdometrySubscriber>,
+    /// The newest odometry seen.
+    pub odometry: Option<Odometry>,
     ipc: IpcConfig,
     // Declared last: ports drop before their node.
     _node: IpcNode,
@@ -60,6 +64,8 @@ impl Monitor {
             pose_seq: 0,
             states_rx: None,
             state: None,
+            odometry_rx: None,
+            odometry: None,
             ipc: ipc.clone(),
             _node: node,
         })
@@ -79,7 +85,21 @@ impl Monitor {
         if let Some(Ok(Some(s))) = self.states_rx.as_mut().map(|rx| rx.take_latest()) {
             self.state = Some(s);
         }
+        if let Some(Ok(Some(o))) = self.odometry_rx.as_mut().map(|rx| rx.take_latest()) {
+            self.odometry = Some(o);
+        }
         new
+    }
+
+    /// From now on [`poll`](Self::poll) takes the newest odometry too (`telemetry/odometry`),
+    /// into [`odometry`](Self::odometry).
+    pub fn watch_odometry(&mut self) -> Result<(), String> {
+        if self.odometry_rx.is_none() {
+            let rx =
+                OdometrySubscriber::create(&self._node, &self.ipc).map_err(|e| e.to_string())?;
+            self.odometry_rx = Some(rx);
+        }
+        Ok(())
     }
 
     /// From now on [`poll`](Self::poll) takes the newest state too (`telemetry/state`), into

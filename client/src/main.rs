@@ -2,8 +2,8 @@
 //!
 //! This file only parses the command line, dispatches to a subcommand module and turns the result
 //! into an exit code; each subcommand lives in its own module: `sim` (offline), `run` and `demo`
-//! (the two daemons as child processes), `status`, `goal` and `stop` (an instance that is already
-//! running, found by name), and `bench` (the latency benchmarks; default cargo feature `bench`:
+//! (the two daemons as child processes), `status`, `goal`, `drive`, `teleop`, `stop`, `resume` and
+//! `reset` (an instance that is already running, found by name), and `bench` (the latency benchmarks; default cargo feature `bench`:
 //! `cargo install --no-default-features` builds a CLI for robots that does not link the harness).
 //!
 //! Exit codes (also in `rtdrive --help`):
@@ -29,6 +29,7 @@ mod replay;
 mod report;
 mod run;
 mod sim;
+mod teleop;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -55,6 +56,7 @@ enum Command {
     Status(instance::StatusArgs),
     Goal(instance::GoalArgs),
     Drive(instance::DriveArgs),
+    Teleop(teleop::TeleopArgs),
     Stop(instance::StopArgs),
     Resume(instance::ResumeArgs),
     Reset(instance::ResetArgs),
@@ -99,6 +101,7 @@ fn main() -> ExitCode {
         Command::Status(args) => instance::status(&args),
         Command::Goal(args) => instance::goal(&args),
         Command::Drive(args) => instance::drive(&args),
+        Command::Teleop(args) => teleop::run(&args),
         Command::Stop(args) => instance::stop(&args),
         Command::Resume(args) => instance::resume(&args),
         Command::Reset(args) => instance::reset(&args),

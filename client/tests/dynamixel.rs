@@ -433,6 +433,90 @@ fn tracking_on_the_emulator_at_4_and_4_5_mbps_and_at_2_mbps_at_500_hz_matches_th
     }
 }
 
+const VELOCITY: &str = "dynamixel-velocity.toml";
+
+#[test]
+fn a_velocity_step_on_the_emulator_is_tracked_within_5_percent_at_steady_state() {
+    let _one = daemons();
+    retry_if_disturbed("velocity-step", || {
+        // The README's "hardware bridge" path: `rtdrive run` of the scenario with the service
+        // file of the bridge, the emulator on a pty. The step is scripted (`[[commands]]`:
+        // 0.08 m/s and 0.3 rad/s from 0 s, zero at 8 s), so it lands at the same plant time in
+        // every run.
+        let (_, loaded) = scenario(VELOCITY);
+        let emu = emulator_for(&loaded.setup, 4_000_000);
+        // The true twist every 5 ms from torque on, by the time since then.
+        let stop = Arc::new(AtomicBool::new(false));
+        let sampler = {
+            let (emu, stop) = (emu.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut got = Vec::new();
+                let mut on_at = None;
+                while !stop.load(Ordering::Relaxed) {
+                    let on = emu.register(0, table::TORQUE_ENABLE) == 1;
+                    if on && on_at.is_none() {
+                        on_at = Some(std::time::Instant::now());
+                    }
+                    if let Some(t0) = on_at {
+                        let st = emu.state();
+                        got.push((t0.elapsed().as_secs_f64(), st.v, st.omega));
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                got
+            })
+        };
+        let o = run_on_emulator(EmulatorRun {
+            emulator: Some(emu.clone()),
+            ..EmulatorRun::new("velocity-step", VELOCITY, 4_000_000)
+        });
+        stop.store(true, Ordering::Relaxed);
+        let got = sampler.join().unwrap();
+        // Steady state: from 4 s (the shaper reaches the step in under 1 s, the law settles in
+        // about 2 s more) to 7.5 s, before the zero command.
+        let steady: Vec<_> = got.iter().filter(|s| (4.0..7.5).contains(&s.0)).collect();
+        assert!(
+            steady.len() > 300,
+            "{} samples at steady state",
+            steady.len()
+        );
+        let n = steady.len() as f64;
+        let (v, w) = (
+            steady.iter().map(|s| s.1).sum::<f64>() / n,
+            steady.iter().map(|s| s.2).sum::<f64>() / n,
+        );
+        let mut off_v: Vec<f64> = steady.iter().map(|s| (s.1 - 0.08).abs() / 0.08).collect();
+        let mut off_w: Vec<f64> = steady.iter().map(|s| (s.2 - 0.3).abs() / 0.3).collect();
+        off_v.sort_by(f64::total_cmp);
+        off_w.sort_by(f64::total_cmp);
+        let p95 = |v: &[f64]| v[(v.len() * 95) / 100];
+        let c = &o.run["deadlines"]["controller"]["counters"];
+        println!(
+            "velocity step on the emulator: steady v = {v:.4} m/s, omega = {w:.4} rad/s (p95 \
+             off {:.2} %, {:.2} %; worst {:.2} %, {:.2} %) over {} samples; saturated {}, \
+             Current-Limit clamps {}; at torque off v = {:.2e}",
+            100.0 * p95(&off_v),
+            100.0 * p95(&off_w),
+            100.0 * off_v.last().unwrap(),
+            100.0 * off_w.last().unwrap(),
+            steady.len(),
+            c["saturated"],
+            o.emu.current_limited,
+            o.truth.v
+        );
+        assert!((v - 0.08).abs() <= 0.05 * 0.08, "steady v {v}");
+        assert!((w - 0.3).abs() <= 0.05 * 0.3, "steady omega {w}");
+        assert!(p95(&off_v) <= 0.05 && p95(&off_w) <= 0.05, "p95 off");
+        assert_eq!(o.emu.current_limited, 0);
+        // The zero command at 8 s brought the robot to rest before the end (11 s).
+        assert!(
+            o.truth.v.abs() < 0.01 && o.truth.omega.abs() < 0.05,
+            "{:?}",
+            o.truth
+        );
+    });
+}
+
 /// Distance of the true end pose from the regulation goal (the origin), m.
 fn goal_distance(p: &PlantState) -> f64 {
     p.x.hypot(p.y)

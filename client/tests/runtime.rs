@@ -72,7 +72,9 @@ fn close(a: f64, b: f64) -> bool {
     a == b || (a - b).abs() <= 1e-9 * a.abs().max(b.abs())
 }
 
-/// Same final pose (1e-9 relative), same steps, same switches, same estimates.
+/// Same final pose and final error (1e-9 relative), same steps, same switches, same estimates.
+/// (The final error of a run driven by velocity commands is measured against their reference,
+/// which only the controller has: its report carries it.)
 fn assert_equal_outcomes(what: &str, run: &Value, sim: &Value) {
     for k in ["x", "y", "theta"] {
         let (a, b) = (
@@ -81,6 +83,11 @@ fn assert_equal_outcomes(what: &str, run: &Value, sim: &Value) {
         );
         assert!(close(a, b), "{what}: final.{k}: run {a} vs sim {b}");
     }
+    let (a, b) = (
+        run["final_error"].as_f64().unwrap(),
+        sim["final_error"].as_f64().unwrap(),
+    );
+    assert!(close(a, b), "{what}: final_error: run {a} vs sim {b}");
     assert_eq!(run["steps"], sim["steps"], "{what}: steps");
     assert_eq!(run["duration_s"], sim["duration_s"], "{what}: duration_s");
     assert_eq!(run["switches"], sim["switches"], "{what}: switches");
@@ -531,11 +538,24 @@ fn start_pair(
     ticks: u64,
     resume: bool,
 ) -> (common::Spawned, common::Spawned) {
+    start_pair_with(cfg, inst, dir, ticks, resume, &[])
+}
+
+/// [`start_pair`] with `extra` arguments for the plant.
+fn start_pair_with(
+    cfg: &Path,
+    inst: &str,
+    dir: &Path,
+    ticks: u64,
+    resume: bool,
+    plant_extra: &[&str],
+) -> (common::Spawned, common::Spawned) {
     let long = ["--set", "duration_s=600", "--clock", "realtime"];
     let controller = spawn_daemon("rtdrive-controller", cfg, inst, &long, dir);
     // The client finds daemons it did not start by their instance name.
     wait_status(inst, "the controller", |_| true);
-    let plant = spawn_daemon("rtdrive-plant", cfg, inst, &long, dir);
+    let plant_args: Vec<&str> = long.iter().chain(plant_extra).copied().collect();
+    let plant = spawn_daemon("rtdrive-plant", cfg, inst, &plant_args, dir);
     wait_status(inst, "the plant to run", |s| {
         s["plant"]["ticks"].as_u64().unwrap_or(0) > ticks
             && s["controller"]["cycles"].as_u64().unwrap_or(0) > ticks
@@ -1390,15 +1410,114 @@ fn a_python_iceoryx2_client_reads_the_telemetry_states_and_commands() {
 /// speeds lie within 2 % of the command. After the drive's zero twist the robot comes to rest
 /// within the shaper's stopping time (0.8 s) plus a second of the law's settling, and stays
 /// `active`. The same command to a pair running a regulation law is refused, exit 2.
+/// The odometry of a robot driven along an arc: its wheel positions agree with its pose (the
+/// heading is r·(φ_r − φ_l)/L, the mean wheel travel r·(φ_r + φ_l)/2 at least the straight
+/// distance covered), `rtdrive status` shows it, and the service's samples come at `hz` by
+/// their stamps.
+fn odometry_matches_the_pose_and_comes_at_its_rate(
+    status: &serde_json::Value,
+    text: &str,
+    samples: &[rtdrive_ipc::Odometry],
+    hz: f64,
+) {
+    let o = &status["odometry"];
+    let f = |k: &str, i: usize| o[k][i].as_f64().unwrap_or_else(|| panic!("{k}: {o}"));
+    let (x, y, theta) = (f("pose", 0), f("pose", 1), f("pose", 2));
+    let (pr, pl) = (f("wheel_positions", 0), f("wheel_positions", 1));
+    // velocity-drive.toml: wheel radius 0.1, axle 0.5; started at the origin, heading 0.
+    let (r, l) = (0.1, 0.5);
+    let heading = r * (pr - pl) / l;
+    let travel = r * (pr + pl) / 2.0;
+    println!(
+        "odometry: pose ({x:.4}, {y:.4}, {theta:.4}), wheel positions ({pr:.3}, {pl:.3}) rad: \
+         heading from the wheels {heading:.4}, mean travel {travel:.4} m, {} states ({} lost); \
+         {} samples on the service",
+        o["states"],
+        o["states_lost"],
+        samples.len()
+    );
+    assert!(theta > 0.5, "the robot turned: {o}");
+    assert!(
+        (heading - theta).abs() <= 2e-3 * theta.abs(),
+        "heading {theta} against {heading} from the wheels: {o}"
+    );
+    assert!(travel >= x.hypot(y) && travel < 1.2 * x.hypot(y), "{o}");
+    assert!(f("twist", 0).abs() < 5e-3, "at rest: {o}");
+    assert!(o["stamp_ns"].as_u64().unwrap() > 0 && o["states"].as_u64().unwrap() > 1000);
+    assert_eq!(o["pose_source"], "odometry");
+    assert!(
+        text.contains("odometry at t = ") && text.contains("wheels (right, left)"),
+        "{text}"
+    );
+    // The samples' stamps: the median interval is the period (the states come every
+    // millisecond, so each is within a millisecond of its due time).
+    assert!(samples.len() > 100, "{} odometry samples", samples.len());
+    let mut gaps: Vec<u64> = samples
+        .windows(2)
+        .map(|w| w[1].t_state_ns - w[0].t_state_ns)
+        .collect();
+    gaps.sort_unstable();
+    let median = gaps[gaps.len() / 2] as f64 * 1e-9;
+    println!("odometry interval median {:.2} ms at {hz} Hz", median * 1e3);
+    assert!(
+        (median - 1.0 / hz).abs() < 1.5e-3,
+        "median interval {median} s"
+    );
+    assert!(samples.windows(2).all(|w| w[1].seq > w[0].seq));
+}
+
 #[test]
 fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_at_the_end() {
     let _one = daemons();
+    // A host stall (a VM's, of 100 ms and more) slows the robot behind its reference, and the
+    // law then drives faster than the command to close the gap: an attempt in which the daemons
+    // themselves saw one (stale states, the plant's watchdog) is said and repeated; the last
+    // is judged whatever happened.
+    for attempt in 1..=3 {
+        match drive_an_arc_and_stop(attempt == 3) {
+            Ok(()) => break,
+            Err(why) => eprintln!("rtdrive_drive: attempt {attempt} disturbed ({why}); repeating"),
+        }
+    }
+    // A regulation law refuses it, before sending anything.
+    let dir = temp_dir("drive-regulation");
+    let sets = ipc_args();
+    let inst = instance();
+    let cfg = config("dynamic-adaptive.toml");
+    let reg = dir.join("regulation");
+    std::fs::create_dir_all(&reg).unwrap();
+    let long = ["--set", "duration_s=600", "--clock", "realtime"];
+    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &reg);
+    let status = wait_status(&inst, "the regulating controller", |s| {
+        s["controller"]["pid"].is_u64()
+    });
+    let out = rtdrive(&with_ipc(
+        &["drive", "0.1", "0", "--for", "1", "--instance", &inst],
+        &sets,
+    ));
+    signal(&controller.0, libc::SIGTERM);
+    let _ = wait_exit(&mut controller.0);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("regulation law"), "{}", stderr(&out));
+    assert_eq!(
+        status["controller"]["velocity_commands"], "refused: a regulation law",
+        "{status}"
+    );
+}
+
+/// `rtdrive drive 0.3 0.2 --for 6` on the simulated robot of velocity-drive.toml: the twist
+/// reached within 2 %, rest after the end, the odometry consistent. `Err` (unless `last`) when
+/// the daemons saw the host stall them during the drive: then nothing is judged.
+fn drive_an_arc_and_stop(last: bool) -> Result<(), String> {
     let dir = temp_dir("drive");
     let inst = instance();
     let cfg = config("velocity-drive.toml");
-    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 200, true);
+    // The odometry at a rate other than the default, to see the setting act.
+    let plant_sets = ["--service-set", "plant.odometry_hz=25"];
+    let (mut controller, mut plant) = start_pair_with(&cfg, &inst, &dir, 200, true, &plant_sets);
 
-    // Every telemetry state with the time it was taken, until told to stop.
+    // Every telemetry state with the time it was taken, and every odometry sample, until told
+    // to stop.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let states = {
         let (ipc, stop) = (ipc(&inst), std::sync::Arc::clone(&stop));
@@ -1408,17 +1527,25 @@ fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_a
                 .buffer_size(rtdrive_ipc::qos::TELEMETRY_STATE.subscriber_max_buffer_size)
                 .create()
                 .unwrap();
-            let mut got = Vec::new();
+            let mut odometry_rx = rtdrive_ipc::OdometrySubscriber::builder(&node, &ipc)
+                .buffer_size(rtdrive_ipc::qos::ODOMETRY.subscriber_max_buffer_size)
+                .create()
+                .unwrap();
+            let (mut got, mut odometry) = (Vec::new(), Vec::new());
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 while let Ok(Some(s)) = rx.try_receive() {
                     got.push((rtdrive_rt::monotonic_now_ns(), s.v, s.omega));
                 }
+                while let Ok(Some(o)) = odometry_rx.try_receive() {
+                    odometry.push(o);
+                }
                 std::thread::sleep(Duration::from_millis(2));
             }
-            got
+            (got, odometry)
         })
     };
     let sets = ipc_args();
+    let before = status_json(&inst).expect("a status before the drive");
     let started = rtdrive_rt::monotonic_now_ns();
     let out = rtdrive(&with_ipc(
         &["drive", "0.3", "0.2", "--for", "6", "--instance", &inst],
@@ -1427,13 +1554,23 @@ fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_a
     let ended = rtdrive_rt::monotonic_now_ns();
     std::thread::sleep(Duration::from_millis(2500));
     let after = status_json(&inst).expect("a status after the drive");
+    let text = operator(&["status"], &inst);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let got = states.join().unwrap();
+    let (got, odometry) = states.join().unwrap();
     signal(&controller.0, libc::SIGTERM);
     let _ = wait_exit(&mut controller.0);
     signal(&plant.0, libc::SIGTERM);
     let _ = wait_exit(&mut plant.0);
     assert!(out.status.success(), "{}\n{}", stdout(&out), stderr(&out));
+    let grew = |who: &str, what: &str| {
+        after[who][what].as_u64().unwrap_or(0) - before[who][what].as_u64().unwrap_or(0)
+    };
+    let (stale, trips) = (grew("controller", "stale"), grew("plant", "watchdog_trips"));
+    if (stale > 0 || trips > 0) && !last {
+        return Err(format!(
+            "{stale} stale states, {trips} watchdog trips during the drive"
+        ));
+    }
 
     let window = |from: u64, to: u64| -> Vec<(f64, f64)> {
         got.iter()
@@ -1486,27 +1623,196 @@ fn rtdrive_drive_steps_the_simulated_robot_to_the_commanded_twist_and_stops_it_a
         "{}",
         stdout(&out)
     );
+    odometry_matches_the_pose_and_comes_at_its_rate(&after, &text, &odometry, 25.0);
+    Ok(())
+}
 
-    // A regulation law refuses it, before sending anything.
+/// A tmux server of its own (`-L`), killed when dropped.
+struct Tmux {
+    socket: String,
+}
+
+impl Tmux {
+    fn cmd(&self, args: &[&str]) -> Output {
+        Command::new("tmux")
+            .args(["-L", &self.socket])
+            .args(args)
+            .output()
+            .expect("tmux runs")
+    }
+
+    /// What the pane shows now.
+    fn screen(&self) -> String {
+        stdout(&self.cmd(&["capture-pane", "-p", "-t", "teleop"]))
+    }
+
+    /// Types `keys` (tmux key names) one by one, as a person would.
+    fn type_keys(&self, keys: &[&str]) {
+        for k in keys {
+            let out = self.cmd(&["send-keys", "-t", "teleop", k]);
+            assert!(out.status.success(), "send-keys {k}: {}", stderr(&out));
+            std::thread::sleep(Duration::from_millis(150));
+        }
+    }
+
+    /// Waits up to 20 s for the pane to show `what`.
+    fn wait_for(&self, what: &str) -> String {
+        poll(Duration::from_millis(100), || {
+            let s = self.screen();
+            s.contains(what).then_some(s)
+        })
+        .unwrap_or_else(|| panic!("the pane never showed {what:?}:\n{}", self.screen()))
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = self.cmd(&["kill-server"]);
+    }
+}
+
+/// A shell word of `s` (single-quoted).
+fn shell_word(s: &str) -> String {
+    format!("'{}'", s.replace('\'', "'\\''"))
+}
+
+#[test]
+fn rtdrive_teleop_under_tmux_drives_the_simulated_robot_forward_turns_it_and_stops_it_with_the_keys(
+) {
+    if Command::new("tmux").arg("-V").output().is_err() {
+        println!("skipped: tmux is not installed (.ci/run installs it)");
+        return;
+    }
+    let _one = daemons();
+    // As the drive test: an attempt the daemons saw stalled by the host is said and repeated.
+    for attempt in 1..=3 {
+        match teleop_forward_turn_stop(attempt == 3) {
+            Ok(()) => break,
+            Err(why) => eprintln!("rtdrive_teleop: attempt {attempt} disturbed ({why}); repeating"),
+        }
+    }
+}
+
+/// The teleop under tmux: Up ×4, Left ×2, space, q. `Err` (unless `last`) when the daemons saw
+/// the host stall them before a measurement.
+fn teleop_forward_turn_stop(last: bool) -> Result<(), String> {
+    let dir = temp_dir("teleop");
     let inst = instance();
-    let cfg = config("dynamic-adaptive.toml");
-    let reg = dir.join("regulation");
-    std::fs::create_dir_all(&reg).unwrap();
-    let long = ["--set", "duration_s=600", "--clock", "realtime"];
-    let mut controller = spawn_daemon("rtdrive-controller", &cfg, &inst, &long, &reg);
-    let status = wait_status(&inst, "the regulating controller", |s| {
-        s["controller"]["pid"].is_u64()
-    });
-    let out = rtdrive(&with_ipc(
-        &["drive", "0.1", "0", "--for", "1", "--instance", &inst],
-        &sets,
-    ));
+    let cfg = config("velocity-drive.toml");
+    let (mut controller, mut plant) = start_pair(&cfg, &inst, &dir, 200, true);
+
+    // The teleop in a terminal of tmux's, as a person runs it; the pane stays after it ends.
+    let sets = ipc_args();
+    let mut argv = vec![
+        bin_dir().join("rtdrive").display().to_string(),
+        "teleop".into(),
+        "--instance".into(),
+        inst.clone(),
+    ];
+    argv.extend(sets.iter().cloned());
+    let line = argv
+        .iter()
+        .map(|a| shell_word(a))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let shell = format!("{line}; echo \"teleop exited $?\"; sleep 60");
+    let tmux = Tmux {
+        socket: format!("rtdrive-test-{}", inst),
+    };
+    let out = tmux.cmd(&[
+        "new-session",
+        "-d",
+        "-s",
+        "teleop",
+        "-x",
+        "200",
+        "-y",
+        "20",
+        &shell,
+    ]);
+    assert!(out.status.success(), "tmux: {}", stderr(&out));
+    tmux.wait_for("space stops, q quits");
+    tmux.wait_for("| active");
+    let before = status_json(&inst).expect("a status");
+    let disturbed = || -> Result<(), String> {
+        let now = status_json(&inst).expect("a status");
+        let grew = |who: &str, what: &str| {
+            now[who][what].as_u64().unwrap_or(0) - before[who][what].as_u64().unwrap_or(0)
+        };
+        let (stale, trips) = (grew("controller", "stale"), grew("plant", "watchdog_trips"));
+        if (stale > 0 || trips > 0) && !last {
+            return Err(format!("{stale} stale states, {trips} watchdog trips"));
+        }
+        Ok(())
+    };
+
+    // The measured twist of the newest state, averaged over 200 ms of telemetry.
+    let measured = |what: &str| -> (f64, f64) {
+        let ipc = ipc(&inst);
+        let node = open_node(&ipc, &format!("rtdrive-bench-{}-tele", ipc.instance)).unwrap();
+        let mut rx = rtdrive_ipc::StateSubscriber::builder(&node, &ipc)
+            .buffer_size(rtdrive_ipc::qos::TELEMETRY_STATE.subscriber_max_buffer_size)
+            .create()
+            .unwrap();
+        let (mut n, mut v, mut w) = (0, 0.0, 0.0);
+        let until = std::time::Instant::now() + Duration::from_millis(200);
+        while std::time::Instant::now() < until {
+            while let Ok(Some(s)) = rx.try_receive() {
+                (n, v, w) = (n + 1, v + s.v, w + s.omega);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert!(n > 50, "{what}: {n} states in 200 ms");
+        let m = (v / n as f64, w / n as f64);
+        println!("teleop {what}: measured v = {:.4}, omega = {:.4}", m.0, m.1);
+        m
+    };
+
+    // Forward: four presses of Up, 0.05 m/s each. The shaper reaches 0.2 m/s in well under a
+    // second ([motion] accel_max 0.5, jerk_max 2.5); 3 s leaves the law its settling.
+    tmux.type_keys(&["Up", "Up", "Up", "Up"]);
+    tmux.wait_for("commanded v = +0.200, omega = +0.000");
+    std::thread::sleep(Duration::from_secs(3));
+    let (v, w) = measured("forward");
+    disturbed()?;
+    assert!(
+        (v - 0.2).abs() <= 0.02 * 0.2 && w.abs() < 5e-3,
+        "forward: {v}, {w}"
+    );
+    // The pane shows the measured speed too.
+    let screen = tmux.wait_for("measured v = +0.2");
+    assert!(screen.contains("| active"), "{screen}");
+
+    // A left turn: two presses of Left, 0.1 rad/s each, at the same speed.
+    tmux.type_keys(&["Left", "Left"]);
+    tmux.wait_for("commanded v = +0.200, omega = +0.200");
+    std::thread::sleep(Duration::from_secs(3));
+    let (v, w) = measured("turning");
+    disturbed()?;
+    assert!((v - 0.2).abs() <= 0.02 * 0.2, "turning: v {v}");
+    assert!((w - 0.2).abs() <= 0.02 * 0.2, "turning: omega {w}");
+
+    // Space stops: the robot comes to rest along the shaper and stays active.
+    tmux.type_keys(&["Space"]);
+    tmux.wait_for("commanded v = +0.000, omega = +0.000");
+    std::thread::sleep(Duration::from_millis(2500));
+    let (v, w) = measured("stopped");
+    assert!(v.abs() < 5e-3 && w.abs() < 1e-2, "after space: {v}, {w}");
+    let s = status_json(&inst).expect("a status");
+    assert_eq!(s["operating_state"], "active", "{s}");
+    let applied = s["controller"]["velocity_applied"].as_u64().unwrap();
+    assert!(applied > 100, "{s}");
+
+    // q quits, and the teleop ends with 0.
+    tmux.type_keys(&["q"]);
+    let screen = tmux.wait_for("teleop exited");
+    println!("the pane at the end:\n{screen}");
+    assert!(screen.contains("teleop exited 0"), "{screen}");
+    assert!(screen.contains("teleop ended"), "{screen}");
+    drop(tmux);
     signal(&controller.0, libc::SIGTERM);
     let _ = wait_exit(&mut controller.0);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert!(stderr(&out).contains("regulation law"), "{}", stderr(&out));
-    assert_eq!(
-        status["controller"]["velocity_commands"], "refused: a regulation law",
-        "{status}"
-    );
+    signal(&plant.0, libc::SIGTERM);
+    let _ = wait_exit(&mut plant.0);
+    Ok(())
 }

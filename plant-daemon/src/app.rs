@@ -313,6 +313,7 @@ fn run_with<B: PlantBackend, P: PlantBackend>(
         Arc::clone(&slot),
         telemetry_rx,
         Arc::clone(&telemetry_done),
+        service.plant.odometry_hz,
     )?;
     let tick_log = record_path.is_some().then_some(tick_tx);
     let shared = Arc::new(SharedStatus::default());

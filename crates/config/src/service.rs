@@ -468,6 +468,8 @@ pub struct PlantSettings {
     pub lockstep_timeout_ms: u64,
     /// `PlantStatus` publishing rate, Hz.
     pub status_hz: f64,
+    /// `telemetry/odometry` publishing rate, Hz (the newest state's odometry at most this often).
+    pub odometry_hz: f64,
     /// Realtime clock: after publishing a state, look for the command answering it without
     /// blocking for this long before blocking on the command event, µs; 0: block only
     /// (default: `min(50, period / 4)`). `docs/runtime.md`, "Poll windows".
@@ -489,6 +491,7 @@ impl Default for PlantSettings {
             watchdog_periods: 3,
             lockstep_timeout_ms: 2000,
             status_hz: 5.0,
+            odometry_hz: 50.0,
             command_poll_us: None,
             dynamixel: None,
         }
@@ -684,6 +687,15 @@ impl ServiceConfig {
             return Err((
                 "plant.status_hz".into(),
                 format!("must be in (0, 100], got {}", self.plant.status_hz),
+            ));
+        }
+        if !(self.plant.odometry_hz.is_finite()
+            && self.plant.odometry_hz > 0.0
+            && self.plant.odometry_hz <= 1000.0)
+        {
+            return Err((
+                "plant.odometry_hz".into(),
+                format!("must be in (0, 1000], got {}", self.plant.odometry_hz),
             ));
         }
         if !(c.rest_wheel_speed.is_finite()

@@ -107,15 +107,16 @@ pub use names::{
     ServiceKind,
 };
 pub use payload::{
-    CommandKind, ControlMode, ControllerStatus, FaultCause, OperatingState, Payload, PlantStatus,
-    PoseSample, Setpoint, SetpointKind, StateReason, StateSample, StatusPayload,
+    CommandKind, ControlMode, ControllerStatus, FaultCause, Odometry, OperatingState, Payload,
+    PlantStatus, PoseSample, Setpoint, SetpointKind, StateReason, StateSample, StatusPayload,
     UnknownDiscriminant, WheelTorqueCommand,
 };
 pub use pubsub::{
-    CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, Origin,
-    PlantStatusPublisher, PosePublisher, PoseSubscriber, PublishOrNotifyError, Publisher,
-    PublisherBuilder, SetpointPublisher, SetpointSubscriber, StatePublisher, StateSubscriber,
-    StatusPublisher, StatusSubscriber, Subscriber, SubscriberBuilder, SubscriberStats,
+    CommandPublisher, CommandSubscriber, ControllerStatusPublisher, Drain, OdometryPublisher,
+    OdometrySubscriber, Origin, PlantStatusPublisher, PosePublisher, PoseSubscriber,
+    PublishOrNotifyError, Publisher, PublisherBuilder, SetpointPublisher, SetpointSubscriber,
+    StatePublisher, StateSubscriber, StatusPublisher, StatusSubscriber, Subscriber,
+    SubscriberBuilder, SubscriberStats,
 };
 
 /// The iceoryx2 crate this crate is built on, for callers that need its types

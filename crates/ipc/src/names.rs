@@ -12,6 +12,7 @@
 //! | `rtdrive/<instance>/telemetry/command`    | [`WheelTorqueCommand`](crate::WheelTorqueCommand) | the controller's telemetry thread | anyone |
 //! | `rtdrive/<instance>/telemetry/status`     | [`ControllerStatus`](crate::ControllerStatus) | the controller's non-RT thread | anyone |
 //! | `rtdrive/<instance>/telemetry/plant_status` | [`PlantStatus`](crate::PlantStatus)     | the plant's non-RT thread | anyone |
+//! | `rtdrive/<instance>/telemetry/odometry`   | [`Odometry`](crate::Odometry)             | the plant's telemetry thread | anyone |
 //! | `rtdrive/<instance>/setpoint`             | [`Setpoint`](crate::Setpoint)             | clients, gateways | the controller's setpoint thread |
 //! | `rtdrive/<instance>/pose`                 | [`PoseSample`](crate::PoseSample)         | a localiser | the bridge |
 //!
@@ -220,17 +221,20 @@ pub enum ServiceKind {
     PlantStatus,
     /// External pose from a localisation process ([`PoseSample`](crate::PoseSample)).
     Pose,
+    /// The robot's odometry ([`Odometry`](crate::Odometry)).
+    Odometry,
 }
 
 impl ServiceKind {
     /// All services, in a fixed order.
-    pub const ALL: [ServiceKind; 6] = [
+    pub const ALL: [ServiceKind; 7] = [
         ServiceKind::State,
         ServiceKind::Command,
         ServiceKind::Setpoint,
         ServiceKind::Status,
         ServiceKind::PlantStatus,
         ServiceKind::Pose,
+        ServiceKind::Odometry,
     ];
 
     /// Last component of the service name.
@@ -242,6 +246,7 @@ impl ServiceKind {
             ServiceKind::Status => "status",
             ServiceKind::PlantStatus => "plant_status",
             ServiceKind::Pose => "pose",
+            ServiceKind::Odometry => "odometry",
         }
     }
 
@@ -258,6 +263,7 @@ impl ServiceKind {
                 | ServiceKind::Command
                 | ServiceKind::Status
                 | ServiceKind::PlantStatus
+                | ServiceKind::Odometry
         )
     }
 }
@@ -367,6 +373,11 @@ pub fn status(instance: &InstanceName) -> String {
 /// `rtdrive/<instance>/telemetry/plant_status`.
 pub fn plant_status(instance: &InstanceName) -> String {
     service_name(instance, ServiceKind::PlantStatus)
+}
+
+/// `rtdrive/<instance>/telemetry/odometry`.
+pub fn odometry(instance: &InstanceName) -> String {
+    service_name(instance, ServiceKind::Odometry)
 }
 
 /// `rtdrive/<instance>/pose`.

@@ -36,6 +36,7 @@ mod sealed {
     impl Sealed for super::ControllerStatus {}
     impl Sealed for super::PlantStatus {}
     impl Sealed for super::PoseSample {}
+    impl Sealed for super::Odometry {}
 }
 
 /// A payload type that belongs to exactly one rtdrive service.
@@ -825,6 +826,90 @@ impl Payload for PoseSample {
     }
 }
 
+/// The robot's odometry on `rtdrive/<instance>/telemetry/odometry`: pose, twist, wheel speeds
+/// and wheel positions, with the stamp of the state they come from.
+///
+/// The plant's telemetry thread makes it from the states its real-time thread hands over (the
+/// loop pays nothing beyond that copy) and publishes the newest at `[plant] odometry_hz`. The
+/// pose, twist and wheel speeds are the state's; the wheel positions are the wheels' turns
+/// since this plant process started, integrated from the wheel speeds of every state
+/// (trapezoidal, over plant time). A state the handoff ring lost is bridged by one trapezoid
+/// across the gap and counted in `states_lost`.
+///
+/// Layout (little-endian, 120 bytes, no padding): `seq u64, t_state_ns u64, sim_time_s f64,
+/// x f64, y f64, theta f64, v f64, omega f64, wheel_speed_r f64, wheel_speed_l f64,
+/// wheel_position_r f64, wheel_position_l f64, states u64, states_lost u64, flags u32,
+/// incarnation u32`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("rtdrive.Odometry.v1")]
+pub struct Odometry {
+    /// Publisher's sequence number.
+    pub seq: u64,
+    /// `CLOCK_MONOTONIC` ns at which the state was published ([`StateSample::t_pub_ns`]).
+    pub t_state_ns: u64,
+    /// Plant time of the state, s.
+    pub sim_time_s: f64,
+    /// Position x, m.
+    pub x: f64,
+    /// Position y, m.
+    pub y: f64,
+    /// Heading, rad.
+    pub theta: f64,
+    /// Forward speed, m/s.
+    pub v: f64,
+    /// Yaw rate, rad/s.
+    pub omega: f64,
+    /// Right wheel angular speed, rad/s.
+    pub wheel_speed_r: f64,
+    /// Left wheel angular speed, rad/s.
+    pub wheel_speed_l: f64,
+    /// Right wheel's angle turned since the plant started, rad.
+    pub wheel_position_r: f64,
+    /// Left wheel's angle turned since the plant started, rad.
+    pub wheel_position_l: f64,
+    /// States integrated into the wheel positions.
+    pub states: u64,
+    /// States the telemetry handoff lost (bridged by one step across the gap).
+    pub states_lost: u64,
+    /// The state's flags ([`StateSample::VALID_POSE`] …, [`StateSample::POSE_EXTERNAL`],
+    /// [`StateSample::STANDSTILL`], [`StateSample::FAULT`]).
+    pub flags: u32,
+    /// The plant process's incarnation ([`StateSample::incarnation`]).
+    pub incarnation: u32,
+}
+
+impl Odometry {
+    /// The odometry of `state`, with the wheel positions and counts given.
+    pub fn of(state: &StateSample, wheel_position: [f64; 2], states: u64, lost: u64) -> Self {
+        Odometry {
+            seq: 0,
+            t_state_ns: state.t_pub_ns,
+            sim_time_s: state.sim_time_s,
+            x: state.x,
+            y: state.y,
+            theta: state.theta,
+            v: state.v,
+            omega: state.omega,
+            wheel_speed_r: state.wheel_speed_r,
+            wheel_speed_l: state.wheel_speed_l,
+            wheel_position_r: wheel_position[0],
+            wheel_position_l: wheel_position[1],
+            states,
+            states_lost: lost,
+            flags: state.flags,
+            incarnation: state.incarnation,
+        }
+    }
+}
+
+impl Payload for Odometry {
+    const SERVICE: ServiceKind = ServiceKind::Odometry;
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+}
+
 // Pin the shared-memory layouts: a change here is a wire-format change (bump `.vN`).
 const _: () = assert!(core::mem::size_of::<StateSample>() == 88);
 const _: () = assert!(core::mem::size_of::<WheelTorqueCommand>() == 72);
@@ -832,6 +917,7 @@ const _: () = assert!(core::mem::size_of::<Setpoint>() == 144);
 const _: () = assert!(core::mem::size_of::<ControllerStatus>() == 248);
 const _: () = assert!(core::mem::size_of::<PlantStatus>() == 120);
 const _: () = assert!(core::mem::size_of::<PoseSample>() == 120);
+const _: () = assert!(core::mem::size_of::<Odometry>() == 120);
 
 #[cfg(test)]
 mod tests {

@@ -55,10 +55,10 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use crate::config::IpcConfig;
 use crate::error::{NotifyError, OpenError, PublishError, ReceiveError};
 use crate::names::{ServiceId, ServiceKind};
-use crate::payload::PoseSample;
 use crate::payload::{
     ControllerStatus, Payload, PlantStatus, Setpoint, StateSample, WheelTorqueCommand,
 };
+use crate::payload::{Odometry, PoseSample};
 use crate::qos;
 
 /// Publishes [`StateSample`]s (the plant).
@@ -87,6 +87,10 @@ pub type PlantStatusPublisher = StatusPublisher<PlantStatus>;
 pub type PosePublisher = Publisher<PoseSample>;
 /// Subscriber of external poses.
 pub type PoseSubscriber = Subscriber<PoseSample>;
+/// The odometry on `telemetry/odometry` (the plant's telemetry thread).
+pub type OdometryPublisher = Publisher<Odometry>;
+/// A reader of the odometry.
+pub type OdometrySubscriber = Subscriber<Odometry>;
 
 pub(crate) fn service_id<T: Payload>(config: &IpcConfig) -> Result<ServiceId, OpenError> {
     Ok(config.service_id(T::SERVICE)?)

@@ -166,6 +166,11 @@ pub const POSE: ServiceQos = ServiceQos {
     default_buffer: 4,
 };
 
+/// `rtdrive/<instance>/telemetry/odometry`: the plant's telemetry thread publishes at
+/// `[plant] odometry_hz`; clients, gateways and live views read. History 1: a reader that
+/// attaches late gets the newest.
+pub const ODOMETRY: ServiceQos = TELEMETRY_STATE;
+
 /// The event service of a pair's real-time service: one notifier, one listener.
 pub const RT_EVENT: EventQos = EventQos {
     max_notifiers: 1,
@@ -199,6 +204,7 @@ pub const fn qos_of(kind: ServiceKind, rt: bool) -> &'static ServiceQos {
         (ServiceKind::Status, _) => &STATUS,
         (ServiceKind::PlantStatus, _) => &PLANT_STATUS,
         (ServiceKind::Pose, _) => &POSE,
+        (ServiceKind::Odometry, _) => &ODOMETRY,
     }
 }
 
