@@ -57,7 +57,8 @@ pub struct Attach {
 ///
 /// Prints the controller's latest `ControllerStatus` (simulated time, error, loop rate, misses,
 /// stale samples, wake-up latency, and the estimates with their units, each marked physical or
-/// not as an `[estimate]` value of the scenario) and the plant's `PlantStatus` when there is one.
+/// not as an `[estimate]` value of the scenario), the plant's `PlantStatus` when there is one, and
+/// the robot's odometry (pose, twist, wheel speeds and positions, with their stamp).
 /// Fails (exit 1) if the instance has no running controller.
 #[derive(Debug, Args)]
 #[command(after_long_help = crate::EXIT_CODES_HELP)]

@@ -679,6 +679,85 @@ fn torque_stays_off(emu: &Emulator, n: usize, every: std::time::Duration) -> boo
     })
 }
 
+/// A bus that goes silent (the adapter unplugged) ends the bridge with exit 4 and the fault
+/// `bus_lost` kept for the next plant; with no bus left there is no working drive, so the stop
+/// is category 0: the servos' own Bus Watchdog stops the wheels.
+#[test]
+fn a_lost_bus_ends_the_plant_with_exit_4_and_its_fault_kept_and_the_servos_watchdog_stops_the_wheels(
+) {
+    let _d = daemons();
+    retry_if_disturbed("a_lost_bus_ends_the_plant_with_exit_4", || {
+        use rtdrive_dynamixel::emulator::Faults;
+        use std::time::Duration;
+        let (cfg, loaded) = scenario(TRACKING);
+        let emu = emulator_for(&loaded.setup, 4_000_000);
+        let dir = temp_dir("bus-lost");
+        let inst = common::instance();
+        let s0 = loaded.setup.initial_state;
+        let service = config("robot-dynamixel.toml");
+        let port = format!("plant.dynamixel.port=\"{}\"", emu.path());
+        let pose = format!(
+            "plant.dynamixel.start_pose=[{}, {}, {}]",
+            s0.x, s0.y, s0.theta
+        );
+        let args = [
+            "--service",
+            service.to_str().unwrap(),
+            "--service-set",
+            &port,
+            "--service-set",
+            "plant.dynamixel.baud=4000000",
+            "--service-set",
+            &pose,
+            "--set",
+            "duration_s=600",
+        ];
+        let mut controller = common::spawn_daemon("rtdrive-controller", &cfg, &inst, &args, &dir);
+        common::wait_status(&inst, "the controller", |_| true);
+        let mut plant = common::spawn_daemon("rtdrive-plant", &cfg, &inst, &args, &dir);
+        common::wait_status(&inst, "control", |s| {
+            s["plant"]["commands"].as_u64() > Some(300) && s["operating_state"] == "active"
+        });
+        let moving = emu.wheel_speeds();
+        emu.set_faults(Faults {
+            vanish_at_s: Some(0.0),
+            ..Faults::default()
+        });
+        let status = common::wait_exit(&mut plant.0);
+        let log = std::fs::read_to_string(dir.join("rtdrive-plant.log")).unwrap();
+        let kept = rtdrive_edge::runtime::InstanceDir::of(&common::ipc(&inst))
+            .latched_fault()
+            .unwrap();
+        let s = common::wait_status(&inst, "the controller's fault", |s| {
+            s["operating_state"] == "fault"
+        });
+        // The servos' Bus Watchdog (100 ms in robot-dynamixel.toml) has stopped the wheels.
+        std::thread::sleep(Duration::from_millis(400));
+        let watchdog = [0, 1].map(|s| emu.register(s, table::BUS_WATCHDOG));
+        let stopped = emu.wheel_speeds();
+        common::signal(&controller.0, libc::SIGTERM);
+        let c_exit = common::wait_exit(&mut controller.0);
+        println!(
+            "bus lost: wheels at {moving:?} rad/s before; plant exit {:?}, kept fault {kept:?}, \
+             controller {} ({}); Bus Watchdog registers {watchdog:?}, wheels then {stopped:?}; \
+             controller exit {c_exit}",
+            status.code(),
+            s["operating_state"],
+            s["controller"]["fault_cause"]
+        );
+        assert!(moving[0].abs() > 0.5, "the robot drove before: {moving:?}");
+        assert_eq!(status.code(), Some(4), "{log}");
+        assert_eq!(kept.map(|k| k.cause), Some("bus_lost".to_string()), "{log}");
+        assert_eq!(s["controller"]["fault_cause"], "bus_lost", "{s}");
+        assert!(
+            log.contains("bus_lost") || log.contains("bus lost"),
+            "{log}"
+        );
+        assert_eq!(watchdog, [table::WATCHDOG_TRIPPED as u32; 2]);
+        assert!(stopped.iter().all(|w| w.abs() < 1e-6), "{stopped:?}");
+    });
+}
+
 /// A servo's hardware error (an overload) ends the bridge with exit 4 and the fault kept in the
 /// runtime directory; the plant started again, as its unit's `Restart=` starts it, comes up with
 /// torque off and applies nothing: no torque is enabled and no law command is sent until

@@ -288,11 +288,13 @@ pub fn spawn(
             let mut failed_once = false;
             loop {
                 let ending = done.load(Ordering::Acquire);
+                if odometry.publisher.is_none() && round.is_multiple_of(RETRY_EVERY) {
+                    if let Some(node) = &node {
+                        odometry.publisher = OdometryPublisher::create(node, &ipc).ok();
+                    }
+                }
                 if publisher.is_none() && round.is_multiple_of(RETRY_EVERY) {
                     if let Some(node) = &node {
-                        if odometry.publisher.is_none() {
-                            odometry.publisher = OdometryPublisher::create(node, &ipc).ok();
-                        }
                         match StatePublisher::create(node, &ipc) {
                             Ok(p) => publisher = Some(p),
                             Err(e) if !failed_once => {

@@ -376,7 +376,8 @@ fn bad_configuration_exits_2_naming_the_file_and_key() {
 /// The servos' Bus Watchdog is the one stop that does not depend on this computer: a service
 /// file that turns it off is refused with exit 2 naming the key, before any port is opened.
 #[test]
-fn a_bridge_without_its_bus_watchdog_exits_2_naming_the_key() {
+fn a_bridge_without_its_bus_watchdog_exits_2_naming_the_key_and_one_allowed_is_warned_of_at_start()
+{
     let env = Env::new("nowd");
     let service = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -398,6 +399,35 @@ fn a_bridge_without_its_bus_watchdog_exits_2_naming_the_key() {
         "{err}"
     );
     assert!(!env.out.join("plant.json").exists());
+    // Allowed, it is said at every start, before the bus is opened (here a port that does not
+    // exist: the start goes no further).
+    let out = env
+        .plant(&[
+            "--service",
+            service,
+            "--service-set",
+            "plant.dynamixel.bus_watchdog_ms=0",
+            "--service-set",
+            "plant.dynamixel.allow_no_bus_watchdog=true",
+            "--service-set",
+            "plant.dynamixel.port=\"/dev/rtdrive-no-such-port\"",
+            // A hardware backend needs the scenario's geofence.
+            "--set",
+            "workspace.position_max=100",
+            "--set",
+            "workspace.speed_max=10",
+            "--set",
+            "workspace.yaw_rate_max=10",
+        ])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_ne!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("warning: plant.dynamixel.bus_watchdog_ms = 0 (allow_no_bus_watchdog = true)")
+            && err.contains("the wheels keep their last goal"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -662,6 +662,39 @@ fn a_saved_anchor_the_wheels_cannot_have_come_from_is_refused_and_the_pose_is_un
     // The pose is unknown: not a measurement, and the fault until one is given.
     assert!(!s.validity.pose && s.validity.velocity, "{:?}", s.validity);
     assert_eq!(b.fault(), Some(FaultCause::OdometryRefused));
+    paced(&mut b, 2).unwrap();
+    assert_eq!(b.fault(), Some(FaultCause::OdometryRefused), "it stays until a pose is given");
+    // The pose given (the operator's `rtdrive reset --pose X Y THETA` publishes it; a
+    // localiser's fix does the same): the fault is gone and the pose is the one given.
+    let poses = Arc::new(rtdrive_dynamixel::pose::PoseCell::default());
+    let pose_counts = Arc::new(rtdrive_dynamixel::pose::PoseCounters::default());
+    b.set_pose_input(poses.clone(), pose_counts.clone());
+    poses.publish(
+        &rtdrive_ipc::PoseSample {
+            seq: 1,
+            t_measured_ns: rtdrive_dynamixel::serial::monotonic_ns(),
+            x: 1.0,
+            y: -0.5,
+            theta: 0.25,
+            flags: rtdrive_ipc::PoseSample::VALID,
+            ..Default::default()
+        },
+        true,
+    );
+    paced(&mut b, 2).unwrap();
+    let s = b.sample().unwrap();
+    assert_eq!(
+        b.fault(),
+        None,
+        "a given pose clears odometry_refused: {:?}",
+        pose_counts.snapshot()
+    );
+    assert!(s.validity.pose, "{:?}", s.validity);
+    assert!(
+        (s.state.x - 1.0).abs() < 1e-3 && (s.state.y + 0.5).abs() < 1e-3,
+        "{:?}",
+        s.state
+    );
     drop(b);
     // Another pair of servos.
     let mut other = anchor;

@@ -120,3 +120,49 @@ fn the_same_push_followed_by_zero_torque_rolls_on() {
     assert!(free > 10.0 * bound && v_free > 2.0, "{free} {v_free}");
     assert!(hill > 2.0 * bound && v_hill > 0.01, "{hill} {v_hill}");
 }
+
+/// `[stop] torque_off_after_s`: a held robot's torque goes off once it has been at rest that
+/// long, and comes back on, holding it again, when the parked robot starts to roll — on the
+/// flat it stays off; on a frictionless 5° slope the robot rolls each time and is caught each
+/// time, within 5 mm of where it first came to rest.
+#[test]
+fn torque_goes_off_after_its_time_at_rest_and_back_on_when_the_parked_robot_rolls() {
+    let (setup, mut spec) = spec();
+    spec.core.stop.torque_off_after_s = Some(1.0);
+    let flat = run_stop_path(SimulatorBackend::from_setup(&setup), &spec, StopPath::Held).unwrap();
+    let sloped = SimulatorBackend::from_setup(&setup).with_resistance(Resistance {
+        friction: WheelFriction::default(),
+        slope: Slope {
+            angle: 5f64.to_radians(),
+            downhill: 0.0,
+        },
+    });
+    let slope = run_stop_path(sloped, &spec, StopPath::Held).unwrap();
+    for (what, r) in [("flat", &flat), ("5 deg slope", &slope)] {
+        summary!(
+            "torque off after 1 s at rest, {what}: off {} times, back on {} times; held within \
+             {:.2e} m over {:.1} s",
+            r.torque_off_at_rest,
+            r.torque_back_on,
+            r.held_drift_m,
+            r.watched_s
+        );
+        assert!(
+            r.watched_s >= 5.0 && r.held_drift_m <= 0.005,
+            "{what}: {r:?}"
+        );
+    }
+    assert_eq!(
+        (flat.torque_off_at_rest, flat.torque_back_on),
+        (1, 0),
+        "{flat:?}"
+    );
+    assert!(
+        slope.torque_off_at_rest >= 2 && slope.torque_back_on >= 2,
+        "{slope:?}"
+    );
+    // Without the setting, torque never goes off while the run goes on.
+    spec.core.stop.torque_off_after_s = None;
+    let never = run_stop_path(SimulatorBackend::from_setup(&setup), &spec, StopPath::Held).unwrap();
+    assert_eq!(never.torque_off_at_rest, 0, "{never:?}");
+}

@@ -132,6 +132,10 @@ pub struct StopRun {
     pub cause_reported: bool,
     /// The states flagged `STANDSTILL` while held (in-run paths).
     pub standstill_states: u64,
+    /// Times torque went off at rest (`[stop] torque_off_after_s`), and came back on because
+    /// the parked robot started to roll.
+    pub torque_off_at_rest: u64,
+    pub torque_back_on: u64,
 }
 
 /// Runs `path` over `backend`. See the [module docs](self).
@@ -370,6 +374,8 @@ pub fn run_stop_path<B: PlantBackend>(
         final_speed: motion_of(&last, &g).v.abs(),
         cause_reported,
         standstill_states: standstill,
+        torque_off_at_rest: core.counters().torque_off_at_rest,
+        torque_back_on: core.counters().torque_back_on,
     })
 }
 
