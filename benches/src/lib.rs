@@ -43,6 +43,7 @@ pub mod clock;
 pub mod cyclictest;
 pub mod files;
 pub mod harness;
+pub mod instance_args;
 pub mod load;
 pub mod machine;
 pub mod peer;

@@ -679,6 +679,28 @@ fn torque_stays_off(emu: &Emulator, n: usize, every: std::time::Duration) -> boo
     })
 }
 
+/// The arguments both daemons take to run `setup` on the bridge against `emu` at 4 Mbps, as a
+/// service would (config/robot-dynamixel.toml, the port, the start pose, a long run).
+fn daemon_args_on(emu: &Emulator, setup: &rtdrive_control::Setup) -> Vec<String> {
+    let s0 = setup.initial_state;
+    [
+        "--service".to_string(),
+        config("robot-dynamixel.toml").display().to_string(),
+        "--service-set".into(),
+        format!("plant.dynamixel.port=\"{}\"", emu.path()),
+        "--service-set".into(),
+        "plant.dynamixel.baud=4000000".into(),
+        "--service-set".into(),
+        format!(
+            "plant.dynamixel.start_pose=[{}, {}, {}]",
+            s0.x, s0.y, s0.theta
+        ),
+        "--set".into(),
+        "duration_s=600".into(),
+    ]
+    .into()
+}
+
 /// A bus that goes silent (the adapter unplugged) ends the bridge with exit 4 and the fault
 /// `bus_lost` kept for the next plant; with no bus left there is no working drive, so the stop
 /// is category 0: the servos' own Bus Watchdog stops the wheels.
@@ -693,25 +715,8 @@ fn a_lost_bus_ends_the_plant_with_exit_4_and_its_fault_kept_and_the_servos_watch
         let emu = emulator_for(&loaded.setup, 4_000_000);
         let dir = temp_dir("bus-lost");
         let inst = common::instance();
-        let s0 = loaded.setup.initial_state;
-        let service = config("robot-dynamixel.toml");
-        let port = format!("plant.dynamixel.port=\"{}\"", emu.path());
-        let pose = format!(
-            "plant.dynamixel.start_pose=[{}, {}, {}]",
-            s0.x, s0.y, s0.theta
-        );
-        let args = [
-            "--service",
-            service.to_str().unwrap(),
-            "--service-set",
-            &port,
-            "--service-set",
-            "plant.dynamixel.baud=4000000",
-            "--service-set",
-            &pose,
-            "--set",
-            "duration_s=600",
-        ];
+        let owned = daemon_args_on(&emu, &loaded.setup);
+        let args: Vec<&str> = owned.iter().map(String::as_str).collect();
         let mut controller = common::spawn_daemon("rtdrive-controller", &cfg, &inst, &args, &dir);
         common::wait_status(&inst, "the controller", |_| true);
         let mut plant = common::spawn_daemon("rtdrive-plant", &cfg, &inst, &args, &dir);
@@ -776,27 +781,12 @@ fn a_plant_ended_by_a_servo_fault_restarts_with_torque_off_and_moves_only_after_
             let emu = emulator_for(&loaded.setup, baud);
             let dir = temp_dir("servo-fault");
             let inst = common::instance();
-            let s0 = loaded.setup.initial_state;
-            let service = config("robot-dynamixel.toml");
-            let port = format!("plant.dynamixel.port=\"{}\"", emu.path());
-            let pose = format!(
-                "plant.dynamixel.start_pose=[{}, {}, {}]",
-                s0.x, s0.y, s0.theta
-            );
-            let common_args = [
-                "--service",
-                service.to_str().unwrap(),
-                "--service-set",
-                &port,
-                "--service-set",
-                "plant.dynamixel.baud=4000000",
-                "--service-set",
-                &pose,
-                "--service-set",
-                "plant.dynamixel.reply_timeout_us=20000",
-                "--set",
-                "duration_s=600",
-            ];
+            let mut owned = daemon_args_on(&emu, &loaded.setup);
+            owned.extend([
+                "--service-set".into(),
+                "plant.dynamixel.reply_timeout_us=20000".into(),
+            ]);
+            let common_args: Vec<&str> = owned.iter().map(String::as_str).collect();
             let rec = dir.join("controller.mcap");
             let mut ctl_args = common_args.to_vec();
             ctl_args.extend(["--record", rec.to_str().unwrap()]);

@@ -1579,14 +1579,8 @@ fn drive_an_arc_and_stop(last: bool) -> Result<(), String> {
     signal(&plant.0, libc::SIGTERM);
     let _ = wait_exit(&mut plant.0);
     assert!(out.status.success(), "{}\n{}", stdout(&out), stderr(&out));
-    let grew = |who: &str, what: &str| {
-        after[who][what].as_u64().unwrap_or(0) - before[who][what].as_u64().unwrap_or(0)
-    };
-    let (stale, trips) = (grew("controller", "stale"), grew("plant", "watchdog_trips"));
-    if (stale > 10 || trips > 2) && !last {
-        return Err(format!(
-            "{stale} stale states, {trips} watchdog trips during the drive"
-        ));
+    if let (Some(stall), false) = (stall_between(&before, &after), last) {
+        return Err(format!("{stall} during the drive"));
     }
 
     let window = |from: u64, to: u64| -> Vec<(f64, f64)> {
@@ -1642,6 +1636,16 @@ fn drive_an_arc_and_stop(last: bool) -> Result<(), String> {
     );
     odometry_matches_the_pose_and_comes_at_its_rate(&after, &text, &odometry, 25.0);
     Ok(())
+}
+
+/// A stall of tens of ms the daemons saw between two `rtdrive status --json` (over 10 stale
+/// states, or more than 2 trips of the plant's watchdog), said as such; `None` without one.
+fn stall_between(before: &Value, now: &Value) -> Option<String> {
+    let grew = |who: &str, what: &str| {
+        now[who][what].as_u64().unwrap_or(0) - before[who][what].as_u64().unwrap_or(0)
+    };
+    let (stale, trips) = (grew("controller", "stale"), grew("plant", "watchdog_trips"));
+    (stale > 10 || trips > 2).then(|| format!("{stale} stale states, {trips} watchdog trips"))
 }
 
 /// A tmux server of its own (`-L`), killed when dropped.
@@ -1753,14 +1757,10 @@ fn teleop_forward_turn_stop(last: bool) -> Result<(), String> {
     let before = status_json(&inst).expect("a status");
     let disturbed = || -> Result<(), String> {
         let now = status_json(&inst).expect("a status");
-        let grew = |who: &str, what: &str| {
-            now[who][what].as_u64().unwrap_or(0) - before[who][what].as_u64().unwrap_or(0)
-        };
-        let (stale, trips) = (grew("controller", "stale"), grew("plant", "watchdog_trips"));
-        if (stale > 10 || trips > 2) && !last {
-            return Err(format!("{stale} stale states, {trips} watchdog trips"));
+        match (stall_between(&before, &now), last) {
+            (Some(stall), false) => Err(stall),
+            _ => Ok(()),
         }
-        Ok(())
     };
 
     // The measured twist of the newest state, averaged over 200 ms of telemetry.

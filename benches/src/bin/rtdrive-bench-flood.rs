@@ -28,15 +28,9 @@ use rtdrive_rt::monotonic_now_ns;
 #[derive(Debug, Parser)]
 #[command(name = "rtdrive-bench-flood")]
 struct Args {
-    /// The instance to flood.
-    #[arg(long)]
-    instance: String,
-    /// iceoryx2's root path of the instance (`[ipc] root_path`); default the product's.
-    #[arg(long)]
-    root_path: Option<String>,
-    /// iceoryx2's file prefix of the instance (`[ipc] prefix`); default the product's.
-    #[arg(long)]
-    prefix: Option<String>,
+    /// The instance (`--instance`, `--root-path`, `--prefix`).
+    #[command(flatten)]
+    attach: rtdrive_benches::instance_args::InstanceArgs,
     /// Samples a second per publisher, 1..=1000000.
     #[arg(long, default_value_t = 10_000)]
     rate: u32,
@@ -94,17 +88,13 @@ fn main() -> ExitCode {
         eprintln!("rtdrive-bench-flood: error: {e}");
         return Exit::BadConfig.into();
     }
-    let mut ipc = IpcConfig::for_instance(&args.instance);
-    if let Some(r) = &args.root_path {
-        ipc.root_path = r.clone();
-    }
-    if let Some(p) = &args.prefix {
-        ipc.prefix = p.clone();
-    }
-    if let Err(e) = ipc.validate() {
-        eprintln!("rtdrive-bench-flood: error: {e}");
-        return Exit::BadConfig.into();
-    }
+    let ipc = match args.attach.ipc() {
+        Ok(ipc) => ipc,
+        Err(e) => {
+            eprintln!("rtdrive-bench-flood: error: {e}");
+            return Exit::BadConfig.into();
+        }
+    };
     match flood(&args, &ipc) {
         Ok(()) => Exit::Success.into(),
         Err(e) => {
