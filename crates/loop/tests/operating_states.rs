@@ -439,3 +439,38 @@ fn a_kept_reference_goes_on_with_its_own_clock_on_the_plant_it_started_on() {
         "another plant: its t = 0 is now"
     );
 }
+
+/// A velocity command (`rtdrive drive`, `rtdrive teleop`) to a held instance is taken but moves
+/// nothing: the commands stay the hold until the operator's resume.
+#[test]
+fn velocity_commands_to_a_held_instance_move_nothing_until_resume() {
+    let setup = setup_of("velocity-drive");
+    let (c, counters, _rx) = cycle_of("velocity-drive");
+    let mut c = c.with_start(held_start());
+    let now = monotonic_now_ns();
+    let mut q = Queue::at(now);
+    c.release_on_state(now);
+    for k in 0..50 {
+        if k % 10 == 0 {
+            q.setpoints.push_back(Setpoint {
+                velocity: [0.3, 0.2],
+                ..setpoint(SetpointKind::Velocity, k + 1)
+            });
+        }
+        let cmd = step(&mut c, &mut q, sim(&setup, k, A, now));
+        assert_eq!(cmd.control_mode(), Ok(ControlMode::Hold), "cycle {k}");
+        assert_eq!(cmd.u, [0.0, 0.0], "cycle {k}");
+    }
+    assert_eq!(counters.snapshot().steps, 0);
+    assert_eq!(
+        counters.snapshot().operating_state,
+        OperatingState::Held as u32
+    );
+    q.setpoints.push_back(setpoint(SetpointKind::Resume, 100));
+    q.setpoints.push_back(Setpoint {
+        velocity: [0.3, 0.2],
+        ..setpoint(SetpointKind::Velocity, 101)
+    });
+    let cmd = step(&mut c, &mut q, sim(&setup, 50, A, now));
+    assert!(is_law(&cmd), "{cmd:?}");
+}
